@@ -1,0 +1,119 @@
+//! `orla bench ...`: throughput benchmarks. Speed targets are checked here, never in timed tests.
+//!
+//! With `--json` every bench prints one `{"bench": NAME, "value": X, "unit": U}` object a line, so
+//! results can be collected by scripts; later benches (learner, transport, extractor) use the same
+//! format through [`Report`].
+
+use std::time::{Duration, Instant};
+
+use anyhow::Result;
+use clap::Subcommand;
+use orla_envs::Frame;
+
+/// The `bench` subcommands.
+#[derive(Subcommand)]
+pub enum BenchCommand {
+    /// Environment steps per second for each domain, with and without rendering, on one thread.
+    Envs {
+        /// One JSON object a line.
+        #[arg(long)]
+        json: bool,
+        /// Seconds to measure each figure (after a warm-up of a tenth of it).
+        #[arg(long, default_value_t = 1.0)]
+        seconds: f64,
+        /// Repetitions of each figure; the median is reported.
+        #[arg(long, default_value_t = 3)]
+        repeats: usize,
+    },
+}
+
+/// Prints bench results as a table or as JSON lines.
+pub struct Report {
+    json: bool,
+}
+
+impl Report {
+    /// A report in the chosen format.
+    pub fn new(json: bool) -> Self {
+        Self { json }
+    }
+
+    /// Print one figure.
+    pub fn figure(&self, bench: &str, value: f64, unit: &str) {
+        if self.json {
+            println!("{}", serde_json::json!({"bench": bench, "value": value, "unit": unit}));
+        } else {
+            println!("{bench:<58} {value:>14.0} {unit}");
+        }
+    }
+}
+
+/// Run a `bench` subcommand.
+pub fn run(cmd: BenchCommand) -> Result<()> {
+    match cmd {
+        BenchCommand::Envs { json, seconds, repeats } => envs(&Report::new(json), seconds, repeats.max(1)),
+    }
+}
+
+/// One instance per domain, each the largest of its suites (the slowest to step and draw).
+const BENCH_SPECS: [&str; 5] = [
+    "column-balls:balls=5,columns=random",
+    "diagonal-balls:balls=5",
+    "multitype-balls:green=3,red=2",
+    "navigation:goal=any",
+    "pizza:pizzas=5",
+];
+
+fn envs(report: &Report, seconds: f64, repeats: usize) -> Result<()> {
+    if cfg!(debug_assertions) {
+        eprintln!("warning: this is a debug build; build with --release for meaningful figures");
+    }
+    let budget = Duration::from_secs_f64(seconds.max(0.01));
+    for spec in BENCH_SPECS {
+        for render in [false, true] {
+            let mut env = orla_envs::make_str(spec)?;
+            let mut frame = Frame::new(env.frame_size());
+            let mut runs: Vec<f64> = Vec::new();
+            let _ = steps_per_second(env.as_mut(), &mut frame, render, budget / 10)?;
+            for _ in 0..repeats {
+                runs.push(steps_per_second(env.as_mut(), &mut frame, render, budget)?);
+            }
+            runs.sort_by(f64::total_cmp);
+            let name = format!("envs/{spec}/{}", if render { "step+render" } else { "step" });
+            report.figure(&name, runs[runs.len() / 2], "steps/s");
+        }
+    }
+    Ok(())
+}
+
+/// Random-policy steps per second for `budget`, resetting at episode ends, optionally drawing
+/// every frame.
+fn steps_per_second(env: &mut dyn orla_envs::Env, frame: &mut Frame, render: bool, budget: Duration) -> Result<f64> {
+    // A xorshift stream: the policy's cost should not dominate what is measured.
+    let mut x: u64 = 0x2545_f491_4f6c_dd1d;
+    let n = env.num_actions() as u64;
+    let mut seed = 0;
+    env.reset(seed);
+    let start = Instant::now();
+    let mut steps: u64 = 0;
+    loop {
+        for _ in 0..1024 {
+            x ^= x << 13;
+            x ^= x >> 7;
+            x ^= x << 17;
+            if env.step((x % n) as usize)?.done() {
+                seed += 1;
+                env.reset(seed);
+            }
+            if render {
+                env.render(frame);
+            }
+        }
+        steps += 1024;
+        std::hint::black_box(frame.data()[0]);
+        let elapsed = start.elapsed();
+        if elapsed >= budget {
+            return Ok(steps as f64 / elapsed.as_secs_f64());
+        }
+    }
+}

@@ -1,0 +1,5 @@
+//! The subcommands of `orla`, one module each.
+
+pub mod bench;
+pub mod envs;
+mod images;

@@ -1,0 +1,46 @@
+//! `orla`: the one command-line entry point of orla.
+//!
+//! The binary only parses arguments, starts logging and calls into the library crates; every
+//! subcommand lives in a module of `cmd/`.
+
+mod cmd;
+
+use clap::{Parser, Subcommand};
+
+/// Object-centric RL policies that transfer zero-shot to more objects, other dynamics and longer
+/// distances than any they trained on (ORLA).
+#[derive(Parser)]
+#[command(name = "orla", version, about, long_about = None, propagate_version = true)]
+struct Cli {
+    #[command(subcommand)]
+    command: Command,
+}
+
+#[derive(Subcommand)]
+enum Command {
+    /// Inspect the five domains: list them, render frames and GIFs, measure the baselines.
+    #[command(subcommand)]
+    Envs(cmd::envs::EnvsCommand),
+    /// Benchmarks (`--json` prints one `{"bench", "value", "unit"}` object a line).
+    #[command(subcommand)]
+    Bench(cmd::bench::BenchCommand),
+}
+
+fn main() -> std::process::ExitCode {
+    tracing_subscriber::fmt()
+        .with_env_filter(tracing_subscriber::EnvFilter::try_from_default_env().unwrap_or_else(|_| "info".into()))
+        .with_writer(std::io::stderr)
+        .init();
+    let cli = Cli::parse();
+    let result = match cli.command {
+        Command::Envs(c) => cmd::envs::run(c),
+        Command::Bench(c) => cmd::bench::run(c),
+    };
+    match result {
+        Ok(()) => std::process::ExitCode::SUCCESS,
+        Err(e) => {
+            eprintln!("error: {e:#}");
+            std::process::ExitCode::FAILURE
+        }
+    }
+}

@@ -1,0 +1,158 @@
+//! The `orla` binary as a user runs it: every `envs` and `bench envs` command, and its errors.
+
+use std::path::PathBuf;
+use std::process::{Command, Output};
+
+fn orla(args: &[&str]) -> Output {
+    Command::new(env!("CARGO_BIN_EXE_orla"))
+        .args(args)
+        .env("RUST_LOG", "warn")
+        .output()
+        .expect("the orla binary runs")
+}
+
+fn stdout(o: &Output) -> String {
+    String::from_utf8_lossy(&o.stdout).into_owned()
+}
+
+fn stderr(o: &Output) -> String {
+    String::from_utf8_lossy(&o.stderr).into_owned()
+}
+
+fn scratch(name: &str) -> PathBuf {
+    let dir = std::env::temp_dir().join(format!("orla-cli-{}-{name}", std::process::id()));
+    std::fs::create_dir_all(&dir).unwrap();
+    dir
+}
+
+#[test]
+fn envs_list_names_every_domain_with_its_suites() {
+    let o = orla(&["envs", "list", "--json"]);
+    assert!(o.status.success(), "{}", stderr(&o));
+    let lines: Vec<serde_json::Value> = stdout(&o).lines().map(|l| serde_json::from_str(l).unwrap()).collect();
+    let names: Vec<&str> = lines.iter().map(|v| v["domain"].as_str().unwrap()).collect();
+    assert_eq!(
+        names,
+        [
+            "column-balls",
+            "diagonal-balls",
+            "multitype-balls",
+            "navigation",
+            "pizza"
+        ]
+    );
+    for v in &lines {
+        assert!(!v["train"].as_array().unwrap().is_empty());
+        assert!(!v["test"].as_array().unwrap().is_empty());
+        assert!(!v["actions"].as_array().unwrap().is_empty());
+    }
+    let text = orla(&["envs", "list"]);
+    assert!(stdout(&text).contains("column-balls:balls=4,columns=random"));
+}
+
+#[test]
+fn render_writes_png_and_gif_files_that_decode() {
+    let dir = scratch("render");
+    let png = dir.join("cb.png");
+    let o = orla(&[
+        "envs",
+        "render",
+        "--env",
+        "column-balls:balls=3",
+        "--boxes",
+        "--out",
+        png.to_str().unwrap(),
+    ]);
+    assert!(o.status.success(), "{}", stderr(&o));
+    let img = image::open(&png).unwrap();
+    assert_eq!((img.width(), img.height()), (192, 192), "48x48 at the default scale 4");
+
+    let gif = dir.join("pizza.gif");
+    let o = orla(&[
+        "envs",
+        "render",
+        "--env",
+        "pizza:pizzas=3",
+        "--steps",
+        "12",
+        "--scale",
+        "2",
+        "--out",
+        gif.to_str().unwrap(),
+    ]);
+    assert!(o.status.success(), "{}", stderr(&o));
+    let bytes = std::fs::read(&gif).unwrap();
+    assert_eq!(&bytes[..6], b"GIF89a");
+
+    let o = orla(&[
+        "envs",
+        "render",
+        "--env",
+        "pizza",
+        "--out",
+        dir.join("x.bmp").to_str().unwrap(),
+    ]);
+    assert!(!o.status.success());
+    assert!(stderr(&o).contains(".png or .gif"), "{}", stderr(&o));
+    std::fs::remove_dir_all(dir).ok();
+}
+
+#[test]
+fn baseline_reports_both_policies_and_oracle_beats_random() {
+    let o = orla(&[
+        "envs",
+        "baseline",
+        "--env",
+        "navigation:goal=any",
+        "--episodes",
+        "20",
+        "--json",
+    ]);
+    assert!(o.status.success(), "{}", stderr(&o));
+    let rows: Vec<serde_json::Value> = stdout(&o).lines().map(|l| serde_json::from_str(l).unwrap()).collect();
+    assert_eq!(rows.len(), 2);
+    let mean = |p: &str| {
+        rows.iter().find(|r| r["policy"] == p).unwrap()["mean"]
+            .as_f64()
+            .unwrap()
+    };
+    assert!(mean("oracle") > mean("random") + 10.0, "{rows:?}");
+    assert_eq!(rows[0]["episodes"], 20);
+
+    let o = orla(&["envs", "baseline", "--domain", "pizza", "--episodes", "3", "--json"]);
+    assert!(o.status.success(), "{}", stderr(&o));
+    assert_eq!(
+        stdout(&o).lines().count(),
+        2 * 5,
+        "2 train + 3 test instances, 2 policies each"
+    );
+}
+
+#[test]
+fn bad_specs_fail_with_a_message_that_names_the_problem() {
+    for (spec, needle) in [
+        ("colum-balls", "unknown domain `colum-balls`"),
+        ("column-balls:bals=3", "unknown key `bals`"),
+        ("column-balls:balls=99", "bad value `99` for key `balls`"),
+        ("navigation:goal=far", "bad value `far` for key `goal`"),
+        ("pizza:width=50", "multiple of 16"),
+    ] {
+        let o = orla(&["envs", "baseline", "--env", spec, "--episodes", "1"]);
+        assert!(!o.status.success(), "{spec} accepted");
+        assert!(stderr(&o).contains(needle), "{spec}: {}", stderr(&o));
+        assert!(!stderr(&o).contains("panicked"), "{spec}: {}", stderr(&o));
+    }
+}
+
+#[test]
+fn bench_envs_prints_one_json_figure_a_line() {
+    let o = orla(&["bench", "envs", "--json", "--seconds", "0.02", "--repeats", "1"]);
+    assert!(o.status.success(), "{}", stderr(&o));
+    let rows: Vec<serde_json::Value> = stdout(&o).lines().map(|l| serde_json::from_str(l).unwrap()).collect();
+    assert_eq!(rows.len(), 10, "5 domains, with and without rendering");
+    for r in rows {
+        assert!(r["bench"].as_str().unwrap().starts_with("envs/"));
+        assert_eq!(r["unit"], "steps/s");
+        assert!(r["value"].as_f64().unwrap() > 0.0);
+    }
+}
