@@ -21,6 +21,12 @@ enum Command {
     /// Inspect the five domains: list them, render frames and GIFs, measure the baselines.
     #[command(subcommand)]
     Envs(cmd::envs::EnvsCommand),
+    /// Train a policy (`--serial`: every role in one deterministic loop).
+    Train(cmd::train::TrainArgs),
+    /// Evaluate a checkpoint greedily on any instances, with the normalised score.
+    Eval(cmd::train::EvalArgs),
+    /// The Navigation goal-coverage map of a checkpoint (paper Figure 4), printed and drawn.
+    Coverage(cmd::train::CoverageArgs),
     /// Benchmarks (`--json` prints one `{"bench", "value", "unit"}` object a line).
     #[command(subcommand)]
     Bench(cmd::bench::BenchCommand),
@@ -35,6 +41,9 @@ fn main() -> std::process::ExitCode {
     let result = match cli.command {
         Command::Envs(c) => cmd::envs::run(c),
         Command::Bench(c) => cmd::bench::run(c),
+        Command::Train(a) => cmd::train::train(a),
+        Command::Eval(a) => cmd::train::eval(a),
+        Command::Coverage(a) => cmd::train::coverage(a),
     };
     match result {
         Ok(()) => std::process::ExitCode::SUCCESS,

@@ -22,6 +22,7 @@ mod frame;
 pub mod navigation;
 pub mod pizza;
 mod spec;
+pub mod symbolic;
 
 pub use domain::{make, make_str, Domain, DomainInfo, ParamDoc};
 pub use env::{Env, EnvError, Step};

@@ -4,7 +4,10 @@ use orla_envs::baseline::{returns, Baseline, Stats};
 use orla_envs::{make, Domain, EnvSpec, Frame, GoldObject};
 
 fn all_instances() -> Vec<EnvSpec> {
-    let mut v: Vec<EnvSpec> = Domain::ALL.iter().flat_map(|d| d.train_suite().into_iter().chain(d.test_suite())).collect();
+    let mut v: Vec<EnvSpec> = Domain::ALL
+        .iter()
+        .flat_map(|d| d.train_suite().into_iter().chain(d.test_suite()))
+        .collect();
     v.sort();
     v.dedup();
     v
@@ -19,13 +22,27 @@ fn suites_are_as_the_paper_states() {
     );
     assert_eq!(
         names(Domain::ColumnBalls.test_suite()),
-        ["column-balls:balls=4,columns=random", "column-balls:balls=5,columns=random"]
+        [
+            "column-balls:balls=4,columns=random",
+            "column-balls:balls=5,columns=random"
+        ]
     );
-    assert_eq!(Domain::DiagonalBalls.train_suite(), Domain::ColumnBalls.train_suite(), "a dynamics transfer");
-    assert_eq!(names(Domain::DiagonalBalls.test_suite()), ["diagonal-balls:balls=4", "diagonal-balls:balls=5"]);
+    assert_eq!(
+        Domain::DiagonalBalls.train_suite(),
+        Domain::ColumnBalls.train_suite(),
+        "a dynamics transfer"
+    );
+    assert_eq!(
+        names(Domain::DiagonalBalls.test_suite()),
+        ["diagonal-balls:balls=4", "diagonal-balls:balls=5"]
+    );
     assert_eq!(
         names(Domain::MultitypeBalls.train_suite()),
-        ["multitype-balls:green=1", "multitype-balls:green=1,red=1", "multitype-balls:green=2,red=1"]
+        [
+            "multitype-balls:green=1",
+            "multitype-balls:green=1,red=1",
+            "multitype-balls:green=2,red=1"
+        ]
     );
     assert_eq!(
         names(Domain::MultitypeBalls.test_suite()),
@@ -34,7 +51,10 @@ fn suites_are_as_the_paper_states() {
     assert_eq!(names(Domain::Navigation.train_suite()), ["navigation:goal=near"]);
     assert_eq!(names(Domain::Navigation.test_suite()), ["navigation:goal=any"]);
     assert_eq!(names(Domain::Pizza.train_suite()), ["pizza:pizzas=1", "pizza:pizzas=2"]);
-    assert_eq!(names(Domain::Pizza.test_suite()), ["pizza:pizzas=3", "pizza:pizzas=4", "pizza:pizzas=5"]);
+    assert_eq!(
+        names(Domain::Pizza.test_suite()),
+        ["pizza:pizzas=3", "pizza:pizzas=4", "pizza:pizzas=5"]
+    );
     for d in Domain::ALL {
         for t in d.test_suite() {
             assert!(!d.train_suite().contains(&t), "{t} is in both suites");
@@ -124,7 +144,10 @@ fn oracle_beats_random_everywhere_and_tests_are_harder_for_the_oracle() {
         let mut env = make(&spec).unwrap();
         let o = Stats::of(&returns(env.as_mut(), Baseline::Oracle, 10, 100).unwrap());
         let r = Stats::of(&returns(env.as_mut(), Baseline::Random, 10, 100).unwrap());
-        assert!(o.mean > r.mean + 2.0 * (o.sem + r.sem), "{spec}: oracle {o:?} vs random {r:?}");
+        assert!(
+            o.mean > r.mean + 2.0 * (o.sem + r.sem),
+            "{spec}: oracle {o:?} vs random {r:?}"
+        );
         oracle_mean.insert(spec.to_string(), o.mean);
     }
     // More balls make the oracle's job harder: its return drops from train to test.

@@ -3,3 +3,4 @@
 pub mod bench;
 pub mod envs;
 mod images;
+pub mod train;

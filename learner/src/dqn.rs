@@ -1,0 +1,213 @@
+//! Double Dueling DQN (Wang et al. 2016; van Hasselt et al. 2016) as ORLA trains it (paper §3.3).
+//!
+//! One update, top to bottom:
+//!
+//! 1. Stack the sampled `(s, a, r, s', terminated)` into tensors.
+//! 2. `Q(s, a)` from the online network.
+//! 3. Double-DQN target: the online network picks `a* = argmax_a Q(s', a)`, the target network
+//!    scores it: `y = r + γ (1 − terminated) Q_target(s', a*)` (no gradient).
+//! 4. Huber loss between `Q(s, a)` and `y`, averaged over the batch.
+//! 5. Backward, global-norm gradient clipping, one Adam step.
+//! 6. Every `target_sync` updates, copy the online weights into the target network.
+//!
+//! Exploration is ε-greedy with ε starting at `eps_start` and falling by `eps_decay` after every
+//! episode down to `eps_min` (paper appendix A.1: from 1, by 0.01 per episode).
+
+use candle_core::{DType, Device, Tensor, D};
+use orla_models::optim::{Adam, AdamConfig};
+use rand::Rng;
+
+use crate::config::DqnConfig;
+use crate::error::Result;
+use crate::net::{batch, NetSpec, QNetwork};
+use crate::replay::Transition;
+use crate::state::Obs;
+
+/// What one update measured.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct UpdateStats {
+    /// Mean Huber loss.
+    pub loss: f32,
+    /// Mean `Q(s, a)` over the batch.
+    pub mean_q: f32,
+    /// Gradient norm before clipping.
+    pub grad_norm: f32,
+}
+
+/// The online and target networks, the optimiser and the update counter.
+pub struct Dqn {
+    cfg: DqnConfig,
+    online: QNetwork,
+    target: QNetwork,
+    adam: Adam,
+    updates: u64,
+    device: Device,
+}
+
+impl Dqn {
+    /// Fresh networks for `spec`, weights from `seed` (the target starts as a copy).
+    pub fn new(spec: NetSpec, cfg: DqnConfig, seed: u64) -> Result<Self> {
+        let device = Device::Cpu;
+        let online = QNetwork::new(spec, seed, &device)?;
+        let target = QNetwork::new(spec, seed, &device)?;
+        target.copy_from(&online)?;
+        let adam = Adam::new(
+            orla_models::init::sorted_vars(online.varmap()),
+            AdamConfig {
+                lr: cfg.lr,
+                ..AdamConfig::default()
+            },
+        );
+        Ok(Self {
+            cfg,
+            online,
+            target,
+            adam,
+            updates: 0,
+            device,
+        })
+    }
+
+    /// The online network.
+    pub fn online(&self) -> &QNetwork {
+        &self.online
+    }
+
+    /// The target network.
+    pub fn target(&self) -> &QNetwork {
+        &self.target
+    }
+
+    /// The optimiser (for checkpoints).
+    pub fn adam(&self) -> &Adam {
+        &self.adam
+    }
+
+    /// The optimiser, mutably (to restore a checkpoint).
+    pub fn adam_mut(&mut self) -> &mut Adam {
+        &mut self.adam
+    }
+
+    /// Updates done so far.
+    pub fn updates(&self) -> u64 {
+        self.updates
+    }
+
+    /// Restore the update counter (from a checkpoint).
+    pub fn set_updates(&mut self, n: u64) {
+        self.updates = n;
+    }
+
+    /// The greedy action of the online network.
+    pub fn greedy(&self, obs: &Obs) -> Result<usize> {
+        self.online.greedy(obs)
+    }
+
+    /// ε-greedy: a uniformly random action with probability `eps`, else the greedy one.
+    pub fn act(&self, obs: &Obs, eps: f64, rng: &mut impl Rng) -> Result<usize> {
+        if rng.random::<f64>() < eps {
+            Ok(rng.random_range(0..self.online.spec().num_actions))
+        } else {
+            self.greedy(obs)
+        }
+    }
+
+    /// One Double-DQN update on `transitions` (see the module doc).
+    pub fn update(&mut self, transitions: &[&Transition]) -> Result<UpdateStats> {
+        let dev = &self.device;
+        let b = transitions.len();
+        let num_actions = self.online.spec().num_actions;
+
+        // 1. The batch.
+        let obs: Vec<&Obs> = transitions.iter().map(|t| &t.obs).collect();
+        let next_obs: Vec<&Obs> = transitions.iter().map(|t| &t.next_obs).collect();
+        let (s, s_next) = (batch(&obs, dev)?, batch(&next_obs, dev)?);
+        let mut one_hot = vec![0f32; b * num_actions];
+        for (i, t) in transitions.iter().enumerate() {
+            one_hot[i * num_actions + t.action] = 1.0;
+        }
+        let one_hot = Tensor::from_vec(one_hot, (b, num_actions), dev)?;
+        let reward = Tensor::from_iter(transitions.iter().map(|t| t.reward), dev)?;
+        let not_done = Tensor::from_iter(transitions.iter().map(|t| if t.terminated { 0f32 } else { 1.0 }), dev)?;
+
+        // 2. Q(s, a): a one-hot product keeps the gradient exact (no gather backward needed).
+        let q = self.online.forward(&s)?; // (B, A)
+        let q_sa = (&q * &one_hot)?.sum(D::Minus1)?; // (B,)
+
+        // 3. The Double-DQN target, without gradient.
+        let a_star = self.online.forward(&s_next)?.detach().argmax(D::Minus1)?; // (B,) u32
+        let a_star_one_hot = one_hot_of(&a_star, num_actions, dev)?;
+        let q_next = (self.target.forward(&s_next)?.detach() * a_star_one_hot)?.sum(D::Minus1)?;
+        let y = (reward + (not_done * q_next)?.affine(self.cfg.gamma, 0.0)?)?.detach();
+
+        // 4. Huber loss.
+        let loss = huber(&(q_sa.clone() - y)?, self.cfg.huber_delta)?.mean_all()?;
+
+        // 5. Backward, clip, Adam.
+        let grads = loss.backward()?;
+        let grad_norm = if self.cfg.grad_clip > 0.0 {
+            // One pass over the gradients: global-norm clip and Adam together.
+            self.adam.step_clipped(&grads, self.cfg.grad_clip)?
+        } else {
+            self.adam.step(&grads)?;
+            0.0
+        };
+        self.updates += 1;
+
+        // 6. Target sync.
+        if self.updates % self.cfg.target_sync == 0 {
+            self.target.copy_from(&self.online)?;
+        }
+        Ok(UpdateStats {
+            loss: loss.to_scalar::<f32>()?,
+            mean_q: q_sa.mean_all()?.to_scalar::<f32>()?,
+            grad_norm: grad_norm as f32,
+        })
+    }
+}
+
+/// Elementwise Huber loss: `½d²` for `|d| ≤ δ`, `δ(|d| − ½δ)` beyond.
+pub fn huber(d: &Tensor, delta: f64) -> Result<Tensor> {
+    let abs = d.abs()?;
+    let quadratic = abs.clamp(0.0, delta)?;
+    let linear = (abs - &quadratic)?;
+    Ok(((quadratic.sqr()? * 0.5)? + linear.affine(delta, 0.0)?)?)
+}
+
+fn one_hot_of(idx: &Tensor, n: usize, dev: &Device) -> Result<Tensor> {
+    let idx: Vec<u32> = idx.to_vec1()?;
+    let mut v = vec![0f32; idx.len() * n];
+    for (i, &a) in idx.iter().enumerate() {
+        v[i * n + a as usize] = 1.0;
+    }
+    Ok(Tensor::from_vec(v, (idx.len(), n), dev)?.to_dtype(DType::F32)?)
+}
+
+/// Index of the largest value (the first on ties).
+pub fn argmax(v: &[f32]) -> usize {
+    let mut best = 0;
+    for (i, &x) in v.iter().enumerate() {
+        if x > v[best] {
+            best = i;
+        }
+    }
+    best
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn huber_matches_its_definition() {
+        let d = Tensor::new(&[-3.0f32, -0.5, 0.0, 0.5, 2.0], &Device::Cpu).unwrap();
+        let h: Vec<f32> = huber(&d, 1.0).unwrap().to_vec1().unwrap();
+        assert_eq!(h, [2.5, 0.125, 0.0, 0.125, 1.5]);
+    }
+
+    #[test]
+    fn argmax_takes_the_first_of_ties() {
+        assert_eq!(argmax(&[1.0, 3.0, 3.0, -1.0]), 1);
+        assert_eq!(argmax(&[0.0]), 0);
+    }
+}

@@ -1,0 +1,51 @@
+//! The learner's error type.
+
+/// Anything that can stop training or evaluation.
+#[derive(Debug, thiserror::Error)]
+pub enum LearnerError {
+    /// A tensor operation failed.
+    #[error("tensor error: {0}")]
+    Candle(#[from] candle_core::Error),
+    /// Building, saving or loading a model failed.
+    #[error("model error: {0}")]
+    Model(#[from] orla_models::ModelError),
+    /// The configuration was refused.
+    #[error(transparent)]
+    Config(#[from] crate::config::ConfigError),
+    /// An environment was misused or misnamed.
+    #[error("environment error: {0}")]
+    Env(#[from] orla_envs::EnvError),
+    /// A spec string was refused.
+    #[error(transparent)]
+    Spec(#[from] orla_envs::SpecError),
+    /// Reading or writing the run directory.
+    #[error("{path}: {source}")]
+    Io {
+        /// The file or folder.
+        path: std::path::PathBuf,
+        /// The I/O error.
+        source: std::io::Error,
+    },
+    /// A checkpoint that does not fit what is asked of it.
+    #[error("checkpoint {path}: {reason}")]
+    Checkpoint {
+        /// The checkpoint folder.
+        path: std::path::PathBuf,
+        /// What is wrong.
+        reason: String,
+    },
+    /// A method or algorithm this build does not provide for the requested setting.
+    #[error("{0}")]
+    Unsupported(String),
+}
+
+/// Shorthand.
+pub type Result<T, E = LearnerError> = std::result::Result<T, E>;
+
+/// Attach a path to an I/O error.
+pub(crate) fn io_err(path: &std::path::Path) -> impl FnOnce(std::io::Error) -> LearnerError + '_ {
+    move |source| LearnerError::Io {
+        path: path.to_path_buf(),
+        source,
+    }
+}

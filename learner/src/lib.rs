@@ -1,0 +1,27 @@
+//! # orla-learner: the learning core
+//!
+//! Double Dueling DQN over one replay buffer per training instance, taken round-robin (paper §3.3),
+//! on either state source (symbolic graphs for G-GAT/ORLA, stacked pixels for the CNN baseline);
+//! greedy evaluation with the normalised score; the serial training loop that the distributed
+//! runtime must match; the run directory and checkpoints.
+//!
+//! - [`config`]: the TOML configuration, every hyperparameter documented where it is declared.
+//! - [`state`]: observations and the state sources (gold graph, pixel stack).
+//! - [`net`]: networks behind one interface, observation batching.
+//! - [`replay`]: per-instance ring buffers and the round-robin.
+//! - [`dqn`]: the update, top to bottom.
+//! - [`eval`]: evaluation episodes and records.
+//! - [`rundir`]: run directory layout and checkpoints.
+//! - [`serial`]: the serial training loop.
+
+pub mod config;
+pub mod dqn;
+mod error;
+pub mod eval;
+pub mod net;
+pub mod replay;
+pub mod rundir;
+pub mod serial;
+pub mod state;
+
+pub use error::{LearnerError, Result};

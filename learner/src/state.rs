@@ -1,0 +1,189 @@
+//! What a policy observes: the state sources that turn an environment's current frame into an
+//! observation, used identically by training, acting and evaluation.
+//!
+//! - [`GoldGraphSource`]: the symbolic graph of the gold objects (G-GAT).
+//! - [`PixelSource`]: the last `k` RGB frames stacked channel-wise (the Nature-CNN baseline).
+//!
+//! The extractor's source (ORLA) feeds the same [`orla_envs::symbolic::GraphBuilder`] with detections.
+
+use orla_envs::symbolic::{Graph, GraphBuilder, GraphConfig, ObjectObs};
+use std::sync::Arc;
+
+use orla_envs::{Env, Frame, FrameSize, GoldObject};
+
+/// One observation.
+#[derive(Debug, Clone, PartialEq)]
+pub enum Obs {
+    /// A symbolic state graph.
+    Graph(Graph),
+    /// `channels` planes of `height × width`, values 0..=255, plane-major (`k` frames × RGB).
+    Pixels(PixelObs),
+}
+
+/// Stacked frames, oldest first. Frames are shared between the overlapping stacks of consecutive
+/// observations, so a replay buffer holds about one frame per transition, not `2k`.
+#[derive(Debug, Clone, PartialEq)]
+pub struct PixelObs {
+    /// Frame size.
+    pub size: FrameSize,
+    /// The stacked frames (RGB, row-major HWC as rendered).
+    pub frames: Vec<Arc<Frame>>,
+}
+
+impl PixelObs {
+    /// Number of planes: 3 per frame.
+    pub fn channels(&self) -> usize {
+        3 * self.frames.len()
+    }
+
+    /// Append the stack as CHW planes scaled to `[0, 1]` (what the CNN reads).
+    pub fn extend_chw(&self, out: &mut Vec<f32>) {
+        let plane = self.size.width as usize * self.size.height as usize;
+        for f in &self.frames {
+            let src = f.data();
+            for c in 0..3 {
+                out.extend((0..plane).map(|i| f32::from(src[i * 3 + c]) * (1.0 / 255.0)));
+            }
+        }
+    }
+}
+
+/// Turns the environment's current state into observations, keeping whatever history it needs.
+pub trait StateSource: Send {
+    /// Start of an episode (after `env.reset`): forget the history and observe the first frame.
+    fn reset(&mut self, env: &dyn Env) -> Obs;
+    /// Observe the state after a step.
+    fn observe(&mut self, env: &dyn Env) -> Obs;
+}
+
+/// The gold objects' symbolic graph.
+pub struct GoldGraphSource {
+    builder: GraphBuilder,
+    gold: Vec<GoldObject>,
+    objects: Vec<ObjectObs>,
+}
+
+impl GoldGraphSource {
+    /// A source for an environment with `num_types` object types and frames of `size`.
+    pub fn new(num_types: usize, size: FrameSize, velocity_scale: f32) -> Self {
+        let mut cfg = GraphConfig::new(num_types);
+        cfg.velocity_scale = velocity_scale;
+        Self {
+            builder: GraphBuilder::new(cfg, size),
+            gold: Vec::new(),
+            objects: Vec::new(),
+        }
+    }
+
+    fn graph(&mut self, env: &dyn Env) -> Obs {
+        self.gold.clear();
+        env.objects(&mut self.gold);
+        self.objects.clear();
+        self.objects.extend(self.gold.iter().map(ObjectObs::from));
+        let mut g = Graph::default();
+        self.builder.build(&self.objects, &mut g);
+        Obs::Graph(g)
+    }
+}
+
+impl StateSource for GoldGraphSource {
+    fn reset(&mut self, env: &dyn Env) -> Obs {
+        self.builder.reset();
+        self.graph(env)
+    }
+    fn observe(&mut self, env: &dyn Env) -> Obs {
+        self.graph(env)
+    }
+}
+
+/// The last `stack` frames, oldest first; at an episode's start the first frame is repeated.
+pub struct PixelSource {
+    stack: usize,
+    frames: std::collections::VecDeque<Arc<Frame>>,
+}
+
+impl PixelSource {
+    /// A source stacking `stack` frames.
+    pub fn new(stack: usize) -> Self {
+        Self {
+            stack: stack.max(1),
+            frames: std::collections::VecDeque::new(),
+        }
+    }
+
+    fn obs(&self) -> Obs {
+        Obs::Pixels(PixelObs {
+            size: self.frames[0].size(),
+            frames: self.frames.iter().cloned().collect(),
+        })
+    }
+}
+
+impl StateSource for PixelSource {
+    fn reset(&mut self, env: &dyn Env) -> Obs {
+        let f = Arc::new(env.render_new());
+        self.frames.clear();
+        for _ in 0..self.stack {
+            self.frames.push_back(f.clone());
+        }
+        self.obs()
+    }
+    fn observe(&mut self, env: &dyn Env) -> Obs {
+        self.frames.pop_front();
+        self.frames.push_back(Arc::new(env.render_new()));
+        self.obs()
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn gold_graph_has_one_node_per_object_and_velocities_after_a_step() {
+        let mut env = orla_envs::make_str("column-balls:balls=3").unwrap();
+        let mut src = GoldGraphSource::new(2, env.frame_size(), 10.0);
+        env.reset(0);
+        let Obs::Graph(g0) = src.reset(env.as_ref()) else {
+            panic!("graph")
+        };
+        assert_eq!((g0.num_nodes, g0.feature_dim), (4, 7));
+        assert!(g0.features.chunks(7).all(|r| r[2] == 0.0 && r[3] == 0.0));
+        env.step(0).unwrap();
+        let Obs::Graph(g1) = src.observe(env.as_ref()) else {
+            panic!("graph")
+        };
+        assert!(g1.features.chunks(7).skip(1).all(|r| r[3] != 0.0), "balls move: {g1:?}");
+    }
+
+    #[test]
+    fn pixel_stack_is_chw_oldest_first() {
+        let mut env = orla_envs::make_str("navigation:goal=7:5").unwrap();
+        let mut src = PixelSource::new(2);
+        env.reset(0);
+        let Obs::Pixels(p0) = src.reset(env.as_ref()) else {
+            panic!("pixels")
+        };
+        assert_eq!(p0.channels(), 6);
+        let plane = 48 * 48;
+        let mut c0 = Vec::new();
+        p0.extend_chw(&mut c0);
+        assert_eq!(c0.len(), 6 * plane);
+        assert_eq!(&c0[..3 * plane], &c0[3 * plane..], "first frame repeated");
+        env.step(3).unwrap();
+        let Obs::Pixels(p1) = src.observe(env.as_ref()) else {
+            panic!("pixels")
+        };
+        assert!(
+            Arc::ptr_eq(&p1.frames[0], &p0.frames[1]),
+            "frames are shared, oldest first"
+        );
+        let mut c1 = Vec::new();
+        p1.extend_chw(&mut c1);
+        assert_ne!(&c1[..3 * plane], &c1[3 * plane..]);
+        let f = env.render_new();
+        let (x, y) = (7, 5);
+        let want = f32::from(f.data()[(y * 48 + x) * 3]) * (1.0 / 255.0);
+        assert_eq!(c1[3 * plane + y * 48 + x], want, "R plane of the newest frame");
+    }
+}

@@ -1,0 +1,305 @@
+//! The Nature CNN baseline (Mnih et al., 2015) with a dueling head: the paper's "CNN" method.
+//!
+//! Why this file exists: the paper compares ORLA against a model with an unstructured
+//! representation, "a nature CNN architecture with 3 CNN layers followed by dense layers", trained
+//! jointly on the training environments. It reads raw frames, so it is the one learner model whose
+//! cost is dominated by convolutions; its layers use [`crate::ops::Conv2d`] (GEMM backward, bias and
+//! ReLU fused) rather than candle's `conv2d`.
+//!
+//! Architecture, for a (B, C, H, W) frame stack:
+//!
+//! | layer | op | output (84×84 input) | output (48×48 input) |
+//! |---|---|---|---|
+//! | `conv0` | conv 32, 8×8, stride 4, ReLU | (B, 32, 20, 20) | (B, 32, 11, 11) |
+//! | `conv1` | conv 64, 4×4, stride 2, ReLU | (B, 64, 9, 9) | (B, 64, 4, 4) |
+//! | `conv2` | conv 64, 3×3, stride 1, ReLU | (B, 64, 7, 7) | (B, 64, 2, 2) |
+//! | `fc` | flatten, linear 512, ReLU | (B, 512) | (B, 512) |
+//! | `head` | dueling: `Q = V + A − mean_a A` | (B, \|A\|) | (B, \|A\|) |
+//!
+//! The head is [`crate::heads::DuelingHead`] on the 512 features: a value MLP (512 → 128,
+//! LeakyReLU(0.01), → 1) and an advantage MLP (512 → 128, LeakyReLU(0.01), → |A|). The flatten size follows the frame size; frames smaller
+//! than 36×36 would shrink a feature map below 1×1 and are refused by [`NatureCnnDueling::new`].
+//!
+//! Variable names (under the builder's prefix; these are the names in saved safetensors):
+//! `conv0.weight` (32, C, 8, 8), `conv0.bias`, `conv1.weight` (64, 32, 4, 4), `conv1.bias`,
+//! `conv2.weight` (64, 64, 3, 3), `conv2.bias`, `fc.weight` (512, 64·h·w), `fc.bias`,
+//! `head.value.0.weight` (128, 512), `head.value.0.bias`, `head.value.2.weight` (1, 128),
+//! `head.value.2.bias`, `head.advantage.0.weight` (128, 512), `head.advantage.0.bias`,
+//! `head.advantage.2.weight` (|A|, 128), `head.advantage.2.bias`. The MLP indices follow PyTorch's
+//! `nn.Sequential` numbering (0 = first linear, 1 = activation, 2 = second linear). The convolutions
+//! and `fc` are initialised like PyTorch's defaults (uniform ±1/√fan_in), the head with
+//! `DuelingHead`'s; every name fits [`crate::init::reseed`]'s rules, which give the whole network
+//! seeded PyTorch-default values.
+
+use candle_core::{bail, Module, Result, Tensor};
+use candle_nn::{Init, Linear, VarBuilder};
+
+use crate::error::ModelError;
+use crate::heads::DuelingHead;
+use crate::ops::{Activation, Conv2d};
+
+/// Output channels, kernel size and stride of the three convolutions (Mnih et al., 2015).
+const CONV_LAYERS: [(usize, usize, usize); 3] = [(32, 8, 4), (64, 4, 2), (64, 3, 1)];
+
+/// Width of the dense layer after the convolutions.
+pub const FC_HIDDEN: usize = 512;
+
+/// Width of the hidden layer of each dueling MLP.
+pub const HEAD_HIDDEN: usize = 128;
+
+/// Shape of the network's input and output.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub struct NatureCnnConfig {
+    /// Channels of the input frame stack (e.g. 4 grey frames, or 4 × 3 colour channels = 12).
+    pub in_channels: usize,
+    /// Frame height in pixels; at least 36.
+    pub height: usize,
+    /// Frame width in pixels; at least 36.
+    pub width: usize,
+    /// Number of discrete actions |A|: the width of the Q output.
+    pub num_actions: usize,
+}
+
+impl NatureCnnConfig {
+    /// The (height, width) of each convolution's output, or why the frame is too small.
+    pub fn feature_sizes(&self) -> std::result::Result<[(usize, usize); 3], ModelError> {
+        if self.in_channels == 0 || self.num_actions == 0 {
+            return Err(ModelError::InvalidConfig(format!(
+                "Nature CNN needs at least one input channel and one action, got {} and {}",
+                self.in_channels, self.num_actions
+            )));
+        }
+        let (mut h, mut w) = (self.height, self.width);
+        let mut sizes = [(0, 0); 3];
+        for (i, &(_, k, s)) in CONV_LAYERS.iter().enumerate() {
+            if h < k || w < k {
+                return Err(ModelError::InvalidConfig(format!(
+                    "Nature CNN: a {}x{} frame shrinks to {h}x{w} before conv{i}, smaller than its \
+                     {k}x{k} kernel; frames must be at least 36x36",
+                    self.height, self.width
+                )));
+            }
+            (h, w) = ((h - k) / s + 1, (w - k) / s + 1);
+            sizes[i] = (h, w);
+        }
+        Ok(sizes)
+    }
+
+    /// Input width of the `fc` layer: 64 · h · w of the last feature map (3136 for 84×84, 256
+    /// for 48×48).
+    pub fn flatten_size(&self) -> std::result::Result<usize, ModelError> {
+        let (h, w) = self.feature_sizes()?[2];
+        Ok(CONV_LAYERS[2].0 * h * w)
+    }
+}
+
+/// A linear layer initialised like PyTorch's `nn.Linear` (weight and bias uniform ±1/√in).
+fn linear(input: usize, output: usize, vb: VarBuilder) -> Result<Linear> {
+    let bound = 1.0 / (input as f64).sqrt();
+    let init = Init::Uniform { lo: -bound, up: bound };
+    let weight = vb.get_with_hints((output, input), "weight", init)?;
+    let bias = vb.get_with_hints(output, "bias", init)?;
+    Ok(Linear::new(weight, Some(bias)))
+}
+
+/// The Nature CNN torso with a dueling Q head; see the module doc for layers and weight names.
+#[derive(Clone, Debug)]
+pub struct NatureCnnDueling {
+    cfg: NatureCnnConfig,
+    convs: [Conv2d; 3],
+    fc: Linear,
+    head: DuelingHead,
+}
+
+impl NatureCnnDueling {
+    /// Builds the network for `cfg`, creating (or loading) its variables through `vb`.
+    ///
+    /// Errors with [`ModelError::InvalidConfig`] when the frame is too small for the three
+    /// convolutions (below 36×36) or `cfg` has no channels or actions.
+    pub fn new(cfg: &NatureCnnConfig, vb: VarBuilder) -> std::result::Result<Self, ModelError> {
+        let flat = cfg.flatten_size()?;
+        let mut cin = cfg.in_channels;
+        let mut convs = Vec::with_capacity(CONV_LAYERS.len());
+        for (i, &(cout, k, s)) in CONV_LAYERS.iter().enumerate() {
+            convs.push(Conv2d::new(cin, cout, k, s, 0, vb.pp(format!("conv{i}")))?.with_activation(Activation::Relu));
+            cin = cout;
+        }
+        let convs: [Conv2d; 3] = convs
+            .try_into()
+            .map_err(|_| ModelError::InvalidConfig("Nature CNN: expected three convolutions".into()))?;
+        Ok(Self {
+            cfg: *cfg,
+            convs,
+            fc: linear(flat, FC_HIDDEN, vb.pp("fc"))?,
+            head: DuelingHead::new(FC_HIDDEN, HEAD_HIDDEN, cfg.num_actions, vb.pp("head"))?,
+        })
+    }
+
+    /// The configuration the network was built for.
+    pub fn config(&self) -> &NatureCnnConfig {
+        &self.cfg
+    }
+}
+
+impl Module for NatureCnnDueling {
+    /// Q-values (B, |A|) of a batch of frame stacks (B, C, H, W), f32.
+    fn forward(&self, x: &Tensor) -> Result<Tensor> {
+        let c = &self.cfg;
+        let (b, ch, h, w) = x.dims4()?;
+        if (ch, h, w) != (c.in_channels, c.height, c.width) {
+            bail!(
+                "NatureCnnDueling: expected (B, {}, {}, {}) frames, got {:?}",
+                c.in_channels,
+                c.height,
+                c.width,
+                x.dims()
+            )
+        }
+        let mut h = x.clone();
+        for conv in &self.convs {
+            h = conv.forward(&h)?; // conv + bias + ReLU, fused
+        }
+        let h = h.reshape((b, ()))?; // (B, 64·h·w)
+        let h = self.fc.forward(&h)?.relu()?; // (B, 512)
+        self.head.forward(&h) // (B, A)
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use candle_core::{DType, Device, Var};
+    use candle_nn::VarMap;
+
+    fn cfg(c: usize, hw: usize, a: usize) -> NatureCnnConfig {
+        NatureCnnConfig {
+            in_channels: c,
+            height: hw,
+            width: hw,
+            num_actions: a,
+        }
+    }
+
+    /// Deterministic values in [0, 1), like normalised pixels.
+    fn frames(shape: &[usize]) -> Tensor {
+        let n: usize = shape.iter().product();
+        let v: Vec<f32> = (0..n).map(|i| ((i * 2_654_435_761) % 1000) as f32 / 1000.0).collect();
+        Tensor::from_vec(v, shape, &Device::Cpu).unwrap()
+    }
+
+    fn build(cfg: &NatureCnnConfig) -> (VarMap, NatureCnnDueling) {
+        let vm = VarMap::new();
+        let vb = VarBuilder::from_varmap(&vm, DType::F32, &Device::Cpu);
+        let net = NatureCnnDueling::new(cfg, vb).unwrap();
+        (vm, net)
+    }
+
+    #[test]
+    fn flatten_sizes_follow_the_frame() {
+        assert_eq!(cfg(4, 84, 3).feature_sizes().unwrap(), [(20, 20), (9, 9), (7, 7)]);
+        assert_eq!(cfg(4, 84, 3).flatten_size().unwrap(), 3136);
+        assert_eq!(cfg(12, 48, 3).feature_sizes().unwrap(), [(11, 11), (4, 4), (2, 2)]);
+        assert_eq!(cfg(12, 48, 3).flatten_size().unwrap(), 256);
+        assert_eq!(cfg(1, 36, 2).flatten_size().unwrap(), 64);
+        for bad in [cfg(4, 35, 3), cfg(4, 7, 3), cfg(0, 84, 3), cfg(4, 84, 0)] {
+            let err = bad.flatten_size().unwrap_err();
+            assert!(matches!(err, ModelError::InvalidConfig(_)), "{err}");
+        }
+        let vm = VarMap::new();
+        let vb = VarBuilder::from_varmap(&vm, DType::F32, &Device::Cpu);
+        let err = NatureCnnDueling::new(&cfg(4, 30, 3), vb).unwrap_err().to_string();
+        assert!(err.contains("at least 36x36"), "{err}");
+    }
+
+    #[test]
+    fn output_shapes_and_weight_names() {
+        let (vm, net) = build(&cfg(4, 84, 5));
+        assert_eq!(net.forward(&frames(&[2, 4, 84, 84])).unwrap().dims(), &[2, 5]);
+        assert!(net.forward(&frames(&[2, 3, 84, 84])).is_err());
+        let mut names: Vec<String> = vm.data().lock().unwrap().keys().cloned().collect();
+        names.sort();
+        let mut expected: Vec<String> = ["conv0", "conv1", "conv2", "fc"]
+            .iter()
+            .chain(&["head.advantage.0", "head.advantage.2", "head.value.0", "head.value.2"])
+            .flat_map(|p| [format!("{p}.bias"), format!("{p}.weight")])
+            .collect();
+        expected.sort();
+        assert_eq!(names, expected);
+        let fc = vm.data().lock().unwrap()["fc.weight"].dims().to_vec();
+        assert_eq!(fc, [512, 3136]);
+
+        let (_, net) = build(&cfg(12, 48, 3));
+        assert_eq!(net.forward(&frames(&[3, 12, 48, 48])).unwrap().dims(), &[3, 3]);
+    }
+
+    #[test]
+    fn forward_matches_a_reference_built_on_candle_ops() {
+        let (vm, net) = build(&cfg(3, 48, 4));
+        let x = frames(&[2, 3, 48, 48]);
+        let q = net.forward(&x).unwrap();
+        // The same network from the named variables, with candle's conv2d and the dueling formula.
+        let var = |n: &str| vm.data().lock().unwrap()[n].as_tensor().clone();
+        let lin = |h: &Tensor, p: &str| {
+            h.matmul(&var(&format!("{p}.weight")).t().unwrap())
+                .unwrap()
+                .broadcast_add(&var(&format!("{p}.bias")))
+                .unwrap()
+        };
+        let leaky = |h: Tensor| h.maximum(&h.affine(0.01, 0.0).unwrap()).unwrap();
+        let mut h = x.clone();
+        for (i, &(cout, _, stride)) in CONV_LAYERS.iter().enumerate() {
+            let (w, b) = (var(&format!("conv{i}.weight")), var(&format!("conv{i}.bias")));
+            h = h.conv2d(&w, 0, stride, 1, 1).unwrap();
+            h = h
+                .broadcast_add(&b.reshape((1, cout, 1, 1)).unwrap())
+                .unwrap()
+                .relu()
+                .unwrap();
+        }
+        let h = lin(&h.reshape((2, ())).unwrap(), "fc").relu().unwrap();
+        let v = lin(&leaky(lin(&h, "head.value.0")), "head.value.2");
+        let a = lin(&leaky(lin(&h, "head.advantage.0")), "head.advantage.2");
+        let reference = a
+            .broadcast_sub(&a.mean_keepdim(1).unwrap())
+            .unwrap()
+            .broadcast_add(&v)
+            .unwrap();
+        let d = q
+            .sub(&reference)
+            .unwrap()
+            .abs()
+            .unwrap()
+            .flatten_all()
+            .unwrap()
+            .max(0)
+            .unwrap();
+        assert!(d.to_scalar::<f32>().unwrap() < 1e-4);
+    }
+
+    #[test]
+    fn every_variable_gets_a_nonzero_gradient() {
+        let (vm, net) = build(&cfg(4, 48, 3));
+        let q = net.forward(&frames(&[4, 4, 48, 48])).unwrap();
+        // A DQN-like loss: one action's Q per sample (a plain sum would cancel the advantage).
+        let pick = Tensor::new(
+            &[[1f32, 0., 0.], [0., 1., 0.], [0., 0., 1.], [1., 0., 0.]],
+            &Device::Cpu,
+        )
+        .unwrap();
+        let loss = q.mul(&pick).unwrap().sum_all().unwrap().sqr().unwrap();
+        let grads = loss.backward().unwrap();
+        let vars: Vec<(String, Var)> = vm
+            .data()
+            .lock()
+            .unwrap()
+            .iter()
+            .map(|(k, v)| (k.clone(), v.clone()))
+            .collect();
+        assert_eq!(vars.len(), 16);
+        for (name, var) in vars {
+            let g = grads.get(&var).unwrap_or_else(|| panic!("{name}: no gradient"));
+            let norm = g.sqr().unwrap().sum_all().unwrap().to_scalar::<f32>().unwrap();
+            assert!(norm > 0.0, "{name}: zero gradient");
+        }
+    }
+}

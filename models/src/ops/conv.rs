@@ -1,0 +1,862 @@
+//! 2-D convolution as an im2col + GEMM custom op with a GEMM backward.
+//!
+//! Why this file exists: candle 0.11's CPU `conv2d` computes the input gradient with
+//! `conv_transpose2d`, a direct loop without GEMM, so a training step of a convolutional network is
+//! several times slower than its forward pass (see `shared/notes/candle-cpu.md`). Here both passes
+//! are matrix products. With `K = Cin·kh·kw`, `L = Ho·Wo` and `W` viewed as `(Cout, K)`:
+//!
+//! - forward: `cols = im2col(x)` as a `(K, B·L)` matrix, `out = W · cols`, permuted to
+//!   `(B, Cout, Ho, Wo)`;
+//! - backward: with `G` the output gradient as `(Cout, B·L)`, `grad_W = G · colsᵀ` and
+//!   `grad_x = col2im(Wᵀ · G)`; each is computed only when that argument needs a gradient (the first
+//!   layer of a network skips the input gradient altogether).
+//!
+//! Both passes run over blocks of images whose column matrix is about 1 MiB
+//! (`COLS_BLOCK_ELEMS`), so im2col writes into a buffer that is still in cache when the GEMM reads
+//! it. A batch-sized column matrix (13 MB for the first Nature-CNN layer at batch 32) would spend
+//! more time on memory traffic than on im2col itself; for the same reason the backward recomputes
+//! `cols` per block instead of keeping the forward's.
+//!
+//! [`conv2d_fused`] (used by the [`Conv2d`] layer) also folds the bias and an optional ReLU into the
+//! same op: on candle's CPU backend each separate full-size op costs a pass over memory plus, in the
+//! backward, a zero-filled gradient buffer, an add and (for the bias) a broadcast reduction.
+//!
+//! im2col reads from a phase ("space-to-depth") copy of each zero-padded input block, in which every
+//! kernel tap reads a contiguous run along an output row (see `Phases`): one strided pass over the
+//! input instead of a strided gather per column-matrix element (`K·L` of them per image, 3.6× the
+//! input for the first Nature-CNN layer); col2im is its adjoint.
+//!
+//! The GEMMs go through candle's own CPU matmul (the `gemm` crate on rayon, the same kernel as
+//! `Tensor::matmul`) called on the storages with explicit strided layouts, so transposed and
+//! column-sliced operands need no copy and this module needs no `unsafe`. The im2col/col2im loops
+//! are parallelised on rayon (rows of the column matrix for im2col, `(b, c)` planes for col2im;
+//! neither overlaps).
+//!
+//! Only `f32` on the CPU takes this path; other devices fall back to `Tensor::conv2d`.
+
+use candle_core::backend::BackendStorage;
+use candle_core::{bail, CpuStorage, CustomOp2, CustomOp3, DType, Layout, Module, Result, Shape, Tensor};
+use candle_nn::{Init, VarBuilder};
+use rayon::prelude::*;
+
+use super::contiguous_f32;
+
+/// Work (in f32 elements touched) below which the im2col/col2im loops stay on the calling thread:
+/// forking rayon costs a few microseconds, more than copying a small image.
+const PAR_MIN_ELEMS: usize = 1 << 15;
+
+/// Target size (f32 elements, 1 MiB) of one block's column matrix; see [`block_images`].
+const COLS_BLOCK_ELEMS: usize = 1 << 18;
+
+/// Sizes of one convolution, resolved from the input and weight shapes.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+struct Geometry {
+    b: usize,
+    cin: usize,
+    h: usize,
+    w: usize,
+    cout: usize,
+    kh: usize,
+    kw: usize,
+    stride: usize,
+    pad: usize,
+    ho: usize,
+    wo: usize,
+}
+
+impl Geometry {
+    /// Checks the shapes and computes the output size; errors are candle errors so they surface
+    /// from `conv2d` like candle's own shape errors.
+    fn new(x: &[usize], w: &[usize], stride: usize, pad: usize) -> Result<Self> {
+        let (&[b, cin, h, wi], &[cout, cin_w, kh, kw]) = (x, w) else {
+            bail!("conv2d: input must be (B, Cin, H, W) and weight (Cout, Cin, kh, kw), got {x:?} and {w:?}")
+        };
+        if cin != cin_w {
+            bail!("conv2d: input has {cin} channels but the weight expects {cin_w}")
+        }
+        if stride == 0 {
+            bail!("conv2d: stride must be at least 1")
+        }
+        let (Some(ho), Some(wo)) = (out_len(h, kh, stride, pad), out_len(wi, kw, stride, pad)) else {
+            bail!("conv2d: a {kh}x{kw} kernel with padding {pad} does not fit a {h}x{wi} input")
+        };
+        Ok(Self {
+            b,
+            cin,
+            h,
+            w: wi,
+            cout,
+            kh,
+            kw,
+            stride,
+            pad,
+            ho,
+            wo,
+        })
+    }
+
+    /// Rows of the column matrix: one per weight tap.
+    fn k(&self) -> usize {
+        self.cin * self.kh * self.kw
+    }
+
+    /// Output pixels per image.
+    fn l(&self) -> usize {
+        self.ho * self.wo
+    }
+
+    /// Columns of the column matrix: one per output pixel of the whole batch.
+    fn n(&self) -> usize {
+        self.b * self.l()
+    }
+}
+
+/// Output length of one spatial dimension, `None` when the kernel does not fit.
+fn out_len(len: usize, k: usize, stride: usize, pad: usize) -> Option<usize> {
+    (len + 2 * pad).checked_sub(k).map(|d| d / stride + 1)
+}
+
+/// The output positions `lo..hi` whose input index `o * stride + off - pad` lies in `0..len`.
+fn valid_range(off: usize, stride: usize, pad: usize, len: usize, out: usize) -> (usize, usize) {
+    // o * stride + off >= pad  <=>  o >= ceil((pad - off) / stride)
+    let lo = if pad > off { (pad - off).div_ceil(stride) } else { 0 };
+    // o * stride + off - pad <= len - 1  <=>  o <= (len - 1 + pad - off) / stride
+    let hi = if len + pad > off {
+        (len - 1 + pad - off) / stride + 1
+    } else {
+        0
+    };
+    (lo.min(out), hi.min(out).max(lo.min(out)))
+}
+
+/// Images per block of the blocked loops: enough columns for an efficient GEMM, few enough that a
+/// block's column matrix (about `COLS_BLOCK_ELEMS` floats) stays in cache between im2col and GEMM.
+fn block_images(g: &Geometry) -> usize {
+    (COLS_BLOCK_ELEMS / (g.k() * g.l()).max(1)).clamp(1, g.b.max(1))
+}
+
+/// Per-plane size of the phase layout: the zero-padded plane split into `stride²` phases of
+/// `hs × ws` pixels, where phase `(py, px)` holds the padded pixels `(i·s + py, j·s + px)`.
+///
+/// In this layout the pixels one kernel tap `(ky, kx)` reads along an output row are contiguous
+/// (phase `(ky % s, kx % s)`, row `oy + ky / s`, columns `kx / s ..`), so im2col and col2im move
+/// whole runs with `copy_from_slice` and slice adds instead of strided single elements, and padding
+/// needs no bounds logic: the zeros are in the phases.
+#[derive(Clone, Copy, Debug)]
+struct Phases {
+    hs: usize,
+    ws: usize,
+}
+
+impl Phases {
+    fn new(g: &Geometry) -> Self {
+        Self {
+            hs: (g.h + 2 * g.pad).div_ceil(g.stride),
+            ws: (g.w + 2 * g.pad).div_ceil(g.stride),
+        }
+    }
+
+    /// Floats per (image, channel) plane.
+    fn plane(&self, g: &Geometry) -> usize {
+        g.stride * g.stride * self.hs * self.ws
+    }
+
+    /// Offset, within a plane, of the run tap `(ky, kx)` reads for output row `oy`.
+    fn run(&self, g: &Geometry, ky: usize, kx: usize, oy: usize) -> usize {
+        let s = g.stride;
+        ((ky % s) * s + kx % s) * self.hs * self.ws + (oy + ky / s) * self.ws + kx / s
+    }
+
+    /// Stride 1 without padding: the phase layout is the input itself, no conversion needed.
+    fn is_identity(g: &Geometry) -> bool {
+        g.stride == 1 && g.pad == 0
+    }
+}
+
+/// Runs `f(chunk_index, chunk)` over the `len`-sized chunks of `out`, on rayon when large.
+fn for_chunks(out: &mut [f32], len: usize, f: impl Fn(usize, &mut [f32]) + Sync + Send) {
+    if len == 0 {
+        return;
+    }
+    if out.len() >= PAR_MIN_ELEMS {
+        out.par_chunks_mut(len).enumerate().for_each(|(p, o)| f(p, o));
+    } else {
+        out.chunks_mut(len).enumerate().for_each(|(p, o)| f(p, o));
+    }
+}
+
+/// Writes the phase layout of the `nb` images of `x` (nb, Cin, H, W) into `xs`.
+fn to_phases(x: &[f32], nb: usize, g: &Geometry, ph: Phases, xs: &mut [f32]) {
+    let (s, hw) = (g.stride, g.h * g.w);
+    for_chunks(&mut xs[..nb * g.cin * ph.plane(g)], ph.plane(g), |p, dst| {
+        let src = &x[p * hw..][..hw];
+        for (q, phase) in dst.chunks_mut(ph.hs * ph.ws).enumerate() {
+            let (py, px) = (q / s, q % s);
+            let (i_lo, i_hi) = valid_range(py, s, g.pad, g.h, ph.hs);
+            let (j_lo, j_hi) = valid_range(px, s, g.pad, g.w, ph.ws);
+            for (i, row) in phase.chunks_mut(ph.ws).enumerate() {
+                if !(i_lo..i_hi).contains(&i) || j_lo == j_hi {
+                    row.fill(0.0);
+                    continue;
+                }
+                let y = i * s + py - g.pad;
+                let x0 = j_lo * s + px - g.pad;
+                row[..j_lo].fill(0.0);
+                row[j_hi..].fill(0.0);
+                for (d, v) in row[j_lo..j_hi].iter_mut().zip(src[y * g.w + x0..].iter().step_by(s)) {
+                    *d = *v;
+                }
+            }
+        }
+    });
+}
+
+/// The adjoint of [`to_phases`]: reads each input pixel's gradient back out of the phase layout.
+fn from_phases(dxs: &[f32], nb: usize, g: &Geometry, ph: Phases, dx: &mut [f32]) {
+    let (s, hw) = (g.stride, g.h * g.w);
+    for_chunks(&mut dx[..nb * g.cin * hw], hw, |p, plane| {
+        let src = &dxs[p * ph.plane(g)..][..ph.plane(g)];
+        for (y, row) in plane.chunks_mut(g.w).enumerate() {
+            let (py, i) = ((y + g.pad) % s, (y + g.pad) / s);
+            for px in 0..s {
+                // The pixels x with (x + pad) % s == px sit in columns j = (x + pad) / s of phase (py, px).
+                let x0 = (px + s - g.pad % s) % s;
+                let j0 = (x0 + g.pad) / s;
+                let phase_row = &src[(py * s + px) * ph.hs * ph.ws + i * ph.ws..][..ph.ws];
+                for (d, v) in row.iter_mut().skip(x0).step_by(s).zip(&phase_row[j0..]) {
+                    *d = *v;
+                }
+            }
+        }
+    });
+}
+
+/// Unfolds `nb` images given in the phase layout `xs` into `cols`, the `(K, nb·L)` column matrix.
+fn im2col(xs: &[f32], nb: usize, g: &Geometry, ph: Phases, cols: &mut [f32]) {
+    let (l, plane) = (g.l(), ph.plane(g));
+    for_chunks(&mut cols[..g.k() * nb * l], nb * l, |r, row| {
+        let (kx, ky, ci) = (r % g.kw, (r / g.kw) % g.kh, r / (g.kw * g.kh));
+        for (bi, dst_img) in row.chunks_mut(l).enumerate() {
+            let src = &xs[(bi * g.cin + ci) * plane..][..plane];
+            for (oy, dst) in dst_img.chunks_mut(g.wo).enumerate() {
+                dst.copy_from_slice(&src[ph.run(g, ky, kx, oy)..][..g.wo]);
+            }
+        }
+    });
+}
+
+/// The adjoint of [`im2col`]: adds a `(K, nb·L)` column matrix into `dxs`, phase layout.
+fn col2im(cols: &[f32], nb: usize, g: &Geometry, ph: Phases, dxs: &mut [f32]) {
+    let (n, l) = (nb * g.l(), g.l());
+    for_chunks(&mut dxs[..nb * g.cin * ph.plane(g)], ph.plane(g), |p, plane| {
+        let (bi, ci) = (p / g.cin, p % g.cin);
+        for ky in 0..g.kh {
+            for kx in 0..g.kw {
+                let r = (ci * g.kh + ky) * g.kw + kx;
+                let src_img = &cols[r * n + bi * l..][..l];
+                for (oy, src) in src_img.chunks(g.wo).enumerate() {
+                    let dst = &mut plane[ph.run(g, ky, kx, oy)..][..g.wo];
+                    dst.iter_mut().zip(src).for_each(|(d, v)| *d += v);
+                }
+            }
+        }
+    });
+}
+
+/// `lhs · rhs` on CPU storages through candle's matmul (the `gemm` crate), with explicit 2-D
+/// layouts so transposed and column-sliced operands need no copy. Returns the `(m, n)` product.
+fn gemm(
+    lhs: &CpuStorage,
+    lhs_l: Layout,
+    rhs: &CpuStorage,
+    rhs_l: Layout,
+    (m, n, k): (usize, usize, usize),
+) -> Result<Vec<f32>> {
+    match lhs.matmul(rhs, (1, m, n, k), &lhs_l, &rhs_l)? {
+        CpuStorage::F32(v) => Ok(v),
+        other => bail!("{}: matmul returned {:?}", Conv2dOp::NAME, other.dtype()),
+    }
+}
+
+/// A 2-D layout of shape `(rows, cols)` with row stride `rs`, column stride `cs`, from `offset`.
+fn strided(rows: usize, cols: usize, rs: usize, cs: usize, offset: usize) -> Layout {
+    Layout::new(Shape::from((rows, cols)), vec![rs, cs], offset)
+}
+
+/// What a fused convolution applies after the bias.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq)]
+pub enum Activation {
+    /// No activation: the output is `conv(x, w) + b`.
+    #[default]
+    Identity,
+    /// `max(0, conv(x, w) + b)`. Its gradient is 0 where the output is 0 (candle's `relu` convention).
+    Relu,
+}
+
+/// The convolution itself (forward as a custom op with backward).
+struct Conv2dOp {
+    stride: usize,
+    pad: usize,
+    activation: Activation,
+}
+
+impl Conv2dOp {
+    const NAME: &'static str = "orla-conv2d";
+
+    /// Per block of images: im2col, one GEMM, then bias + activation fused into the
+    /// (Cout, nb·L) -> (nb, Cout, L) permute.
+    fn forward(
+        &self,
+        (s1, l1): (&CpuStorage, &Layout),
+        (s2, l2): (&CpuStorage, &Layout),
+        bias: Option<&[f32]>,
+    ) -> Result<(CpuStorage, Shape)> {
+        let g = Geometry::new(l1.dims(), l2.dims(), self.stride, self.pad)?;
+        let x = contiguous_f32(s1, l1, Self::NAME)?;
+        contiguous_f32(s2, l2, Self::NAME)?;
+        if bias.is_some_and(|b| b.len() != g.cout) {
+            bail!("{}: bias must have {} elements", Self::NAME, g.cout)
+        }
+        let (k, l, chw) = (g.k(), g.l(), g.cin * g.h * g.w);
+        let (bb, ph) = (block_images(&g), Phases::new(&g));
+        let mut out = vec![0f32; g.b * g.cout * l];
+        let mut cols = CpuStorage::F32(vec![0f32; k * bb * l]);
+        let mut xs = vec![
+            0f32;
+            if Phases::is_identity(&g) {
+                0
+            } else {
+                bb * g.cin * ph.plane(&g)
+            }
+        ];
+        for b0 in (0..g.b).step_by(bb) {
+            let nb = bb.min(g.b - b0);
+            let CpuStorage::F32(buf) = &mut cols else {
+                unreachable!("built as f32")
+            };
+            let x_blk = &x[b0 * chw..(b0 + nb) * chw];
+            if Phases::is_identity(&g) {
+                im2col(x_blk, nb, &g, ph, buf);
+            } else {
+                to_phases(x_blk, nb, &g, ph, &mut xs);
+                im2col(&xs, nb, &g, ph, buf);
+            }
+            // (Cout, K) · (K, nb·L) -> (Cout, nb·L)
+            let w_l = Layout::contiguous_with_offset((g.cout, k), l2.start_offset());
+            let prod = gemm(s2, w_l, &cols, strided(k, nb * l, nb * l, 1, 0), (g.cout, nb * l, k))?;
+            let out_blk = &mut out[b0 * g.cout * l..(b0 + nb) * g.cout * l];
+            for (i, dst) in out_blk.chunks_mut(l).enumerate() {
+                let (bi, co) = (i / g.cout, i % g.cout);
+                let src = &prod[co * nb * l + bi * l..][..l];
+                let b = bias.map_or(0.0, |b| b[co]);
+                match self.activation {
+                    Activation::Identity => dst.iter_mut().zip(src).for_each(|(d, s)| *d = s + b),
+                    Activation::Relu => dst.iter_mut().zip(src).for_each(|(d, s)| *d = (s + b).max(0.0)),
+                }
+            }
+        }
+        Ok((CpuStorage::F32(out), Shape::from((g.b, g.cout, g.ho, g.wo))))
+    }
+
+    /// Gradients of x, w and (when `with_bias`) b, each only if that argument tracks a gradient.
+    fn backward(
+        &self,
+        x: &Tensor,
+        w: &Tensor,
+        with_bias: bool,
+        res: &Tensor,
+        grad: &Tensor,
+    ) -> Result<[Option<Tensor>; 3]> {
+        let g = Geometry::new(x.dims(), w.dims(), self.stride, self.pad)?;
+        // (B, Cout, L) -> (Cout, B·L), with the activation's mask.
+        let gt = grad
+            .contiguous()?
+            .apply_op2_no_bwd(&res.contiguous()?, &GradPrep(g, self.activation))?;
+        let grad_b = if with_bias { Some(gt.sum(1)?) } else { None };
+        let (need_x, need_w) = (x.track_op(), w.track_op());
+        if !need_x && !need_w {
+            return Ok([None, None, grad_b]);
+        }
+        let bwd = Conv2dBwd { g, need_x, need_w };
+        let flat = x.contiguous()?.apply_op3_no_bwd(&w.contiguous()?, &gt, &bwd)?;
+        let nw = if need_w { w.elem_count() } else { 0 };
+        let grad_w = if need_w {
+            Some(flat.narrow(0, 0, nw)?.reshape(w.shape())?)
+        } else {
+            None
+        };
+        let grad_x = if need_x {
+            Some(flat.narrow(0, nw, x.elem_count())?.reshape(x.shape())?)
+        } else {
+            None
+        };
+        Ok([grad_x, grad_w, grad_b])
+    }
+}
+
+impl CustomOp2 for Conv2dOp {
+    fn name(&self) -> &'static str {
+        Self::NAME
+    }
+
+    fn cpu_fwd(&self, s1: &CpuStorage, l1: &Layout, s2: &CpuStorage, l2: &Layout) -> Result<(CpuStorage, Shape)> {
+        self.forward((s1, l1), (s2, l2), None)
+    }
+
+    fn bwd(&self, x: &Tensor, w: &Tensor, res: &Tensor, grad: &Tensor) -> Result<(Option<Tensor>, Option<Tensor>)> {
+        let [gx, gw, _] = self.backward(x, w, false, res, grad)?;
+        Ok((gx, gw))
+    }
+}
+
+impl CustomOp3 for Conv2dOp {
+    fn name(&self) -> &'static str {
+        Self::NAME
+    }
+
+    fn cpu_fwd(
+        &self,
+        s1: &CpuStorage,
+        l1: &Layout,
+        s2: &CpuStorage,
+        l2: &Layout,
+        s3: &CpuStorage,
+        l3: &Layout,
+    ) -> Result<(CpuStorage, Shape)> {
+        let bias = contiguous_f32(s3, l3, Self::NAME)?;
+        self.forward((s1, l1), (s2, l2), Some(bias))
+    }
+
+    fn bwd(
+        &self,
+        x: &Tensor,
+        w: &Tensor,
+        b: &Tensor,
+        res: &Tensor,
+        grad: &Tensor,
+    ) -> Result<(Option<Tensor>, Option<Tensor>, Option<Tensor>)> {
+        let [gx, gw, gb] = self.backward(x, w, b.track_op(), res, grad)?;
+        Ok((gx, gw, gb))
+    }
+}
+
+/// (output gradient, output) → the output gradient as a `(Cout, B·L)` matrix, zeroed where a
+/// ReLU output is 0.
+struct GradPrep(Geometry, Activation);
+
+impl CustomOp2 for GradPrep {
+    fn name(&self) -> &'static str {
+        "orla-conv2d-grad-prep"
+    }
+
+    fn cpu_fwd(&self, s1: &CpuStorage, l1: &Layout, s2: &CpuStorage, l2: &Layout) -> Result<(CpuStorage, Shape)> {
+        let grad = contiguous_f32(s1, l1, self.name())?;
+        let res = contiguous_f32(s2, l2, self.name())?;
+        let g = &self.0;
+        let (l, n) = (g.l(), g.n());
+        let mut gt = vec![0f32; g.cout * n];
+        for (i, (src, r)) in grad.chunks(l).zip(res.chunks(l)).enumerate() {
+            let (bi, co) = (i / g.cout, i % g.cout);
+            let dst = &mut gt[co * n + bi * l..][..l];
+            match self.1 {
+                Activation::Identity => dst.copy_from_slice(src),
+                Activation::Relu => {
+                    for ((d, s), r) in dst.iter_mut().zip(src).zip(r) {
+                        *d = if *r > 0.0 { *s } else { 0.0 };
+                    }
+                }
+            }
+        }
+        Ok((CpuStorage::F32(gt), Shape::from((g.cout, n))))
+    }
+}
+
+/// (x, w, G as `(Cout, B·L)`) → `[grad_w (Cout·K) | grad_x (B·Cin·H·W)]` flattened, each part
+/// present only when asked for. Blocked over images like the forward pass: per block, im2col is
+/// recomputed (cheaper than keeping a batch-sized column matrix, which falls out of cache) for
+/// `grad_w += G_blk · cols_blkᵀ`, and `grad_x_blk = col2im(Wᵀ · G_blk)`.
+struct Conv2dBwd {
+    g: Geometry,
+    need_x: bool,
+    need_w: bool,
+}
+
+impl CustomOp3 for Conv2dBwd {
+    fn name(&self) -> &'static str {
+        "orla-conv2d-bwd"
+    }
+
+    fn cpu_fwd(
+        &self,
+        s1: &CpuStorage,
+        l1: &Layout,
+        s2: &CpuStorage,
+        l2: &Layout,
+        s3: &CpuStorage,
+        l3: &Layout,
+    ) -> Result<(CpuStorage, Shape)> {
+        let g = &self.g;
+        let x = contiguous_f32(s1, l1, self.name())?;
+        contiguous_f32(s2, l2, self.name())?;
+        contiguous_f32(s3, l3, self.name())?;
+        let (k, l, n, chw) = (g.k(), g.l(), g.n(), g.cin * g.h * g.w);
+        let nw = if self.need_w { g.cout * k } else { 0 };
+        let nx = if self.need_x { g.b * chw } else { 0 };
+        let mut out = vec![0f32; nw + nx];
+        let (gw, gx) = out.split_at_mut(nw);
+        let (bb, ph) = (block_images(g), Phases::new(g));
+        let identity = Phases::is_identity(g);
+        let mut cols = CpuStorage::F32(vec![0f32; if self.need_w { k * bb * l } else { 0 }]);
+        // Phase-layout scratch, for x (im2col) and then for the input gradient (col2im).
+        let mut xs = vec![0f32; if identity { 0 } else { bb * g.cin * ph.plane(g) }];
+        for b0 in (0..g.b).step_by(bb) {
+            let nb = bb.min(g.b - b0);
+            // G_blk: columns b0·L .. (b0+nb)·L of G, row stride N.
+            let g_blk = strided(g.cout, nb * l, n, 1, l3.start_offset() + b0 * l);
+            if self.need_w {
+                let CpuStorage::F32(buf) = &mut cols else {
+                    unreachable!("built as f32")
+                };
+                let x_blk = &x[b0 * chw..(b0 + nb) * chw];
+                if identity {
+                    im2col(x_blk, nb, g, ph, buf);
+                } else {
+                    to_phases(x_blk, nb, g, ph, &mut xs);
+                    im2col(&xs, nb, g, ph, buf);
+                }
+                // (Cout, nb·L) · (nb·L, K): cols_blk read transposed.
+                let cols_t = strided(nb * l, k, 1, nb * l, 0);
+                let part = gemm(s3, g_blk.clone(), &cols, cols_t, (g.cout, k, nb * l))?;
+                gw.iter_mut().zip(&part).for_each(|(a, p)| *a += p);
+            }
+            if self.need_x {
+                // (K, Cout) · (Cout, nb·L): W read transposed.
+                let w_t = strided(k, g.cout, 1, k, l2.start_offset());
+                let gcols = gemm(s2, w_t, s3, g_blk, (k, nb * l, g.cout))?;
+                let gx_blk = &mut gx[b0 * chw..(b0 + nb) * chw];
+                if identity {
+                    col2im(&gcols, nb, g, ph, gx_blk);
+                } else {
+                    xs[..nb * g.cin * ph.plane(g)].fill(0.0);
+                    col2im(&gcols, nb, g, ph, &mut xs);
+                    from_phases(&xs, nb, g, ph, gx_blk);
+                }
+            }
+        }
+        let len = out.len();
+        Ok((CpuStorage::F32(out), Shape::from(len)))
+    }
+}
+
+/// Whether the custom-op path applies: f32 tensors on the CPU.
+fn fast_path(ts: &[&Tensor]) -> bool {
+    ts.iter().all(|t| t.device().is_cpu() && t.dtype() == DType::F32)
+}
+
+/// 2-D convolution of `x` (B, Cin, H, W) with `w` (Cout, Cin, kh, kw), equal stride and zero
+/// padding on both axes, dilation 1, no groups; returns (B, Cout, Ho, Wo) with
+/// `Ho = (H + 2·padding − kh) / stride + 1`.
+///
+/// Same values as `x.conv2d(w, padding, stride, 1, 1)`, with a GEMM backward (module doc). f32 CPU
+/// tensors take the fast path; anything else is handed to candle's `conv2d`.
+pub fn conv2d(x: &Tensor, w: &Tensor, stride: usize, padding: usize) -> Result<Tensor> {
+    if !fast_path(&[x, w]) {
+        return x.conv2d(w, padding, stride, 1, 1);
+    }
+    // Validate before dispatch, so shape errors name this op rather than a storage layout.
+    Geometry::new(x.dims(), w.dims(), stride, padding)?;
+    let op = Conv2dOp {
+        stride,
+        pad: padding,
+        activation: Activation::Identity,
+    };
+    x.contiguous()?.apply_op2(&w.contiguous()?, op)
+}
+
+/// [`conv2d`] plus a per-channel `bias` (Cout) and an [`Activation`], fused into one op.
+///
+/// Equal to `activation(conv2d(x, w) + bias.reshape((1, Cout, 1, 1)))`, but the bias and the
+/// activation cost no extra pass over the output, and the backward needs no broadcast reduction
+/// nor separate ReLU mask: on candle's CPU backend each of those is a full-size op plus a
+/// zero-fill and an add in the gradient accumulation.
+pub fn conv2d_fused(
+    x: &Tensor,
+    w: &Tensor,
+    bias: &Tensor,
+    stride: usize,
+    padding: usize,
+    activation: Activation,
+) -> Result<Tensor> {
+    let g = Geometry::new(x.dims(), w.dims(), stride, padding)?;
+    if bias.dims() != [g.cout] {
+        bail!("conv2d_fused: bias must be ({}), got {:?}", g.cout, bias.dims())
+    }
+    if !fast_path(&[x, w, bias]) {
+        let y = x
+            .conv2d(w, padding, stride, 1, 1)?
+            .broadcast_add(&bias.reshape((1, g.cout, 1, 1))?)?;
+        return match activation {
+            Activation::Identity => Ok(y),
+            Activation::Relu => y.relu(),
+        };
+    }
+    let op = Conv2dOp {
+        stride,
+        pad: padding,
+        activation,
+    };
+    x.contiguous()?.apply_op3(&w.contiguous()?, &bias.contiguous()?, op)
+}
+
+/// A square-kernel convolution layer with bias and an optional fused activation, on
+/// [`conv2d_fused`].
+///
+/// Variables under the builder's prefix: `weight` (Cout, Cin, k, k) and `bias` (Cout). Both are
+/// initialised like PyTorch's `nn.Conv2d`: uniform in ±1/√(Cin·k·k).
+#[derive(Clone, Debug)]
+pub struct Conv2d {
+    weight: Tensor,
+    bias: Tensor,
+    stride: usize,
+    padding: usize,
+    activation: Activation,
+}
+
+impl Conv2d {
+    /// Creates (or loads, depending on the builder's backend) a `cin → cout` convolution with a
+    /// `k × k` kernel and no activation.
+    pub fn new(cin: usize, cout: usize, k: usize, stride: usize, padding: usize, vb: VarBuilder) -> Result<Self> {
+        if cin == 0 || cout == 0 || k == 0 || stride == 0 {
+            bail!("Conv2d: channels, kernel and stride must be at least 1 (cin {cin}, cout {cout}, k {k}, stride {stride})")
+        }
+        let bound = 1.0 / ((cin * k * k) as f64).sqrt();
+        let init = Init::Uniform { lo: -bound, up: bound };
+        let weight = vb.get_with_hints((cout, cin, k, k), "weight", init)?;
+        let bias = vb.get_with_hints(cout, "bias", init)?;
+        Ok(Self {
+            weight,
+            bias,
+            stride,
+            padding,
+            activation: Activation::Identity,
+        })
+    }
+
+    /// The same layer with `activation` fused into its forward pass.
+    pub fn with_activation(mut self, activation: Activation) -> Self {
+        self.activation = activation;
+        self
+    }
+
+    /// The kernel, (Cout, Cin, k, k).
+    pub fn weight(&self) -> &Tensor {
+        &self.weight
+    }
+
+    /// The bias, (Cout).
+    pub fn bias(&self) -> &Tensor {
+        &self.bias
+    }
+}
+
+impl Module for Conv2d {
+    fn forward(&self, x: &Tensor) -> Result<Tensor> {
+        conv2d_fused(x, &self.weight, &self.bias, self.stride, self.padding, self.activation)
+        // (B, Cout, Ho, Wo)
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use candle_core::{Device, Var};
+
+    /// A deterministic pseudo-random tensor (the CPU device cannot be seeded).
+    fn rand_tensor(shape: &[usize], seed: u64) -> Tensor {
+        let n: usize = shape.iter().product();
+        let mut s = seed.wrapping_mul(0x9E37_79B9_7F4A_7C15) | 1;
+        let v: Vec<f32> = (0..n)
+            .map(|_| {
+                s ^= s << 13;
+                s ^= s >> 7;
+                s ^= s << 17;
+                (s >> 40) as f32 / (1u64 << 24) as f32 * 2.0 - 1.0
+            })
+            .collect();
+        Tensor::from_vec(v, shape, &Device::Cpu).unwrap()
+    }
+
+    fn max_abs_diff(a: &Tensor, b: &Tensor) -> f32 {
+        a.sub(b)
+            .unwrap()
+            .abs()
+            .unwrap()
+            .flatten_all()
+            .unwrap()
+            .max(0)
+            .unwrap()
+            .to_scalar()
+            .unwrap()
+    }
+
+    fn max_abs(a: &Tensor) -> f32 {
+        a.abs()
+            .unwrap()
+            .flatten_all()
+            .unwrap()
+            .max(0)
+            .unwrap()
+            .to_scalar()
+            .unwrap()
+    }
+
+    /// (x shape, w shape, stride, padding): the Nature-CNN layers (shrunk) and a padded 3x3.
+    const CASES: &[([usize; 4], [usize; 4], usize, usize)] = &[
+        ([2, 4, 36, 36], [8, 4, 8, 8], 4, 0),
+        ([2, 8, 10, 10], [16, 8, 4, 4], 2, 0),
+        ([3, 5, 9, 7], [6, 5, 3, 3], 1, 1),
+        ([2, 3, 11, 9], [4, 3, 3, 3], 2, 1),
+        ([1, 2, 5, 5], [3, 2, 1, 1], 1, 0),
+        // K·L = 72·1225: two images per block, so blocks of 2, 2, 2 and a remainder of 1.
+        ([7, 8, 35, 35], [4, 8, 3, 3], 1, 1),
+    ];
+
+    #[test]
+    fn forward_matches_candle_conv2d() {
+        for (i, &(xs, ws, stride, pad)) in CASES.iter().enumerate() {
+            let x = rand_tensor(&xs, 1 + i as u64);
+            let w = rand_tensor(&ws, 100 + i as u64);
+            let ours = conv2d(&x, &w, stride, pad).unwrap();
+            let theirs = x.conv2d(&w, pad, stride, 1, 1).unwrap();
+            assert_eq!(ours.dims(), theirs.dims(), "case {i}");
+            let d = max_abs_diff(&ours, &theirs);
+            assert!(d < 1e-4, "case {i}: max abs diff {d}");
+        }
+    }
+
+    #[test]
+    fn gradients_match_candle_conv2d() {
+        for (i, &(xs, ws, stride, pad)) in CASES.iter().enumerate() {
+            let x = Var::from_tensor(&rand_tensor(&xs, 7 + i as u64)).unwrap();
+            let w = Var::from_tensor(&rand_tensor(&ws, 70 + i as u64)).unwrap();
+            let ours = conv2d(&x, &w, stride, pad).unwrap();
+            // A non-uniform upstream gradient, so a transposed or shifted gradient cannot pass.
+            let probe = rand_tensor(ours.dims(), 700 + i as u64);
+            let g_ours = ours.mul(&probe).unwrap().sum_all().unwrap().backward().unwrap();
+            let theirs = x.conv2d(&w, pad, stride, 1, 1).unwrap();
+            let g_theirs = theirs.mul(&probe).unwrap().sum_all().unwrap().backward().unwrap();
+            for (name, v) in [("input", &x), ("weight", &w)] {
+                let a = g_ours.get(v).unwrap();
+                let b = g_theirs.get(v).unwrap();
+                let rel = max_abs_diff(a, b) / max_abs(b).max(1e-6);
+                assert!(rel < 1e-3, "case {i} {name}: relative diff {rel}");
+            }
+        }
+    }
+
+    #[test]
+    fn fused_bias_and_relu_match_candle_ops() {
+        for (i, &(xs, ws, stride, pad)) in CASES.iter().enumerate() {
+            for act in [Activation::Identity, Activation::Relu] {
+                let x = Var::from_tensor(&rand_tensor(&xs, 11 + i as u64)).unwrap();
+                let w = Var::from_tensor(&rand_tensor(&ws, 110 + i as u64)).unwrap();
+                let b = Var::from_tensor(&rand_tensor(&[ws[0]], 1100 + i as u64)).unwrap();
+                let ours = conv2d_fused(&x, &w, &b, stride, pad, act).unwrap();
+                let mut theirs = x
+                    .conv2d(&w, pad, stride, 1, 1)
+                    .unwrap()
+                    .broadcast_add(&b.reshape((1, ws[0], 1, 1)).unwrap())
+                    .unwrap();
+                if act == Activation::Relu {
+                    theirs = theirs.relu().unwrap();
+                }
+                assert!(max_abs_diff(&ours, &theirs) < 1e-4, "case {i} {act:?}");
+                let probe = rand_tensor(ours.dims(), 7000 + i as u64);
+                let g_ours = ours.mul(&probe).unwrap().sum_all().unwrap().backward().unwrap();
+                let g_theirs = theirs.mul(&probe).unwrap().sum_all().unwrap().backward().unwrap();
+                for (name, v) in [("input", &x), ("weight", &w), ("bias", &b)] {
+                    let (a, e) = (g_ours.get(v).unwrap(), g_theirs.get(v).unwrap());
+                    let rel = max_abs_diff(a, e) / max_abs(e).max(1e-6);
+                    assert!(rel < 1e-3, "case {i} {act:?} {name}: relative diff {rel}");
+                }
+            }
+        }
+    }
+
+    #[test]
+    fn blocks_cover_the_batch() {
+        let g = Geometry::new(&[7, 8, 35, 35], &[4, 8, 3, 3], 1, 1).unwrap();
+        assert_eq!(block_images(&g), 2);
+        let g = Geometry::new(&[32, 4, 84, 84], &[32, 4, 8, 8], 4, 0).unwrap();
+        assert_eq!(block_images(&g), 2); // 256 x 400 columns per image
+        let g = Geometry::new(&[3, 1, 4, 4], &[1, 1, 1, 1], 1, 0).unwrap();
+        assert_eq!(block_images(&g), 3); // never more than the batch
+    }
+
+    #[test]
+    fn untracked_input_gets_no_gradient_and_backward_repeats() {
+        let x = rand_tensor(&[2, 3, 8, 8], 3); // plain tensor: no input gradient wanted
+        let w = Var::from_tensor(&rand_tensor(&[4, 3, 3, 3], 4)).unwrap();
+        let loss = conv2d(&x, &w, 1, 1).unwrap().sqr().unwrap().sum_all().unwrap();
+        let first = loss.backward().unwrap();
+        let second = loss.backward().unwrap();
+        assert!(first.get(&x).is_none());
+        let d = max_abs_diff(first.get(&w).unwrap(), second.get(&w).unwrap());
+        assert!(d < 1e-5, "second backward differs by {d}");
+    }
+
+    #[test]
+    fn layer_adds_bias_and_rejects_bad_shapes() {
+        let vm = candle_nn::VarMap::new();
+        let vb = VarBuilder::from_varmap(&vm, DType::F32, &Device::Cpu);
+        let conv = Conv2d::new(3, 5, 3, 2, 1, vb.pp("c")).unwrap();
+        let x = rand_tensor(&[2, 3, 9, 9], 9);
+        let y = conv.forward(&x).unwrap();
+        assert_eq!(y.dims(), &[2, 5, 5, 5]);
+        let reference = x
+            .conv2d(conv.weight(), 1, 2, 1, 1)
+            .unwrap()
+            .broadcast_add(&conv.bias().reshape((1, 5, 1, 1)).unwrap())
+            .unwrap();
+        assert!(max_abs_diff(&y, &reference) < 1e-4);
+        let y = conv.clone().with_activation(Activation::Relu).forward(&x).unwrap();
+        assert!(max_abs_diff(&y, &reference.relu().unwrap()) < 1e-4);
+        assert!(conv2d_fused(
+            &x,
+            conv.weight(),
+            &Tensor::zeros(4, DType::F32, &Device::Cpu).unwrap(),
+            1,
+            0,
+            Activation::Relu
+        )
+        .is_err());
+        let mut names: Vec<String> = vm.data().lock().unwrap().keys().cloned().collect();
+        names.sort();
+        assert_eq!(names, ["c.bias", "c.weight"]);
+        // Kernel larger than the padded input, channel mismatch, zero stride.
+        assert!(conv2d(&rand_tensor(&[1, 3, 2, 2], 1), conv.weight(), 1, 0).is_err());
+        assert!(conv2d(&rand_tensor(&[1, 4, 9, 9], 1), conv.weight(), 1, 0).is_err());
+        assert!(conv2d(&x, conv.weight(), 0, 0).is_err());
+    }
+
+    #[test]
+    fn valid_range_matches_brute_force() {
+        for stride in 1..4 {
+            for pad in 0..3 {
+                for off in 0..5 {
+                    for len in 1..7 {
+                        let Some(out) = out_len(len, off + 1, stride, pad) else {
+                            continue;
+                        };
+                        let (lo, hi) = valid_range(off, stride, pad, len, out);
+                        for o in 0..out {
+                            let i = (o * stride + off) as isize - pad as isize;
+                            let inside = i >= 0 && (i as usize) < len;
+                            assert_eq!(inside, (lo..hi).contains(&o), "s{stride} p{pad} off{off} len{len} o{o}");
+                        }
+                    }
+                }
+            }
+        }
+    }
+}

@@ -1,0 +1,31 @@
+//! Fast, gradient-exact image ops that candle 0.11's CPU backend lacks or runs slowly.
+//!
+//! Why this module exists: the convolutional models (Nature CNN baseline, expert U-Net, detector)
+//! spend their time in convolutions, whose candle CPU backward is a direct loop, and candle's
+//! pooling/upsampling gradients are wrong or slow (`shared/notes/candle-cpu.md`). Each op here is a
+//! candle custom op with its own backward, tested against candle's formulation for values and
+//! gradients.
+//!
+//! - [`conv`]: [`conv2d`] (im2col + GEMM forward and backward), [`conv2d_fused`] (with bias and
+//!   ReLU in the same op) and the [`Conv2d`] layer.
+//! - [`pool`]: [`max_pool2x2`] and [`upsample_nearest2x`].
+
+pub mod conv;
+pub mod pool;
+
+pub use conv::{conv2d, conv2d_fused, Activation, Conv2d};
+pub use pool::{max_pool2x2, upsample_nearest2x};
+
+use candle_core::backend::BackendStorage;
+use candle_core::{bail, CpuStorage, Layout, Result};
+
+/// The f32 elements of a contiguous CPU tensor argument of a custom op, or an error naming it.
+fn contiguous_f32<'a>(s: &'a CpuStorage, l: &Layout, op: &str) -> Result<&'a [f32]> {
+    let CpuStorage::F32(v) = s else {
+        bail!("{op}: only f32 is supported, got {:?}", s.dtype())
+    };
+    let Some((start, end)) = l.contiguous_offsets() else {
+        bail!("{op}: argument must be contiguous")
+    };
+    Ok(&v[start..end])
+}

@@ -1,0 +1,281 @@
+//! `orla train`, `orla eval`, `orla coverage`: training runs and evaluating their checkpoints.
+
+use std::path::PathBuf;
+
+use anyhow::{bail, Context, Result};
+use clap::Args;
+use indicatif::{ProgressBar, ProgressDrawTarget, ProgressStyle};
+use orla_envs::baseline::Stats;
+use orla_envs::{Domain, EnvSpec, Frame, FrameSize, Rgb, Shape, Sprite};
+use orla_learner::config::TrainConfig;
+use orla_learner::eval::{ends, episode_returns, EvalRecord, EVAL_SEED_BASE};
+use orla_learner::net::QNetwork;
+use orla_learner::serial::{self, source_for, Progress};
+
+use super::images;
+
+/// Arguments of `orla train`.
+#[derive(Args)]
+pub struct TrainArgs {
+    /// Run every role in one loop, in one thread, deterministically (the reference mode).
+    #[arg(long)]
+    serial: bool,
+    /// The run's configuration (see configs/).
+    #[arg(long)]
+    config: PathBuf,
+    /// Override a field: `section.key=value` (repeatable), e.g. `--set train.frames=20000`.
+    #[arg(long = "set", value_name = "KEY=VALUE")]
+    set: Vec<String>,
+    /// No progress bar (also off when stderr is not a terminal).
+    #[arg(long)]
+    quiet: bool,
+    /// Threads for tensor maths (RAYON_NUM_THREADS wins if set). The GAT is small: one thread is
+    /// about twice as fast as two here, because splitting tiny matrices costs more than it saves.
+    #[arg(long, default_value_t = 1)]
+    threads: usize,
+}
+
+/// Fix the tensor-maths thread count before candle first reads it.
+pub fn set_threads(n: usize) {
+    if std::env::var_os("RAYON_NUM_THREADS").is_none() {
+        std::env::set_var("RAYON_NUM_THREADS", n.max(1).to_string());
+    }
+}
+
+/// Run `orla train`.
+pub fn train(a: TrainArgs) -> Result<()> {
+    set_threads(a.threads);
+    if !a.serial {
+        bail!(
+            "the distributed runtime (issue 4) is not in this build yet: run `orla train --serial --config {}`",
+            a.config.display()
+        );
+    }
+    let resolved = TrainConfig::load(&a.config, &a.set)?;
+    let cfg = &resolved.config;
+    eprintln!(
+        "training {:?}/{:?} on {} for {} frames; test instances: {}",
+        cfg.method.kind,
+        cfg.method.algo,
+        cfg.env.train.join(" "),
+        cfg.train.frames,
+        cfg.env.test.join(" ")
+    );
+    let bar = if a.quiet {
+        ProgressBar::hidden()
+    } else {
+        let b = ProgressBar::with_draw_target(Some(cfg.train.frames), ProgressDrawTarget::stderr_with_hz(4));
+        b.set_style(
+            ProgressStyle::with_template("{bar:30} {pos:>8}/{len} frames {per_sec:>10} eta {eta}  {msg}")
+                .unwrap_or_else(|_| ProgressStyle::default_bar()),
+        );
+        b
+    };
+    let mut observer = |p: &Progress| {
+        bar.set_position(p.frames);
+        let mut msg = format!("ε {:.2} |", p.epsilon);
+        for (name, r) in &p.recent_returns {
+            msg.push_str(&format!(" {}: {r:.1}", short(name)));
+        }
+        let test: Vec<String> = p
+            .last_eval
+            .iter()
+            .filter(|r| r.split == "test")
+            .map(|r| format!("{} {:.2}", short(&r.env), r.normalised.unwrap_or(f64::NAN)))
+            .collect();
+        if !test.is_empty() {
+            msg.push_str(&format!(" | test norm: {}", test.join(", ")));
+        }
+        bar.set_message(msg);
+    };
+    let summary = serial::run(&resolved, &mut observer)?;
+    bar.finish_and_clear();
+    println!(
+        "run {} finished: {} frames in {:.0} s ({:.0} frames/s)",
+        summary.dir.display(),
+        summary.frames,
+        summary.seconds,
+        summary.frames as f64 / summary.seconds.max(1e-9)
+    );
+    print_records(&summary.final_eval, false);
+    Ok(())
+}
+
+/// The part of a spec after the domain, for compact display.
+fn short(spec: &str) -> &str {
+    spec.split_once(':').map(|(_, p)| p).unwrap_or(spec)
+}
+
+fn print_records(records: &[EvalRecord], json: bool) {
+    if !json {
+        println!(
+            "{:<40} {:<5} {:>9} {:>7} {:>9} {:>9} {:>10}",
+            "env", "split", "mean", "±sem", "oracle", "random", "normalised"
+        );
+    }
+    for r in records {
+        if json {
+            println!("{}", serde_json::to_string(r).unwrap_or_default());
+        } else {
+            println!(
+                "{:<40} {:<5} {:>9.2} {:>7.2} {:>9.2} {:>9.2} {:>10}",
+                r.env,
+                r.split,
+                r.mean,
+                r.sem,
+                r.oracle,
+                r.random,
+                r.normalised.map(|v| format!("{v:.3}")).unwrap_or_else(|| "-".into())
+            );
+        }
+    }
+}
+
+/// Arguments of `orla eval`.
+#[derive(Args)]
+pub struct EvalArgs {
+    /// A checkpoint folder, or a run directory (its latest checkpoint).
+    #[arg(long)]
+    checkpoint: PathBuf,
+    /// Instance to evaluate (repeatable). Default: the trained domain's test suite.
+    #[arg(long)]
+    env: Vec<String>,
+    /// Greedy episodes per instance (fixed seeds, the same for the oracle and random ends).
+    #[arg(long, default_value_t = 100)]
+    episodes: usize,
+    /// One JSON object per instance.
+    #[arg(long)]
+    json: bool,
+}
+
+/// Run `orla eval`.
+pub fn eval(a: EvalArgs) -> Result<()> {
+    set_threads(1);
+    anyhow::ensure!(a.episodes > 0, "--episodes must be at least 1");
+    let (net, meta) = QNetwork::load_checkpoint(&a.checkpoint)?;
+    let specs: Vec<EnvSpec> = if a.env.is_empty() {
+        let d = Domain::from_name(&meta.domain)
+            .with_context(|| format!("checkpoint names an unknown domain `{}`", meta.domain))?;
+        d.test_suite()
+    } else {
+        a.env.iter().map(|s| EnvSpec::parse(s)).collect::<Result<_, _>>()?
+    };
+    let mut records = Vec::new();
+    for spec in &specs {
+        let mut env = orla_envs::make(spec)?;
+        let mut source = source_for(net.spec(), env.as_ref())?;
+        let mut policy = |o: &orla_learner::state::Obs| net.greedy(o);
+        let r = episode_returns(env.as_mut(), source.as_mut(), &mut policy, a.episodes, EVAL_SEED_BASE)?;
+        records.push(EvalRecord::new(meta.frames, spec, "eval", &r, ends(spec, a.episodes)?));
+    }
+    if !a.json {
+        println!(
+            "checkpoint at {} frames ({} on {})",
+            meta.frames, meta.method, meta.domain
+        );
+    }
+    print_records(&records, a.json);
+    Ok(())
+}
+
+/// Arguments of `orla coverage`.
+#[derive(Args)]
+pub struct CoverageArgs {
+    /// A Navigation checkpoint folder, or its run directory.
+    #[arg(long)]
+    checkpoint: PathBuf,
+    /// Where to draw the map (PNG). Default: coverage.png in the current folder.
+    #[arg(long, default_value = "coverage.png")]
+    out: PathBuf,
+    /// Base spec; the goal is set on every other cell in turn.
+    #[arg(long, default_value = "navigation")]
+    env: String,
+}
+
+/// Run `orla coverage`: the goal-coverage map of the paper's Figure 4.
+pub fn coverage(a: CoverageArgs) -> Result<()> {
+    set_threads(1);
+    let (net, _meta) = QNetwork::load_checkpoint(&a.checkpoint)?;
+    let base = EnvSpec::parse(&a.env)?;
+    let cells = orla_envs::navigation::coverage_specs(&base)?;
+    let grid = orla_envs::navigation::Navigation::new(&base)?.grid();
+    let mut reached = vec![None; (grid * grid) as usize];
+    let mut lengths = Vec::new();
+    for ((x, y), spec) in &cells {
+        let mut env = orla_envs::make(spec)?;
+        let mut source = source_for(net.spec(), env.as_ref())?;
+        env.reset(EVAL_SEED_BASE);
+        let (ok, steps) = reached_goal(env.as_mut(), source.as_mut(), &net)?;
+        if ok {
+            lengths.push(f64::from(steps));
+        }
+        reached[(y * grid + x) as usize] = Some(ok);
+    }
+    let n_ok = reached.iter().filter(|c| **c == Some(true)).count();
+    let c = grid / 2;
+    for y in 0..grid {
+        let row: String = (0..grid)
+            .map(|x| match reached[(y * grid + x) as usize] {
+                _ if (x, y) == (c, c) => 'R',
+                Some(true) => '#',
+                _ => '.',
+            })
+            .collect();
+        println!("{row}");
+    }
+    println!(
+        "goal coverage: {n_ok}/{} cells ({:.1}%), mean steps to the reached goals {:.2}",
+        cells.len(),
+        100.0 * n_ok as f64 / cells.len() as f64,
+        Stats::of(&lengths).mean
+    );
+    let cell = 24u32;
+    let size = FrameSize {
+        width: grid as u32 * cell,
+        height: grid as u32 * cell,
+    };
+    let mut frame = Frame::new(size);
+    frame.fill(Rgb([30, 30, 30]));
+    for y in 0..grid {
+        for x in 0..grid {
+            let color = match reached[(y * grid + x) as usize] {
+                _ if (x, y) == (c, c) => Rgb([60, 120, 255]),
+                Some(true) => Rgb([40, 190, 70]),
+                _ => Rgb([210, 50, 50]),
+            };
+            let b = orla_envs::BBox {
+                x0: (x as u32 * cell + 1) as f32,
+                y0: (y as u32 * cell + 1) as f32,
+                x1: ((x as u32 + 1) * cell - 1) as f32,
+                y1: ((y as u32 + 1) * cell - 1) as f32,
+            };
+            frame.draw(
+                &b,
+                Sprite {
+                    color,
+                    shape: Shape::Rect,
+                },
+            );
+        }
+    }
+    images::save_png(&a.out, &frame)?;
+    println!("wrote {}", a.out.display());
+    Ok(())
+}
+
+/// Run one greedy episode from the current reset; whether it ended at the goal (terminated, not
+/// truncated by the step limit), and after how many steps.
+fn reached_goal(
+    env: &mut dyn orla_envs::Env,
+    source: &mut dyn orla_learner::state::StateSource,
+    net: &QNetwork,
+) -> Result<(bool, u32)> {
+    let mut obs = source.reset(env);
+    loop {
+        let step = env.step(net.greedy(&obs)?)?;
+        if step.done() {
+            return Ok((step.terminated, env.steps()));
+        }
+        obs = source.observe(env);
+    }
+}
