@@ -6,7 +6,9 @@
 //! World. A 48×48-unit square (y grows downward), rendered scaled into the frame (`width`×`height`
 //! pixels, 48×48 by default, so one unit is one pixel there). Positions and velocities are `f32`.
 //! - The paddle is a `paddle_width`×2 rectangle (8×2 by default) whose centre sits at y = 45: its
-//!   top edge, y = 44, is the *landing line*. Every episode it starts at the centre, x = 24. It
+//!   top edge, y = 44, is the *landing line*. Every episode it starts at an x drawn uniformly from
+//!   its range (our choice: the paper is silent; a fixed start under the single ball of
+//!   `balls=1` would make that instance trivial and teach no relative positioning). It
 //!   moves `paddle_speed` units a step (3 by default) and is clamped to the walls (its centre stays
 //!   in `[paddle_width/2, 48 − paddle_width/2]`).
 //! - Actions: `noop`, `left`, `right` (in that order).
@@ -591,7 +593,8 @@ impl Env for Balls {
 
     fn reset(&mut self, seed: u64) {
         self.rng = SmallRng::seed_from_u64(seed);
-        self.paddle_x = WORLD * 0.5;
+        let (lo, hi) = self.paddle_range();
+        self.paddle_x = self.rng.random_range(lo..=hi);
         let n = self.balls.len();
         for (i, b) in self.balls.iter_mut().enumerate() {
             if self.variant == Variant::Column {
@@ -856,6 +859,7 @@ mod tests {
     fn simultaneous_landings_past_the_budget_are_not_scored() {
         let mut env = balls("column-balls:balls=2,events=1");
         env.reset(0);
+        env.paddle_x = 24.0;
         place(&mut env, 0, (12.0, 41.0), (0.0, 2.0));
         place(&mut env, 1, (36.0, 41.0), (0.0, 2.0));
         let s = env.step(0).unwrap();
@@ -890,6 +894,7 @@ mod tests {
     fn paddle_moves_and_is_clamped_to_the_walls() {
         let mut env = balls("column-balls");
         env.reset(0);
+        env.paddle_x = 24.0;
         env.step(2).unwrap();
         assert_eq!(env.paddle_x(), 27.0);
         env.step(1).unwrap();
@@ -1075,7 +1080,8 @@ mod tests {
                 }
             }
         }
-        let env = balls("column-balls");
+        let mut env = balls("column-balls");
+        env.paddle_x = 24.0;
         let mut objs = Vec::new();
         env.objects(&mut objs);
         let p = objs[0].bbox;

@@ -184,7 +184,9 @@ impl Default for TrainLoopConfig {
 pub struct ModelConfig {
     /// GAT width and global-embedding size (the paper's 128).
     pub hidden: usize,
-    /// Attention heads per GAT layer.
+    /// Attention heads per GAT layer, concatenated (the paper is silent). On a fully connected graph
+    /// one GATConv head scores every neighbour by the same linear function for every node, so it can
+    /// only soft-select one kind of object; 4 heads learnt Column-Balls 3 in our runs where 1 did not.
     pub heads: usize,
     /// GAT layers (the paper's 2).
     pub layers: usize,
@@ -198,7 +200,7 @@ impl Default for ModelConfig {
     fn default() -> Self {
         Self {
             hidden: 128,
-            heads: 1,
+            heads: 4,
             layers: 2,
             velocity_scale: 10.0,
             frame_stack: 4,
@@ -234,6 +236,10 @@ pub struct DqnConfig {
     pub grad_clip: f64,
     /// Huber loss threshold.
     pub huber_delta: f64,
+    /// Rewards summed before bootstrapping (n-step returns; 1 is the paper's plain DQN). A ball
+    /// takes ~20 steps to fall after the move that decides it is caught: 3 steps speed up that
+    /// credit assignment (our choice; the paper is silent).
+    pub n_step: usize,
 }
 
 impl Default for DqnConfig {
@@ -251,6 +257,7 @@ impl Default for DqnConfig {
             eps_min: 0.05,
             grad_clip: 10.0,
             huber_delta: 1.0,
+            n_step: 3,
         }
     }
 }

@@ -2,10 +2,11 @@
 //!
 //! One update, top to bottom:
 //!
-//! 1. Stack the sampled `(s, a, r, s', terminated)` into tensors.
+//! 1. Stack the sampled `(s, a, G, γᵐ, s')` into tensors (`G` the n-step return, see
+//!    `replay::NStep`; n = 1 is the plain one-step update).
 //! 2. `Q(s, a)` from the online network.
 //! 3. Double-DQN target: the online network picks `a* = argmax_a Q(s', a)`, the target network
-//!    scores it: `y = r + γ (1 − terminated) Q_target(s', a*)` (no gradient).
+//!    scores it: `y = G + γᵐ Q_target(s', a*)`, with `γᵐ = 0` after a termination (no gradient).
 //! 4. Huber loss between `Q(s, a)` and `y`, averaged over the batch.
 //! 5. Backward, global-norm gradient clipping, one Adam step.
 //! 6. Every `target_sync` updates, copy the online weights into the target network.
@@ -128,7 +129,7 @@ impl Dqn {
         }
         let one_hot = Tensor::from_vec(one_hot, (b, num_actions), dev)?;
         let reward = Tensor::from_iter(transitions.iter().map(|t| t.reward), dev)?;
-        let not_done = Tensor::from_iter(transitions.iter().map(|t| if t.terminated { 0f32 } else { 1.0 }), dev)?;
+        let discount = Tensor::from_iter(transitions.iter().map(|t| t.discount), dev)?;
 
         // 2. Q(s, a): a one-hot product keeps the gradient exact (no gather backward needed).
         let q = self.online.forward(&s)?; // (B, A)
@@ -138,7 +139,7 @@ impl Dqn {
         let a_star = self.online.forward(&s_next)?.detach().argmax(D::Minus1)?; // (B,) u32
         let a_star_one_hot = one_hot_of(&a_star, num_actions, dev)?;
         let q_next = (self.target.forward(&s_next)?.detach() * a_star_one_hot)?.sum(D::Minus1)?;
-        let y = (reward + (not_done * q_next)?.affine(self.cfg.gamma, 0.0)?)?.detach();
+        let y = (reward + (discount * q_next)?)?.detach();
 
         // 4. Huber loss.
         let loss = huber(&(q_sa.clone() - y)?, self.cfg.huber_delta)?.mean_all()?;

@@ -10,6 +10,7 @@
 //! - [`net`]: networks behind one interface, observation batching.
 //! - [`replay`]: per-instance ring buffers and the round-robin.
 //! - [`dqn`]: the update, top to bottom.
+//! - [`ppo`]: PPO (clipped objective, GAE): the policy network, the update and its serial loop.
 //! - [`eval`]: evaluation episodes and records.
 //! - [`rundir`]: run directory layout and checkpoints.
 //! - [`serial`]: the serial training loop.
@@ -19,6 +20,7 @@ pub mod dqn;
 mod error;
 pub mod eval;
 pub mod net;
+pub mod ppo;
 pub mod replay;
 pub mod rundir;
 pub mod serial;

@@ -132,6 +132,8 @@ pub fn batch(obs: &[&Obs], device: &Device) -> Result<ObsBatch> {
 enum Body {
     Gat(GatDuelingDqn),
     Cnn(NatureCnnDueling),
+    /// A PPO policy read from a checkpoint: its logits stand in for Q-values (same argmax).
+    Policy(Box<crate::ppo::PolicyNetwork>),
 }
 
 /// A Q-network with its variables.
@@ -196,6 +198,7 @@ impl QNetwork {
         Ok(match (&self.body, batch) {
             (Body::Gat(m), ObsBatch::Graph { x, mask }) => m.forward(x, mask)?,
             (Body::Cnn(m), ObsBatch::Pixels(x)) => m.forward(x)?,
+            (Body::Policy(p), b) => p.forward(b)?.0,
             _ => {
                 return Err(LearnerError::Unsupported(format!(
                     "{} network given the other kind of observation",
@@ -216,16 +219,28 @@ impl QNetwork {
         Ok(crate::dqn::argmax(&self.q_values(obs)?))
     }
 
-    /// Rebuild the online network of a checkpoint (a checkpoint folder or a run directory).
+    /// Rebuild the online network of a checkpoint (a checkpoint folder or a run directory). A PPO
+    /// checkpoint (told by its weight names, see [`crate::ppo::is_policy_weights`]) loads as its
+    /// policy, whose logits then stand for the Q-values: `greedy` is the policy's greedy action.
     pub fn load_checkpoint(path: &std::path::Path) -> Result<(Self, crate::rundir::CheckpointMeta)> {
         let dir = crate::rundir::find_checkpoint(path)?;
         let meta = crate::rundir::read_meta(&dir)?;
-        let net = Self::new(meta.net, 0, &Device::Cpu)?;
-        net.load_bytes(&crate::rundir::read_file(&dir, "model.safetensors")?)
-            .map_err(|e| LearnerError::Checkpoint {
-                path: dir.clone(),
-                reason: e.to_string(),
-            })?;
+        let bytes = crate::rundir::read_file(&dir, "model.safetensors")?;
+        let bad = |e: LearnerError| LearnerError::Checkpoint {
+            path: dir.clone(),
+            reason: e.to_string(),
+        };
+        let net = if crate::ppo::is_policy_weights(&bytes).map_err(bad)? {
+            let policy = crate::ppo::PolicyNetwork::new(meta.net, 0, &Device::Cpu)?;
+            Self {
+                spec: meta.net,
+                varmap: policy.varmap().clone(),
+                body: Body::Policy(Box::new(policy)),
+            }
+        } else {
+            Self::new(meta.net, 0, &Device::Cpu)?
+        };
+        net.load_bytes(&bytes).map_err(bad)?;
         Ok((net, meta))
     }
 

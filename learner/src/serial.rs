@@ -23,7 +23,7 @@ use crate::dqn::Dqn;
 use crate::error::{LearnerError, Result};
 use crate::eval::{ends, episode_returns, Ends, EvalRecord, EVAL_SEED_BASE};
 use crate::net::{NetInput, NetSpec};
-use crate::replay::{InstanceReplays, Transition};
+use crate::replay::{InstanceReplays, NStep, Transition};
 use crate::rundir::{write_checkpoint, CheckpointFiles, CheckpointMeta, RunDir};
 use crate::state::{GoldGraphSource, Obs, PixelSource, StateSource};
 
@@ -135,7 +135,7 @@ pub fn source_for(spec: &NetSpec, env: &dyn Env) -> Result<Box<dyn StateSource>>
 }
 
 /// The seed of training episode `k` of a run seeded `seed` (SplitMix64, far from eval seeds).
-fn episode_seed(seed: u64, k: u64) -> u64 {
+pub(crate) fn episode_seed(seed: u64, k: u64) -> u64 {
     let mut z = seed.wrapping_mul(0x9e37_79b9_7f4a_7c15).wrapping_add(k.wrapping_add(1));
     z = (z ^ (z >> 30)).wrapping_mul(0xbf58_476d_1ce4_e5b9);
     z = (z ^ (z >> 27)).wrapping_mul(0x94d0_49bb_1331_11eb);
@@ -154,9 +154,7 @@ struct Instance {
 pub fn run(resolved: &Resolved, observer: &mut dyn FnMut(&Progress)) -> Result<RunSummary> {
     let cfg = &resolved.config;
     if cfg.method.algo == Algo::Ppo && cfg.method.kind != Method::Random {
-        return Err(LearnerError::Unsupported(
-            "algo `ppo` is not in this build yet; use algo = \"dqn\"".into(),
-        ));
+        return crate::ppo::run(resolved, observer);
     }
     let started = Instant::now();
     let mut dir = RunDir::create(&cfg.run.out_dir, &cfg.run.name)?;
@@ -201,6 +199,11 @@ pub fn run(resolved: &Resolved, observer: &mut dyn FnMut(&Progress)) -> Result<R
     let mut dqn = Dqn::new(spec, cfg.dqn.clone(), cfg.run.seed)?;
     let mut rng = rand::rngs::SmallRng::seed_from_u64(cfg.run.seed ^ 0x00c0_ffee);
     let mut replays = InstanceReplays::new(train.len(), cfg.dqn.buffer_size);
+    let mut nstep: Vec<NStep> = train
+        .iter()
+        .map(|_| NStep::new(cfg.dqn.n_step, cfg.dqn.gamma))
+        .collect();
+    let mut ready: Vec<Transition> = Vec::new();
     let num_actions = spec.num_actions;
 
     let mut frames: u64 = 0;
@@ -278,21 +281,26 @@ pub fn run(resolved: &Resolved, observer: &mut dyn FnMut(&Progress)) -> Result<R
             ep_return += f64::from(step.reward);
             frames += 1;
             let done = step.done();
-            let transition = Transition {
-                obs: std::mem::replace(&mut obs, next_obs.clone()),
-                action,
-                reward: step.reward,
-                terminated: step.terminated,
-                next_obs,
-            };
             if learn {
-                replays.push(k, transition);
+                let prev = std::mem::replace(&mut obs, next_obs);
+                nstep[k].push(
+                    (prev, action, step.reward),
+                    &obs,
+                    step.terminated,
+                    step.truncated,
+                    &mut ready,
+                );
+                for t in ready.drain(..) {
+                    replays.push(k, t);
+                }
                 if frames >= cfg.dqn.learning_starts && frames % cfg.dqn.train_every == 0 {
                     if let Some(i) = replays.next_instance(cfg.dqn.batch_size, |_| true) {
                         let batch = replays.buffer(i).sample(cfg.dqn.batch_size, &mut rng);
                         last_stats = Some(dqn.update(&batch)?);
                     }
                 }
+            } else {
+                obs = next_obs;
             }
             if frames >= next_log {
                 next_log += cfg.train.log_every;
@@ -382,7 +390,7 @@ pub fn run(resolved: &Resolved, observer: &mut dyn FnMut(&Progress)) -> Result<R
     })
 }
 
-fn progress(
+pub(crate) fn progress(
     frames: u64,
     total: u64,
     eps: f64,

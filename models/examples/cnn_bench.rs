@@ -11,7 +11,7 @@ use candle_core::Result;
 use candle_core::{DType, Device, Module, Tensor, Var};
 use candle_nn::{Optimizer, VarBuilder, VarMap, SGD};
 use orla_models::cnn::{NatureCnnConfig, NatureCnnDueling};
-use orla_models::ops::conv2d;
+use orla_models::ops::{conv2d, max_pool2x2, upsample_nearest2x};
 use orla_models::{sorted_vars, Adam, AdamConfig};
 
 const BATCH: usize = 32;
@@ -57,6 +57,45 @@ fn bench_layer(x: [usize; 4], w: [usize; 4], stride: usize, input_grad: bool) ->
         ours_fb * 1e3,
         cand_fb * 1e3,
         cand_fb / ours_fb
+    );
+    Ok(())
+}
+
+/// 2×2 max-pool and 2× upsample (fwd+bwd) against their candle tensor-op formulations, on a
+/// U-Net-sized activation (16, 32, 48, 48).
+fn bench_pool() -> Result<()> {
+    let (b, c, h, w) = (16, 32, 48, 48);
+    let x = Var::from_tensor(&uniform(&[b, c, h, w])?)?;
+    let ours = time(|| max_pool2x2(&x)?.sum_all()?.backward(), 5, 0.5)?;
+    let theirs = time(
+        || {
+            x.reshape((b, c, h / 2, 2, w / 2, 2))?
+                .max(5)?
+                .max(3)?
+                .sum_all()?
+                .backward()
+        },
+        5,
+        0.5,
+    )?;
+    let up = time(|| upsample_nearest2x(&x)?.sum_all()?.backward(), 5, 0.5)?;
+    let up_ref = time(
+        || {
+            x.reshape((b, c, h, 1, w, 1))?
+                .broadcast_as((b, c, h, 2, w, 2))?
+                .reshape((b, c, 2 * h, 2 * w))?
+                .sum_all()?
+                .backward()
+        },
+        5,
+        0.5,
+    )?;
+    println!(
+        "pool (16,32,48,48) fwd+bwd: max_pool2x2 {:.2} ms vs reshape-max {:.2} ms | upsample_nearest2x {:.2} ms vs broadcast {:.2} ms",
+        ours * 1e3,
+        theirs * 1e3,
+        up * 1e3,
+        up_ref * 1e3
     );
     Ok(())
 }
@@ -179,6 +218,9 @@ fn main() -> Result<()> {
         if layers {
             bench_layer(x, w, s, dx)?;
         }
+    }
+    if layers {
+        bench_pool()?;
     }
     bench_update(4, 84, !quick)?;
     bench_update(12, 48, !quick)?;

@@ -32,11 +32,11 @@
 //! seeded PyTorch-default values.
 
 use candle_core::{bail, Module, Result, Tensor};
-use candle_nn::{Init, Linear, VarBuilder};
+use candle_nn::{Init, VarBuilder};
 
 use crate::error::ModelError;
 use crate::heads::DuelingHead;
-use crate::ops::{Activation, Conv2d};
+use crate::ops::{linear_fused, Activation, Conv2d};
 
 /// Output channels, kernel size and stride of the three convolutions (Mnih et al., 2015).
 const CONV_LAYERS: [(usize, usize, usize); 3] = [(32, 8, 4), (64, 4, 2), (64, 3, 1)];
@@ -93,13 +93,15 @@ impl NatureCnnConfig {
     }
 }
 
-/// A linear layer initialised like PyTorch's `nn.Linear` (weight and bias uniform ±1/√in).
-fn linear(input: usize, output: usize, vb: VarBuilder) -> Result<Linear> {
+/// Weight (out, in) and bias (out) of a dense layer, initialised like PyTorch's `nn.Linear`
+/// (uniform ±1/√in).
+fn dense_params(input: usize, output: usize, vb: VarBuilder) -> Result<(Tensor, Tensor)> {
     let bound = 1.0 / (input as f64).sqrt();
     let init = Init::Uniform { lo: -bound, up: bound };
-    let weight = vb.get_with_hints((output, input), "weight", init)?;
-    let bias = vb.get_with_hints(output, "bias", init)?;
-    Ok(Linear::new(weight, Some(bias)))
+    Ok((
+        vb.get_with_hints((output, input), "weight", init)?,
+        vb.get_with_hints(output, "bias", init)?,
+    ))
 }
 
 /// The Nature CNN torso with a dueling Q head; see the module doc for layers and weight names.
@@ -107,7 +109,8 @@ fn linear(input: usize, output: usize, vb: VarBuilder) -> Result<Linear> {
 pub struct NatureCnnDueling {
     cfg: NatureCnnConfig,
     convs: [Conv2d; 3],
-    fc: Linear,
+    /// `fc.weight` (512, flatten) and `fc.bias` (512).
+    fc: (Tensor, Tensor),
     head: DuelingHead,
 }
 
@@ -130,7 +133,7 @@ impl NatureCnnDueling {
         Ok(Self {
             cfg: *cfg,
             convs,
-            fc: linear(flat, FC_HIDDEN, vb.pp("fc"))?,
+            fc: dense_params(flat, FC_HIDDEN, vb.pp("fc"))?,
             head: DuelingHead::new(FC_HIDDEN, HEAD_HIDDEN, cfg.num_actions, vb.pp("head"))?,
         })
     }
@@ -160,7 +163,8 @@ impl Module for NatureCnnDueling {
             h = conv.forward(&h)?; // conv + bias + ReLU, fused
         }
         let h = h.reshape((b, ()))?; // (B, 64·h·w)
-        let h = self.fc.forward(&h)?.relu()?; // (B, 512)
+                                     // fc + ReLU as one op whose weight gradient comes out contiguous (see `ops::linear`).
+        let h = linear_fused(&h, &self.fc.0, &self.fc.1, Activation::Relu)?; // (B, 512)
         self.head.forward(&h) // (B, A)
     }
 }

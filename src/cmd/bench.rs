@@ -25,6 +25,28 @@ pub enum BenchCommand {
         #[arg(long, default_value_t = 3)]
         repeats: usize,
     },
+    /// GAT DQN updates/s, act/s and Nature-CNN updates/s on 1 and 2 threads (beside PyTorch with --peer).
+    Learner {
+        /// One JSON object a line.
+        #[arg(long)]
+        json: bool,
+        /// Seconds to measure each figure.
+        #[arg(long, default_value_t = 3.0)]
+        seconds: f64,
+        /// A Python with torch 2.15 (see shared/peers/README.md) to run the peer in the same sitting.
+        #[arg(long)]
+        peer: Option<String>,
+    },
+    /// One thread count of `bench learner`, in its own process (used by `bench learner`).
+    #[command(hide = true)]
+    LearnerChild {
+        /// Thread count (already set in RAYON_NUM_THREADS by the parent).
+        #[arg(long)]
+        threads: usize,
+        /// Seconds to measure each figure.
+        #[arg(long)]
+        seconds: f64,
+    },
 }
 
 /// Prints bench results as a table or as JSON lines.
@@ -43,7 +65,8 @@ impl Report {
         if self.json {
             println!("{}", serde_json::json!({"bench": bench, "value": value, "unit": unit}));
         } else {
-            println!("{bench:<58} {value:>14.0} {unit}");
+            let digits = if value.abs() < 100.0 { 2 } else { 0 };
+            println!("{bench:<58} {value:>14.digits$} {unit}");
         }
     }
 }
@@ -52,6 +75,12 @@ impl Report {
 pub fn run(cmd: BenchCommand) -> Result<()> {
     match cmd {
         BenchCommand::Envs { json, seconds, repeats } => envs(&Report::new(json), seconds, repeats.max(1)),
+        BenchCommand::Learner { json, seconds, peer } => {
+            super::bench_learner::run(&Report::new(json), json, seconds, peer.as_deref())
+        }
+        BenchCommand::LearnerChild { threads, seconds } => {
+            super::bench_learner::measure_here(&Report::new(true), threads, seconds)
+        }
     }
 }
 

@@ -1,6 +1,7 @@
 //! The subcommands of `orla`, one module each.
 
 pub mod bench;
+mod bench_learner;
 pub mod envs;
 mod images;
 pub mod train;

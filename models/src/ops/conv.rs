@@ -11,20 +11,21 @@
 //!   `grad_x = col2im(Wᵀ · G)`; each is computed only when that argument needs a gradient (the first
 //!   layer of a network skips the input gradient altogether).
 //!
-//! Both passes run over blocks of images whose column matrix is about 1 MiB
-//! (`COLS_BLOCK_ELEMS`), so im2col writes into a buffer that is still in cache when the GEMM reads
-//! it. A batch-sized column matrix (13 MB for the first Nature-CNN layer at batch 32) would spend
-//! more time on memory traffic than on im2col itself; for the same reason the backward recomputes
-//! `cols` per block instead of keeping the forward's.
+//! Both passes run over blocks of images whose column matrix is about 1 MiB (`COLS_BLOCK_ELEMS`), so
+//! im2col writes into scratch that is still in cache when the GEMM reads it, instead of a
+//! batch-sized matrix (13 MB for the first Nature-CNN layer at batch 32) that would go out to memory
+//! and back. For the same reason the backward recomputes `cols` per block rather than keeping the
+//! forward's: a graph holds no column matrices.
+//!
+//! im2col reads from a phase ("space-to-depth") copy of each zero-padded input block, in which every
+//! kernel tap reads a contiguous run along an output row (see `Phases`): one pass over the input
+//! instead of a strided gather per column-matrix element (`K·L` of them per image, 3.6× the input
+//! for the first Nature-CNN layer); col2im is its adjoint. Together with the blocking this took
+//! im2col from ~21% to ~10% of a single-thread Nature-CNN update.
 //!
 //! [`conv2d_fused`] (used by the [`Conv2d`] layer) also folds the bias and an optional ReLU into the
 //! same op: on candle's CPU backend each separate full-size op costs a pass over memory plus, in the
 //! backward, a zero-filled gradient buffer, an add and (for the bias) a broadcast reduction.
-//!
-//! im2col reads from a phase ("space-to-depth") copy of each zero-padded input block, in which every
-//! kernel tap reads a contiguous run along an output row (see `Phases`): one strided pass over the
-//! input instead of a strided gather per column-matrix element (`K·L` of them per image, 3.6× the
-//! input for the first Nature-CNN layer); col2im is its adjoint.
 //!
 //! The GEMMs go through candle's own CPU matmul (the `gemm` crate on rayon, the same kernel as
 //! `Tensor::matmul`) called on the storages with explicit strided layouts, so transposed and
@@ -34,16 +35,10 @@
 //!
 //! Only `f32` on the CPU takes this path; other devices fall back to `Tensor::conv2d`.
 
+use super::{contiguous_f32, for_chunks};
 use candle_core::backend::BackendStorage;
 use candle_core::{bail, CpuStorage, CustomOp2, CustomOp3, DType, Layout, Module, Result, Shape, Tensor};
 use candle_nn::{Init, VarBuilder};
-use rayon::prelude::*;
-
-use super::contiguous_f32;
-
-/// Work (in f32 elements touched) below which the im2col/col2im loops stay on the calling thread:
-/// forking rayon costs a few microseconds, more than copying a small image.
-const PAR_MIN_ELEMS: usize = 1 << 15;
 
 /// Target size (f32 elements, 1 MiB) of one block's column matrix; see [`block_images`].
 const COLS_BLOCK_ELEMS: usize = 1 << 18;
@@ -116,19 +111,6 @@ fn out_len(len: usize, k: usize, stride: usize, pad: usize) -> Option<usize> {
     (len + 2 * pad).checked_sub(k).map(|d| d / stride + 1)
 }
 
-/// The output positions `lo..hi` whose input index `o * stride + off - pad` lies in `0..len`.
-fn valid_range(off: usize, stride: usize, pad: usize, len: usize, out: usize) -> (usize, usize) {
-    // o * stride + off >= pad  <=>  o >= ceil((pad - off) / stride)
-    let lo = if pad > off { (pad - off).div_ceil(stride) } else { 0 };
-    // o * stride + off - pad <= len - 1  <=>  o <= (len - 1 + pad - off) / stride
-    let hi = if len + pad > off {
-        (len - 1 + pad - off) / stride + 1
-    } else {
-        0
-    };
-    (lo.min(out), hi.min(out).max(lo.min(out)))
-}
-
 /// Images per block of the blocked loops: enough columns for an efficient GEMM, few enough that a
 /// block's column matrix (about `COLS_BLOCK_ELEMS` floats) stays in cache between im2col and GEMM.
 fn block_images(g: &Geometry) -> usize {
@@ -173,38 +155,28 @@ impl Phases {
     }
 }
 
-/// Runs `f(chunk_index, chunk)` over the `len`-sized chunks of `out`, on rayon when large.
-fn for_chunks(out: &mut [f32], len: usize, f: impl Fn(usize, &mut [f32]) + Sync + Send) {
-    if len == 0 {
-        return;
-    }
-    if out.len() >= PAR_MIN_ELEMS {
-        out.par_chunks_mut(len).enumerate().for_each(|(p, o)| f(p, o));
-    } else {
-        out.chunks_mut(len).enumerate().for_each(|(p, o)| f(p, o));
-    }
-}
-
 /// Writes the phase layout of the `nb` images of `x` (nb, Cin, H, W) into `xs`.
+///
+/// Each input row is read once and dealt out to its `s` phase rows (contiguous reads; measured 2-3×
+/// faster than gathering each phase row with a stride-`s` read).
 fn to_phases(x: &[f32], nb: usize, g: &Geometry, ph: Phases, xs: &mut [f32]) {
-    let (s, hw) = (g.stride, g.h * g.w);
+    let (s, hw, pq) = (g.stride, g.h * g.w, ph.hs * ph.ws);
+    // Without padding and with sizes divisible by the stride, every phase pixel is written below.
+    let covered = g.pad == 0 && g.h % s == 0 && g.w % s == 0;
     for_chunks(&mut xs[..nb * g.cin * ph.plane(g)], ph.plane(g), |p, dst| {
+        if !covered {
+            dst.fill(0.0);
+        }
         let src = &x[p * hw..][..hw];
-        for (q, phase) in dst.chunks_mut(ph.hs * ph.ws).enumerate() {
-            let (py, px) = (q / s, q % s);
-            let (i_lo, i_hi) = valid_range(py, s, g.pad, g.h, ph.hs);
-            let (j_lo, j_hi) = valid_range(px, s, g.pad, g.w, ph.ws);
-            for (i, row) in phase.chunks_mut(ph.ws).enumerate() {
-                if !(i_lo..i_hi).contains(&i) || j_lo == j_hi {
-                    row.fill(0.0);
-                    continue;
-                }
-                let y = i * s + py - g.pad;
-                let x0 = j_lo * s + px - g.pad;
-                row[..j_lo].fill(0.0);
-                row[j_hi..].fill(0.0);
-                for (d, v) in row[j_lo..j_hi].iter_mut().zip(src[y * g.w + x0..].iter().step_by(s)) {
-                    *d = *v;
+        for (y, row) in src.chunks(g.w).enumerate() {
+            let (py, i) = ((y + g.pad) % s, (y + g.pad) / s);
+            for px in 0..s {
+                // The pixels x with (x + pad) % s == px land in columns j = (x + pad) / s.
+                let x0 = (px + s - g.pad % s) % s;
+                let j0 = (x0 + g.pad) / s;
+                let phase_row = &mut dst[(py * s + px) * pq + i * ph.ws..][..ph.ws];
+                for (d, c) in phase_row[j0..].iter_mut().zip(row[x0.min(g.w)..].chunks(s)) {
+                    *d = c[0];
                 }
             }
         }
@@ -223,8 +195,8 @@ fn from_phases(dxs: &[f32], nb: usize, g: &Geometry, ph: Phases, dx: &mut [f32])
                 let x0 = (px + s - g.pad % s) % s;
                 let j0 = (x0 + g.pad) / s;
                 let phase_row = &src[(py * s + px) * ph.hs * ph.ws + i * ph.ws..][..ph.ws];
-                for (d, v) in row.iter_mut().skip(x0).step_by(s).zip(&phase_row[j0..]) {
-                    *d = *v;
+                for (c, v) in row[x0.min(g.w)..].chunks_mut(s).zip(&phase_row[j0..]) {
+                    c[0] = *v;
                 }
             }
         }
@@ -721,9 +693,81 @@ mod tests {
         ([7, 8, 35, 35], [4, 8, 3, 3], 1, 1),
     ];
 
+    /// Shapes whose backward candle 0.11 itself gets wrong (it errors on a shape mismatch: it
+    /// seems to derive one output padding for both axes), checked against [`naive_grads`]:
+    /// padding wider than the stride, and strides that divide neither the size nor the kernel.
+    const EXTRA_CASES: &[([usize; 4], [usize; 4], usize, usize)] = &[
+        ([2, 3, 10, 9], [4, 3, 5, 5], 2, 2),
+        ([1, 2, 13, 11], [3, 2, 4, 4], 3, 1),
+    ];
+
+    /// Direct-loop reference: (output, grad_x, grad_w) of `sum(conv2d(x, w) * probe)`.
+    fn naive_grads(x: &Tensor, w: &Tensor, stride: usize, pad: usize, probe: &Tensor) -> [Vec<f32>; 3] {
+        let (b, cin, h, wi) = x.dims4().unwrap();
+        let (cout, _, kh, kw) = w.dims4().unwrap();
+        let (_, _, ho, wo) = probe.dims4().unwrap();
+        let xv = x.flatten_all().unwrap().to_vec1::<f32>().unwrap();
+        let wv = w.flatten_all().unwrap().to_vec1::<f32>().unwrap();
+        let pv = probe.flatten_all().unwrap().to_vec1::<f32>().unwrap();
+        let (mut out, mut gx, mut gw) = (vec![0f32; pv.len()], vec![0f32; xv.len()], vec![0f32; wv.len()]);
+        for (bi, co, oy, ox) in
+            (0..b * cout * ho * wo).map(|i| (i / (cout * ho * wo), i / (ho * wo) % cout, i / wo % ho, i % wo))
+        {
+            let o = ((bi * cout + co) * ho + oy) * wo + ox;
+            for (ci, ky, kx) in (0..cin * kh * kw).map(|t| (t / (kh * kw), t / kw % kh, t % kw)) {
+                let (iy, ix) = (
+                    (oy * stride + ky) as isize - pad as isize,
+                    (ox * stride + kx) as isize - pad as isize,
+                );
+                if iy < 0 || ix < 0 || iy as usize >= h || ix as usize >= wi {
+                    continue;
+                }
+                let xi = ((bi * cin + ci) * h + iy as usize) * wi + ix as usize;
+                let wj = ((co * cin + ci) * kh + ky) * kw + kx;
+                out[o] += xv[xi] * wv[wj];
+                gx[xi] += pv[o] * wv[wj];
+                gw[wj] += pv[o] * xv[xi];
+            }
+        }
+        [out, gx, gw]
+    }
+
+    #[test]
+    fn values_and_gradients_match_a_naive_reference() {
+        for (i, &(xs, ws, stride, pad)) in CASES.iter().chain(EXTRA_CASES).enumerate() {
+            let x = Var::from_tensor(&rand_tensor(&xs, 5 + i as u64)).unwrap();
+            let w = Var::from_tensor(&rand_tensor(&ws, 50 + i as u64)).unwrap();
+            let ours = conv2d(&x, &w, stride, pad).unwrap();
+            let probe = rand_tensor(ours.dims(), 500 + i as u64);
+            let grads = ours.mul(&probe).unwrap().sum_all().unwrap().backward().unwrap();
+            let [out, gx, gw] = naive_grads(&x, &w, stride, pad, &probe);
+            let dev = &Device::Cpu;
+            for (name, a, e) in [
+                (
+                    "output",
+                    ours.clone(),
+                    Tensor::from_vec(out, ours.shape(), dev).unwrap(),
+                ),
+                (
+                    "input",
+                    grads.get(&x).unwrap().clone(),
+                    Tensor::from_vec(gx, x.shape(), dev).unwrap(),
+                ),
+                (
+                    "weight",
+                    grads.get(&w).unwrap().clone(),
+                    Tensor::from_vec(gw, w.shape(), dev).unwrap(),
+                ),
+            ] {
+                let rel = max_abs_diff(&a, &e) / max_abs(&e).max(1e-6);
+                assert!(rel < 1e-4, "case {i} {name}: relative diff {rel}");
+            }
+        }
+    }
+
     #[test]
     fn forward_matches_candle_conv2d() {
-        for (i, &(xs, ws, stride, pad)) in CASES.iter().enumerate() {
+        for (i, &(xs, ws, stride, pad)) in CASES.iter().chain(EXTRA_CASES).enumerate() {
             let x = rand_tensor(&xs, 1 + i as u64);
             let w = rand_tensor(&ws, 100 + i as u64);
             let ours = conv2d(&x, &w, stride, pad).unwrap();
@@ -837,26 +881,5 @@ mod tests {
         assert!(conv2d(&rand_tensor(&[1, 3, 2, 2], 1), conv.weight(), 1, 0).is_err());
         assert!(conv2d(&rand_tensor(&[1, 4, 9, 9], 1), conv.weight(), 1, 0).is_err());
         assert!(conv2d(&x, conv.weight(), 0, 0).is_err());
-    }
-
-    #[test]
-    fn valid_range_matches_brute_force() {
-        for stride in 1..4 {
-            for pad in 0..3 {
-                for off in 0..5 {
-                    for len in 1..7 {
-                        let Some(out) = out_len(len, off + 1, stride, pad) else {
-                            continue;
-                        };
-                        let (lo, hi) = valid_range(off, stride, pad, len, out);
-                        for o in 0..out {
-                            let i = (o * stride + off) as isize - pad as isize;
-                            let inside = i >= 0 && (i as usize) < len;
-                            assert_eq!(inside, (lo..hi).contains(&o), "s{stride} p{pad} off{off} len{len} o{o}");
-                        }
-                    }
-                }
-            }
-        }
     }
 }

@@ -8,16 +8,36 @@
 //!
 //! - [`conv`]: [`conv2d`] (im2col + GEMM forward and backward), [`conv2d_fused`] (with bias and
 //!   ReLU in the same op) and the [`Conv2d`] layer.
+//! - [`linear`]: [`linear_fused`], a large dense layer on the same op (contiguous weight gradient).
 //! - [`pool`]: [`max_pool2x2`] and [`upsample_nearest2x`].
 
 pub mod conv;
+pub mod linear;
 pub mod pool;
 
 pub use conv::{conv2d, conv2d_fused, Activation, Conv2d};
+pub use linear::linear_fused;
 pub use pool::{max_pool2x2, upsample_nearest2x};
 
 use candle_core::backend::BackendStorage;
 use candle_core::{bail, CpuStorage, Layout, Result};
+use rayon::prelude::*;
+
+/// Output elements below which the ops' loops stay on the calling thread: forking rayon costs a
+/// few microseconds, more than a pass over a small image.
+const PAR_MIN_ELEMS: usize = 1 << 15;
+
+/// Runs `f(chunk_index, chunk)` over the `len`-sized chunks of `out`, on rayon when large.
+fn for_chunks(out: &mut [f32], len: usize, f: impl Fn(usize, &mut [f32]) + Sync + Send) {
+    if len == 0 {
+        return;
+    }
+    if out.len() >= PAR_MIN_ELEMS {
+        out.par_chunks_mut(len).enumerate().for_each(|(p, o)| f(p, o));
+    } else {
+        out.chunks_mut(len).enumerate().for_each(|(p, o)| f(p, o));
+    }
+}
 
 /// The f32 elements of a contiguous CPU tensor argument of a custom op, or an error naming it.
 fn contiguous_f32<'a>(s: &'a CpuStorage, l: &Layout, op: &str) -> Result<&'a [f32]> {

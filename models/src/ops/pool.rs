@@ -15,13 +15,8 @@
 //! Both take f32 CPU tensors on the fast path and fall back to exact tensor-op formulations
 //! elsewhere. Their backward ops are not themselves differentiable (no second-order gradients).
 
+use super::{contiguous_f32, for_chunks};
 use candle_core::{bail, CpuStorage, CustomOp1, CustomOp2, DType, Layout, Result, Shape, Tensor};
-use rayon::prelude::*;
-
-use super::contiguous_f32;
-
-/// Output elements below which the loops stay on the calling thread.
-const PAR_MIN_ELEMS: usize = 1 << 15;
 
 /// (B, C, H, W) of a rank-4 shape, or an error naming the op.
 fn dims4(dims: &[usize], op: &str) -> Result<(usize, usize, usize, usize)> {
@@ -29,18 +24,6 @@ fn dims4(dims: &[usize], op: &str) -> Result<(usize, usize, usize, usize)> {
         bail!("{op}: expected a (B, C, H, W) tensor, got {dims:?}")
     };
     Ok((b, c, h, w))
-}
-
-/// Runs `f(plane_index, out_plane)` over the `plane`-sized chunks of `out`, on rayon when large.
-fn for_planes(out: &mut [f32], plane: usize, f: impl Fn(usize, &mut [f32]) + Sync + Send) {
-    if plane == 0 {
-        return;
-    }
-    if out.len() >= PAR_MIN_ELEMS {
-        out.par_chunks_mut(plane).enumerate().for_each(|(p, o)| f(p, o));
-    } else {
-        out.chunks_mut(plane).enumerate().for_each(|(p, o)| f(p, o));
-    }
 }
 
 /// Index (0..4, row-major) of the first maximum of a 2×2 window.
@@ -72,7 +55,7 @@ impl CustomOp1 for MaxPool2x2 {
         let (b, c, h, w) = dims4(l.dims(), self.name())?;
         let (ho, wo) = (h / 2, w / 2);
         let mut out = vec![0f32; b * c * ho * wo];
-        for_planes(&mut out, ho * wo, |p, o| {
+        for_chunks(&mut out, ho * wo, |p, o| {
             let plane = &x[p * h * w..][..h * w];
             for oy in 0..ho {
                 for ox in 0..wo {
@@ -103,7 +86,7 @@ impl CustomOp2 for MaxPool2x2Bwd {
         let (b, c, h, w) = dims4(l1.dims(), self.name())?;
         let (ho, wo) = (h / 2, w / 2);
         let mut dx = vec![0f32; b * c * h * w];
-        for_planes(&mut dx, h * w, |p, d| {
+        for_chunks(&mut dx, h * w, |p, d| {
             let plane = &x[p * h * w..][..h * w];
             let gp = &g[p * ho * wo..][..ho * wo];
             for oy in 0..ho {
@@ -128,7 +111,7 @@ impl CustomOp1 for Upsample2x {
         let x = contiguous_f32(s, l, self.name())?;
         let (b, c, h, w) = dims4(l.dims(), self.name())?;
         let mut out = vec![0f32; b * c * 4 * h * w];
-        for_planes(&mut out, 4 * h * w, |p, o| {
+        for_chunks(&mut out, 4 * h * w, |p, o| {
             let plane = &x[p * h * w..][..h * w];
             for (y, src) in plane.chunks(w).enumerate() {
                 let row = &mut o[2 * y * 2 * w..][..2 * w];
@@ -159,7 +142,7 @@ impl CustomOp1 for SumPool2x2 {
         let (b, c, h, w) = dims4(l.dims(), self.name())?;
         let (ho, wo) = (h / 2, w / 2);
         let mut out = vec![0f32; b * c * ho * wo];
-        for_planes(&mut out, ho * wo, |p, o| {
+        for_chunks(&mut out, ho * wo, |p, o| {
             let plane = &g[p * h * w..][..h * w];
             for oy in 0..ho {
                 for ox in 0..wo {
@@ -241,8 +224,8 @@ mod tests {
 
     #[test]
     fn max_pool_values_and_gradient_match_reshape_max() {
-        // 300 x 300 elements exceed PAR_MIN_ELEMS, so the rayon path is covered too.
-        for (i, shape) in [[2, 3, 6, 4], [1, 2, 2, 2], [2, 4, 48, 48]].iter().enumerate() {
+        // The last shape's output (36,864 elements) exceeds PAR_MIN_ELEMS: the rayon path is covered too.
+        for (i, shape) in [[2, 3, 6, 4], [1, 2, 2, 2], [4, 16, 48, 48]].iter().enumerate() {
             let x = Var::from_tensor(&distinct(shape, i)).unwrap();
             let (b, c, h, w) = dims4(shape, "test").unwrap();
             let ours = max_pool2x2(&x).unwrap();

@@ -1,0 +1,228 @@
+//! `orla bench learner`: the learner's hot paths beside the PyTorch peer.
+//!
+//! Figures (each the median of repeated timed windows):
+//! - `learner/gat-dqn-update`: one Double-DQN update through `orla_learner::dqn::Dqn::update`
+//!   (batch 32 graphs of up to 6 nodes with 9 features, hidden 128, Huber loss, clip 10, Adam) —
+//!   the shapes of `shared/peers/torch_gat_dqn_bench.py`;
+//! - `learner/gat-act`: one greedy action on one graph;
+//! - `learner/cnn-dqn-update`: one Nature-CNN dueling DQN update, batch 32 of 4×84×84.
+//!
+//! Each thread count runs in a child process of its own (the thread pools are sized once per
+//! process). With `--peer PYTHON` the peer script runs right after, in the same sitting, and the
+//! ratios are printed.
+
+use std::process::Command;
+use std::time::Instant;
+
+use anyhow::{Context, Result};
+use candle_core::{DType, Device, Module, Tensor, D};
+use candle_nn::{VarBuilder, VarMap};
+use orla_envs::symbolic::Graph;
+use orla_learner::config::DqnConfig;
+use orla_learner::dqn::Dqn;
+use orla_learner::net::{NetInput, NetSpec};
+use orla_learner::replay::Transition;
+use orla_learner::state::Obs;
+use orla_models::cnn::{NatureCnnConfig, NatureCnnDueling};
+use orla_models::{sorted_vars, Adam, AdamConfig};
+use rand::{Rng, SeedableRng};
+
+use super::bench::Report;
+
+/// Median rate (calls per second) of `f` over `windows` windows of about `seconds / windows` each.
+fn rate(mut f: impl FnMut() -> Result<()>, seconds: f64, windows: usize) -> Result<f64> {
+    for _ in 0..3 {
+        f()?;
+    }
+    let mut rates = Vec::new();
+    for _ in 0..windows.max(1) {
+        let start = Instant::now();
+        let mut n = 0u64;
+        while start.elapsed().as_secs_f64() < seconds / windows.max(1) as f64 || n < 2 {
+            f()?;
+            n += 1;
+        }
+        rates.push(n as f64 / start.elapsed().as_secs_f64());
+    }
+    rates.sort_by(f64::total_cmp);
+    Ok(rates[rates.len() / 2])
+}
+
+fn random_graph(rng: &mut impl Rng, nodes: usize) -> Obs {
+    Obs::Graph(Graph {
+        num_nodes: nodes,
+        feature_dim: 9,
+        features: (0..nodes * 9).map(|_| rng.random::<f32>() * 2.0 - 1.0).collect(),
+    })
+}
+
+/// Measure this process's figures (thread count fixed by the parent through RAYON_NUM_THREADS).
+pub fn measure_here(report: &Report, threads: usize, seconds: f64) -> Result<()> {
+    let mut rng = rand::rngs::SmallRng::seed_from_u64(0);
+    let spec = NetSpec {
+        input: NetInput::Graph {
+            feature_dim: 9,
+            num_types: 4,
+            hidden: 128,
+            heads: 1,
+            layers: 2,
+            velocity_scale: 10.0,
+        },
+        num_actions: 3,
+    };
+    let cfg = DqnConfig {
+        n_step: 1,
+        ..DqnConfig::default()
+    };
+    let mut dqn = Dqn::new(spec, cfg, 0)?;
+    // As in the peer: 4 real nodes, and each of the last 2 present with probability 1/2.
+    let transitions: Vec<Transition> = (0..32)
+        .map(|_| {
+            let n = 4 + usize::from(rng.random::<bool>()) + usize::from(rng.random::<bool>());
+            Transition {
+                obs: random_graph(&mut rng, n),
+                action: rng.random_range(0..3),
+                reward: rng.random::<f32>() * 2.0 - 1.0,
+                discount: 0.99,
+                next_obs: random_graph(&mut rng, n),
+            }
+        })
+        .collect();
+    let batch: Vec<&Transition> = transitions.iter().collect();
+    let update = rate(|| Ok(dqn.update(&batch).map(|_| ())?), seconds, 5)?;
+    report.figure(
+        &format!("learner/gat-dqn-update/threads={threads}"),
+        update,
+        "updates/s",
+    );
+    let one = random_graph(&mut rng, 6);
+    let act = rate(|| Ok(dqn.greedy(&one).map(|_| ())?), seconds, 5)?;
+    report.figure(&format!("learner/gat-act/threads={threads}"), act, "acts/s");
+
+    // Nature CNN: the peer's update (Q(s,a) by one-hot, max target, smooth L1, Adam; no clip).
+    let dev = Device::Cpu;
+    let make = || -> Result<(VarMap, NatureCnnDueling)> {
+        let vm = VarMap::new();
+        let cfg = NatureCnnConfig {
+            in_channels: 4,
+            height: 84,
+            width: 84,
+            num_actions: 3,
+        };
+        let net = NatureCnnDueling::new(&cfg, VarBuilder::from_varmap(&vm, DType::F32, &dev))?;
+        orla_models::init::reseed(&vm, 0)?;
+        Ok((vm, net))
+    };
+    let (vm, cnn) = make()?;
+    let (_tvm, target) = make()?;
+    let mut adam = Adam::new(sorted_vars(&vm), AdamConfig::default());
+    let x = Tensor::rand(0f32, 1.0, (32, 4, 84, 84), &dev)?;
+    let x2 = Tensor::rand(0f32, 1.0, (32, 4, 84, 84), &dev)?;
+    let mut onehot = vec![0f32; 32 * 3];
+    for i in 0..32 {
+        onehot[i * 3 + rng.random_range(0..3)] = 1.0;
+    }
+    let onehot = Tensor::from_vec(onehot, (32, 3), &dev)?;
+    let r = Tensor::rand(-1f32, 1.0, 32, &dev)?;
+    let mut cnn_step = || -> Result<()> {
+        let q = (cnn.forward(&x)? * &onehot)?.sum(D::Minus1)?;
+        let q2 = target.forward(&x2)?.detach().max(D::Minus1)?;
+        let y = (&r + q2.affine(0.99, 0.0)?)?;
+        let loss = orla_learner::dqn::huber(&(q - y)?, 1.0)?.mean_all()?;
+        adam.step(&loss.backward()?)?;
+        Ok(())
+    };
+    let cnn_rate = rate(&mut cnn_step, seconds.max(3.0), 3)?;
+    report.figure(
+        &format!("learner/cnn-dqn-update/threads={threads}"),
+        cnn_rate,
+        "updates/s",
+    );
+    Ok(())
+}
+
+/// Run every thread count in a child process, then the peer if asked; print all figures.
+pub fn run(report: &Report, json: bool, seconds: f64, peer: Option<&str>) -> Result<()> {
+    let exe = std::env::current_exe().context("locating the orla binary")?;
+    let mut ours = std::collections::HashMap::new();
+    for threads in [1usize, 2] {
+        let out = Command::new(&exe)
+            .args([
+                "bench",
+                "learner-child",
+                "--threads",
+                &threads.to_string(),
+                "--seconds",
+                &seconds.to_string(),
+            ])
+            .env("RAYON_NUM_THREADS", threads.to_string())
+            .output()
+            .context("running the bench child")?;
+        anyhow::ensure!(
+            out.status.success(),
+            "bench child failed: {}",
+            String::from_utf8_lossy(&out.stderr)
+        );
+        for line in String::from_utf8_lossy(&out.stdout).lines() {
+            let v: serde_json::Value = serde_json::from_str(line).context("bench child output")?;
+            let (name, value) = (
+                v["bench"].as_str().unwrap_or_default().to_string(),
+                v["value"].as_f64().unwrap_or(0.0),
+            );
+            report.figure(&name, value, v["unit"].as_str().unwrap_or_default());
+            ours.insert(name, value);
+        }
+    }
+    let Some(python) = peer else {
+        if !json {
+            println!("(add --peer /path/to/python with torch installed to run the PyTorch peer beside these)");
+        }
+        return Ok(());
+    };
+    let script = peer_script()?;
+    for threads in [1usize, 2] {
+        let out = Command::new(python)
+            .arg(&script)
+            .arg(threads.to_string())
+            .output()
+            .with_context(|| format!("running {python} {}", script.display()))?;
+        anyhow::ensure!(
+            out.status.success(),
+            "peer failed: {}",
+            String::from_utf8_lossy(&out.stderr)
+        );
+        for line in String::from_utf8_lossy(&out.stdout).lines() {
+            let mut parts = line.split_whitespace();
+            let (Some(key), Some(val)) = (parts.next(), parts.next()) else {
+                continue;
+            };
+            let Ok(val) = val.parse::<f64>() else { continue };
+            let (ours_name, unit) = match key {
+                "gat_dqn_update_per_s" => ("learner/gat-dqn-update", "updates/s"),
+                "gat_act_per_s" => ("learner/gat-act", "acts/s"),
+                "cnn_dqn_update_per_s" => ("learner/cnn-dqn-update", "updates/s"),
+                _ => continue,
+            };
+            let name = format!("{ours_name}/threads={threads}");
+            report.figure(&format!("peer/{name}"), val, unit);
+            if let Some(o) = ours.get(&name) {
+                report.figure(&format!("ratio/{name}"), o / val, "x");
+            }
+        }
+    }
+    Ok(())
+}
+
+/// The peer script: `shared/peers/` beside the repository (as laid out for developers and CI).
+fn peer_script() -> Result<std::path::PathBuf> {
+    for base in [
+        std::path::PathBuf::from("../shared/peers"),
+        std::path::PathBuf::from("shared/peers"),
+    ] {
+        let p = base.join("torch_gat_dqn_bench.py");
+        if p.is_file() {
+            return Ok(p);
+        }
+    }
+    anyhow::bail!("cannot find shared/peers/torch_gat_dqn_bench.py beside the repository")
+}
