@@ -27,6 +27,8 @@ enum Command {
     Eval(cmd::train::EvalArgs),
     /// The Navigation goal-coverage map of a checkpoint (paper Figure 4), printed and drawn.
     Coverage(cmd::train::CoverageArgs),
+    /// A run's evaluation curves: a table of normalised scores and an SVG chart.
+    Curves(cmd::curves::CurvesArgs),
     /// Benchmarks (`--json` prints one `{"bench", "value", "unit"}` object a line).
     #[command(subcommand)]
     Bench(cmd::bench::BenchCommand),
@@ -44,6 +46,7 @@ fn main() -> std::process::ExitCode {
         Command::Train(a) => cmd::train::train(a),
         Command::Eval(a) => cmd::train::eval(a),
         Command::Coverage(a) => cmd::train::coverage(a),
+        Command::Curves(a) => cmd::curves::run(a),
     };
     match result {
         Ok(()) => std::process::ExitCode::SUCCESS,

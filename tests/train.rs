@@ -109,6 +109,28 @@ fn ggat_dqn_run_writes_its_directory_and_its_checkpoint_evaluates() {
     assert_eq!(rec["env"], "diagonal-balls:balls=4");
     assert_eq!(rec["episodes"], 2);
 
+    let svg = out.join("curves.svg");
+    let table = ok(&orla(&[
+        "curves",
+        "--run",
+        run.to_str().unwrap(),
+        "--out",
+        svg.to_str().unwrap(),
+    ]));
+    assert_eq!(
+        table
+            .lines()
+            .filter(|l| l.trim_start().starts_with("600") || l.trim_start().starts_with("1200"))
+            .count(),
+        2,
+        "{table}"
+    );
+    let chart = std::fs::read_to_string(&svg).unwrap();
+    assert!(
+        chart.starts_with("<svg") && chart.matches("<polyline").count() == 5,
+        "one curve per instance"
+    );
+
     let o = orla(&["eval", "--checkpoint", run.to_str().unwrap(), "--env", "pizza:pizzas=3"]);
     assert!(!o.status.success(), "a column-balls policy cannot read pizza");
     assert!(

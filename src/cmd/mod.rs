@@ -2,6 +2,7 @@
 
 pub mod bench;
 mod bench_learner;
+pub mod curves;
 pub mod envs;
 mod images;
 pub mod train;

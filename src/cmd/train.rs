@@ -20,9 +20,10 @@ pub struct TrainArgs {
     /// Run every role in one loop, in one thread, deterministically (the reference mode).
     #[arg(long)]
     serial: bool,
-    /// The run's configuration (see configs/).
+    /// The run's configuration (see configs/). Default: the built-in copy of
+    /// configs/column-balls/ggat-dqn.toml (G-GAT DQN on Column-Balls 1-3, tested on 4 and 5).
     #[arg(long)]
-    config: PathBuf,
+    config: Option<PathBuf>,
     /// Override a field: `section.key=value` (repeatable), e.g. `--set train.frames=20000`.
     #[arg(long = "set", value_name = "KEY=VALUE")]
     set: Vec<String>,
@@ -42,16 +43,19 @@ pub fn set_threads(n: usize) {
     }
 }
 
+/// The config `orla train` runs without `--config`.
+const DEFAULT_CONFIG: &str = include_str!("../../configs/column-balls/ggat-dqn.toml");
+
 /// Run `orla train`.
 pub fn train(a: TrainArgs) -> Result<()> {
     set_threads(a.threads);
     if !a.serial {
-        bail!(
-            "the distributed runtime (issue 4) is not in this build yet: run `orla train --serial --config {}`",
-            a.config.display()
-        );
+        bail!("the distributed runtime (issue 4) is not in this build yet: add --serial");
     }
-    let resolved = TrainConfig::load(&a.config, &a.set)?;
+    let resolved = match &a.config {
+        Some(path) => TrainConfig::load(path, &a.set)?,
+        None => TrainConfig::from_toml(DEFAULT_CONFIG, "the built-in default config", &a.set)?,
+    };
     let cfg = &resolved.config;
     eprintln!(
         "training {:?}/{:?} on {} for {} frames; test instances: {}",
