@@ -3,7 +3,9 @@
 //! (`shared/peers/torch_gat_dqn_bench.py`).
 //!
 //! Run with `RAYON_NUM_THREADS=1 cargo run --release -p orla-models --example cnn_bench` (and 2).
-//! Pass `quick` to skip the (slow) candle-conv reference update, `update` to skip the layer table.
+//! Pass `quick` to skip the (slow) candle-conv reference update, `update` to skip the layer table,
+//! `iters=N` to run exactly N Adam updates and print their min and median (for CPU time under
+//! `perf stat`, and a least-disturbed sample, on a busy machine).
 
 use std::time::Instant;
 
@@ -130,7 +132,7 @@ fn candle_forward(vm: &VarMap, x: &Tensor) -> Result<Tensor> {
     a.broadcast_sub(&a.mean_keepdim(1)?)?.broadcast_add(&v)
 }
 
-fn bench_update(c: usize, hw: usize, with_candle: bool) -> Result<()> {
+fn bench_update(c: usize, hw: usize, with_candle: bool, fixed_iters: Option<usize>) -> Result<()> {
     let cfg = NatureCnnConfig {
         in_channels: c,
         height: hw,
@@ -154,6 +156,23 @@ fn bench_update(c: usize, hw: usize, with_candle: bool) -> Result<()> {
         let target = (r.clone() + (q2.max(1)?.detach() * 0.99)?)?;
         huber(&(q - target)?)
     };
+    let mut adam = Adam::new(sorted_vars(&vm), AdamConfig::default());
+    if let Some(n) = fixed_iters {
+        // Exactly `n` Adam updates, then the min and median wall time of one (for `perf stat` CPU
+        // time on a busy machine, and a least-disturbed sample in the min).
+        let mut times = Vec::with_capacity(n);
+        for _ in 0..n {
+            let t = Instant::now();
+            let loss = loss_of(net.forward(&x)?, tgt.forward(&x2)?)?;
+            adam.step(&loss.backward()?).map_err(candle_core::Error::from)?;
+            times.push(t.elapsed().as_secs_f64() * 1e3);
+        }
+        times.sort_by(f64::total_cmp);
+        if let (Some(min), Some(med)) = (times.first(), times.get(n / 2)) {
+            println!("adam update ms: min {min:.1} median {med:.1} ({n} updates)");
+        }
+        return Ok(());
+    }
     let fwd = time(|| net.forward(&x), 5, 1.0)?;
     let mut sgd = SGD::new(vm.all_vars(), 1e-4)?;
     let ours_sgd = time(
@@ -165,7 +184,6 @@ fn bench_update(c: usize, hw: usize, with_candle: bool) -> Result<()> {
         5,
         2.0,
     )?;
-    let mut adam = Adam::new(sorted_vars(&vm), AdamConfig::default());
     let ours_adam = time(
         || {
             let loss = loss_of(net.forward(&x)?, tgt.forward(&x2)?)?;
@@ -205,6 +223,11 @@ fn bench_update(c: usize, hw: usize, with_candle: bool) -> Result<()> {
 
 fn main() -> Result<()> {
     let quick = std::env::args().any(|a| a == "quick");
+    // `iters=N`: run exactly N Adam updates of the 4x84x84 network, print min/median, exit.
+    let fixed = std::env::args().find_map(|a| a.strip_prefix("iters=").and_then(|n| n.parse().ok()));
+    if fixed.is_some() {
+        return bench_update(4, 84, false, fixed);
+    }
     let layers = !std::env::args().any(|a| a == "update");
     println!("threads {}", candle_core::utils::get_num_threads());
     for (x, w, s, dx) in [
@@ -222,7 +245,7 @@ fn main() -> Result<()> {
     if layers {
         bench_pool()?;
     }
-    bench_update(4, 84, !quick)?;
-    bench_update(12, 48, !quick)?;
+    bench_update(4, 84, !quick, None)?;
+    bench_update(12, 48, !quick, None)?;
     Ok(())
 }

@@ -100,6 +100,11 @@ impl Geometry {
         self.ho * self.wo
     }
 
+    /// A 1×1 kernel on 1×1 images without padding: a dense layer, whose column matrix is just `xᵀ`.
+    fn is_dense(&self) -> bool {
+        (self.kh, self.kw, self.h, self.w, self.pad) == (1, 1, 1, 1, 0)
+    }
+
     /// Columns of the column matrix: one per output pixel of the whole batch.
     fn n(&self) -> usize {
         self.b * self.l()
@@ -290,6 +295,23 @@ impl Conv2dOp {
             bail!("{}: bias must have {} elements", Self::NAME, g.cout)
         }
         let (k, l, chw) = (g.k(), g.l(), g.cin * g.h * g.w);
+        if g.is_dense() {
+            // x (B, K) · Wᵀ (K, Cout) is already the (B, Cout) output: no im2col, no permute.
+            let x_l = Layout::contiguous_with_offset((g.b, k), l1.start_offset());
+            let w_t = strided(k, g.cout, 1, k, l2.start_offset());
+            let mut out = gemm(s1, x_l, s2, w_t, (g.b, g.cout, k))?;
+            for row in out.chunks_mut(g.cout) {
+                for (co, v) in row.iter_mut().enumerate() {
+                    let y = *v + bias.map_or(0.0, |b| b[co]);
+                    *v = if self.activation == Activation::Relu {
+                        y.max(0.0)
+                    } else {
+                        y
+                    };
+                }
+            }
+            return Ok((CpuStorage::F32(out), Shape::from((g.b, g.cout, 1, 1))));
+        }
         let (bb, ph) = (block_images(&g), Phases::new(&g));
         let mut out = vec![0f32; g.b * g.cout * l];
         let mut cols = CpuStorage::F32(vec![0f32; k * bb * l]);
@@ -474,6 +496,22 @@ impl CustomOp3 for Conv2dBwd {
         let (k, l, n, chw) = (g.k(), g.l(), g.n(), g.cin * g.h * g.w);
         let nw = if self.need_w { g.cout * k } else { 0 };
         let nx = if self.need_x { g.b * chw } else { 0 };
+        if g.is_dense() {
+            // x is (B, K) and G is (Cout, B): grad_W = G · x, grad_x = Gᵀ · W, no im2col/col2im.
+            let mut out = Vec::with_capacity(nw + nx);
+            let g_l = Layout::contiguous_with_offset((g.cout, n), l3.start_offset());
+            if self.need_w {
+                let x_l = Layout::contiguous_with_offset((g.b, k), l1.start_offset());
+                out.extend(gemm(s3, g_l.clone(), s1, x_l, (g.cout, k, g.b))?);
+            }
+            if self.need_x {
+                let g_t = strided(g.b, g.cout, 1, n, l3.start_offset());
+                let w_l = Layout::contiguous_with_offset((g.cout, k), l2.start_offset());
+                out.extend(gemm(s3, g_t, s2, w_l, (g.b, k, g.cout))?);
+            }
+            let len = out.len();
+            return Ok((CpuStorage::F32(out), Shape::from(len)));
+        }
         let mut out = vec![0f32; nw + nx];
         let (gw, gx) = out.split_at_mut(nw);
         let (bb, ph) = (block_images(g), Phases::new(g));
@@ -689,6 +727,8 @@ mod tests {
         ([3, 5, 9, 7], [6, 5, 3, 3], 1, 1),
         ([2, 3, 11, 9], [4, 3, 3, 3], 2, 1),
         ([1, 2, 5, 5], [3, 2, 1, 1], 1, 0),
+        // 1×1 kernel on 1×1 images: the dense-layer path (no im2col).
+        ([4, 6, 1, 1], [3, 6, 1, 1], 1, 0),
         // K·L = 72·1225: two images per block, so blocks of 2, 2, 2 and a remainder of 1.
         ([7, 8, 35, 35], [4, 8, 3, 3], 1, 1),
     ];
