@@ -119,14 +119,16 @@ fn svg(series: &BTreeMap<String, Series>, max_frames: u64) -> String {
             yy + 4.0
         );
     }
-    for k in 0..=5 {
-        let v = lo + (hi - lo) * k as f64 / 5.0;
+    for k in 0..=8 {
+        let v = lo + 0.2 * k as f64;
         let _ = write!(
             s,
-            r#"<text x="{}" y="{}" text-anchor="end">{v:.2}</text>"#,
+            r#"<text x="{}" y="{}" text-anchor="end">{v:.1}</text>"#,
             left - 6.0,
             y(v) + 4.0
         );
+    }
+    for k in 0..=5 {
         let f = max_frames as f64 * k as f64 / 5.0;
         let _ = write!(
             s,
