@@ -21,8 +21,15 @@ enum Command {
     /// Inspect the five domains: list them, render frames and GIFs, measure the baselines.
     #[command(subcommand)]
     Envs(cmd::envs::EnvsCommand),
-    /// Train a policy (`--serial`: every role in one deterministic loop).
+    /// Train a policy: router, learner and actors in one process over Zenoh (`--serial`: every
+    /// role in one deterministic loop).
     Train(cmd::train::TrainArgs),
+    /// The learner role: replay from the network, updates, weights back (see deploy/).
+    Learner(cmd::cluster::LearnerArgs),
+    /// An actor role: one training instance (`--instance I`) or the evaluation (`--eval`).
+    Actor(cmd::cluster::ActorArgs),
+    /// A Zenoh router (what `zenohd` does), so a deployment needs no other binary.
+    Router(cmd::cluster::RouterArgs),
     /// Evaluate a checkpoint greedily on any instances, with the normalised score.
     Eval(cmd::train::EvalArgs),
     /// The Navigation goal-coverage map of a checkpoint (paper Figure 4), printed and drawn.
@@ -44,6 +51,9 @@ fn main() -> std::process::ExitCode {
         Command::Envs(c) => cmd::envs::run(c),
         Command::Bench(c) => cmd::bench::run(c),
         Command::Train(a) => cmd::train::train(a),
+        Command::Learner(a) => cmd::cluster::learner(a),
+        Command::Actor(a) => cmd::cluster::actor(a),
+        Command::Router(a) => cmd::cluster::router(a),
         Command::Eval(a) => cmd::train::eval(a),
         Command::Coverage(a) => cmd::train::coverage(a),
         Command::Curves(a) => cmd::curves::run(a),

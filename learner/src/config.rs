@@ -98,6 +98,9 @@ pub struct TrainConfig {
     /// PPO hyperparameters.
     #[serde(default)]
     pub ppo: PpoConfig,
+    /// The distributed runtime (`orla train`, `orla learner`, `orla actor`); serial mode ignores it.
+    #[serde(default)]
+    pub distributed: DistributedConfig,
 }
 
 /// `[run]`
@@ -301,6 +304,38 @@ impl Default for PpoConfig {
             ent_coef: 0.01,
             vf_coef: 0.5,
             grad_clip: 0.5,
+        }
+    }
+}
+
+/// `[distributed]`: how the actor–learner runtime moves experience and weights.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct DistributedConfig {
+    /// Transitions per experience chunk an actor publishes.
+    pub chunk: usize,
+    /// Updates between weight publications (acting lags the learner by at most this many updates).
+    pub weights_every: u64,
+    /// How far, in frames, the actors together may run ahead of what the replay ratio
+    /// (`1 / dqn.train_every` updates a frame) has paid for; beyond it they wait for the learner.
+    pub ahead_frames: u64,
+    /// Actor processes per training instance that `orla train` and `deploy/launch.sh` start.
+    pub actors_per_instance: usize,
+    /// Chunks the learner's inbox holds (flow control keeps it far below this).
+    pub queue: usize,
+    /// Seconds the learner waits, after the budget is spent, for the eval actor's last results.
+    pub final_eval_timeout_s: u64,
+}
+
+impl Default for DistributedConfig {
+    fn default() -> Self {
+        Self {
+            chunk: 64,
+            weights_every: 10,
+            ahead_frames: 1_000,
+            actors_per_instance: 1,
+            queue: 4_096,
+            final_eval_timeout_s: 600,
         }
     }
 }
@@ -518,6 +553,32 @@ impl TrainConfig {
         check(p.rollout > 0, "ppo.rollout", p.rollout, "must be at least 1")?;
         check(p.epochs > 0, "ppo.epochs", p.epochs, "must be at least 1")?;
         check(p.minibatch > 0, "ppo.minibatch", p.minibatch, "must be at least 1")?;
+        let x = &self.distributed;
+        check(
+            x.chunk > 0 && x.chunk <= orla_proto::MAX_CHUNK,
+            "distributed.chunk",
+            x.chunk,
+            "must be in 1..=4096",
+        )?;
+        check(
+            x.weights_every > 0,
+            "distributed.weights_every",
+            x.weights_every,
+            "must be at least 1",
+        )?;
+        check(
+            x.ahead_frames >= x.chunk as u64,
+            "distributed.ahead_frames",
+            x.ahead_frames,
+            "must be at least one chunk",
+        )?;
+        check(
+            x.actors_per_instance > 0 && x.actors_per_instance <= 64,
+            "distributed.actors_per_instance",
+            x.actors_per_instance,
+            "must be in 1..=64",
+        )?;
+        check(x.queue > 0, "distributed.queue", x.queue, "must be at least 1")?;
         Ok(())
     }
 

@@ -19,9 +19,10 @@ use orla_models::optim::{Adam, AdamConfig};
 use rand::Rng;
 
 use crate::config::DqnConfig;
-use crate::error::Result;
+use crate::error::{LearnerError, Result};
 use crate::net::{batch, NetSpec, QNetwork};
 use crate::replay::Transition;
+use crate::rundir::{read_file, write_checkpoint, CheckpointFiles, CheckpointMeta};
 use crate::state::Obs;
 
 /// What one update measured.
@@ -97,6 +98,52 @@ impl Dqn {
     /// Restore the update counter (from a checkpoint).
     pub fn set_updates(&mut self, n: u64) {
         self.updates = n;
+    }
+
+    /// Write a checkpoint of the networks, the optimiser and `meta`'s counters under `run`.
+    pub fn write_checkpoint(&self, run: &std::path::Path, meta: &CheckpointMeta) -> Result<std::path::PathBuf> {
+        let model = self.online.to_bytes()?;
+        let target = self.target.to_bytes()?;
+        let optimizer = self.adam.state_to_safetensors()?;
+        write_checkpoint(
+            run,
+            meta,
+            CheckpointFiles {
+                model: &model,
+                target: &target,
+                optimizer: &optimizer,
+            },
+        )
+    }
+
+    /// Restore the networks, the optimiser and the update counter from the checkpoint folder `dir`
+    /// (written by [`Dqn::write_checkpoint`] for the same network spec).
+    pub fn restore(&mut self, dir: &std::path::Path, meta: &CheckpointMeta) -> Result<()> {
+        if meta.net != *self.online.spec() {
+            return Err(LearnerError::Checkpoint {
+                path: dir.to_path_buf(),
+                reason: format!(
+                    "network {:?} differs from the configuration's {:?}",
+                    meta.net,
+                    self.online.spec()
+                ),
+            });
+        }
+        let bad = |e: LearnerError| LearnerError::Checkpoint {
+            path: dir.to_path_buf(),
+            reason: e.to_string(),
+        };
+        self.online
+            .load_bytes(&read_file(dir, "model.safetensors")?)
+            .map_err(bad)?;
+        self.target
+            .load_bytes(&read_file(dir, "target.safetensors")?)
+            .map_err(bad)?;
+        self.adam
+            .load_state_safetensors(&read_file(dir, "optimizer.safetensors")?)
+            .map_err(|e| bad(e.into()))?;
+        self.updates = meta.updates;
+        Ok(())
     }
 
     /// The greedy action of the online network.

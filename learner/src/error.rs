@@ -34,6 +34,9 @@ pub enum LearnerError {
         /// What is wrong.
         reason: String,
     },
+    /// Zenoh: a session, declaration or send failed.
+    #[error(transparent)]
+    Transport(#[from] orla_transport::TransportError),
     /// A method or algorithm this build does not provide for the requested setting.
     #[error("{0}")]
     Unsupported(String),

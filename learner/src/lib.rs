@@ -14,8 +14,11 @@
 //! - [`eval`]: evaluation episodes and records.
 //! - [`rundir`]: run directory layout and checkpoints.
 //! - [`serial`]: the serial training loop.
+//! - [`distributed`]: the learner role of the distributed runtime (replay fed over Zenoh).
+//! - [`wire`]: observations to and from their wire form.
 
 pub mod config;
+pub mod distributed;
 pub mod dqn;
 mod error;
 pub mod eval;
@@ -25,5 +28,6 @@ pub mod replay;
 pub mod rundir;
 pub mod serial;
 pub mod state;
+pub mod wire;
 
 pub use error::{LearnerError, Result};

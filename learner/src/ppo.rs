@@ -533,6 +533,7 @@ pub fn run(resolved: &Resolved, observer: &mut dyn FnMut(&Progress)) -> Result<R
             episodes,
             updates: ppo.updates(),
             epsilon: 0.0,
+            weights_version: 0,
         };
         let model = ppo.policy().to_bytes()?;
         let optimizer = ppo.adam().state_to_safetensors()?;

@@ -180,6 +180,11 @@ impl InstanceReplays {
         self.buffers.len()
     }
 
+    /// Whether some instance's buffer holds `min_len` transitions and `alive` says yes.
+    pub fn has_ready(&self, min_len: usize, alive: impl Fn(usize) -> bool) -> bool {
+        (0..self.buffers.len()).any(|i| self.buffers[i].len() >= min_len.max(1) && alive(i))
+    }
+
     /// The next instance, round-robin, among those whose buffer holds at least `min_len`
     /// transitions and for which `alive` says yes; `None` if there is none.
     pub fn next_instance(&mut self, min_len: usize, alive: impl Fn(usize) -> bool) -> Option<usize> {

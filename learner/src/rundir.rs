@@ -106,6 +106,9 @@ pub struct CheckpointMeta {
     pub updates: u64,
     /// Exploration rate at the time.
     pub epsilon: f64,
+    /// Weights versions published so far (distributed runs; 0 in serial mode).
+    #[serde(default)]
+    pub weights_version: u64,
 }
 
 /// The files of one checkpoint.

@@ -24,7 +24,7 @@ use crate::error::{LearnerError, Result};
 use crate::eval::{ends, episode_returns, Ends, EvalRecord, EVAL_SEED_BASE};
 use crate::net::{NetInput, NetSpec};
 use crate::replay::{InstanceReplays, NStep, Transition};
-use crate::rundir::{write_checkpoint, CheckpointFiles, CheckpointMeta, RunDir};
+use crate::rundir::{CheckpointMeta, RunDir};
 use crate::state::{GoldGraphSource, Obs, PixelSource, StateSource};
 
 /// What the progress display is told after every episode and evaluation.
@@ -248,19 +248,9 @@ pub fn run(resolved: &Resolved, observer: &mut dyn FnMut(&Progress)) -> Result<R
             episodes,
             updates: dqn.updates(),
             epsilon: eps,
+            weights_version: 0,
         };
-        let model = dqn.online().to_bytes()?;
-        let target = dqn.target().to_bytes()?;
-        let optimizer = dqn.adam().state_to_safetensors()?;
-        write_checkpoint(
-            path,
-            &meta,
-            CheckpointFiles {
-                model: &model,
-                target: &target,
-                optimizer: &optimizer,
-            },
-        )?;
+        dqn.write_checkpoint(path, &meta)?;
         Ok(())
     };
 

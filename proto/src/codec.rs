@@ -17,7 +17,7 @@ use serde::de::DeserializeOwned;
 use serde::Serialize;
 
 /// The schema version written into and required of every message.
-pub const SCHEMA_VERSION: u16 = 1;
+pub const SCHEMA_VERSION: u16 = 2;
 
 /// The largest encoded message accepted or produced, header included (64 MiB: a CNN's weights are
 /// ~7 MiB, a batch of 256 48×48 frames ~1.7 MiB).
@@ -46,6 +46,8 @@ pub enum MessageKind {
     Metrics = 7,
     /// [`crate::Heartbeat`]
     Heartbeat = 8,
+    /// [`crate::Credit`]
+    Credit = 9,
 }
 
 impl MessageKind {
@@ -60,6 +62,7 @@ impl MessageKind {
             EvalResult,
             Metrics,
             Heartbeat,
+            Credit,
         ]
         .into_iter()
         .find(|k| *k as u8 == b)

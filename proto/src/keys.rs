@@ -5,6 +5,7 @@
 //! | `orla/<run>/experience/<instance>/<actor>` | [`crate::ExperienceChunk`] | actors |
 //! | `orla/<run>/weights` | [`crate::Weights`] | learner (publisher) |
 //! | `orla/<run>/weights/latest` | [`crate::Weights`] | learner (queryable, for late joiners) |
+//! | `orla/<run>/credit` | [`crate::Credit`] | learner |
 //! | `orla/<run>/eval/<actor>` | [`crate::EvalResult`] | eval actors |
 //! | `orla/<run>/metrics/<role>/<id>` | JSON object | every role |
 //! | `orla/<run>/alive/<role>/<id>` | liveliness token | every role |
@@ -90,6 +91,11 @@ impl RunId {
         format!("{ROOT}/{self}/weights/latest")
     }
 
+    /// The learner's flow-control messages.
+    pub fn credit(&self) -> String {
+        format!("{ROOT}/{self}/credit")
+    }
+
     /// `orla/<run>/eval/<actor>`.
     pub fn eval(&self, actor: u32) -> String {
         format!("{ROOT}/{self}/eval/{actor}")
@@ -163,6 +169,7 @@ mod tests {
         assert_eq!(r.experience_all(), "orla/cb-1/experience/**");
         assert_eq!(r.weights(), "orla/cb-1/weights");
         assert_eq!(r.weights_latest(), "orla/cb-1/weights/latest");
+        assert_eq!(r.credit(), "orla/cb-1/credit");
         assert_eq!(r.eval(0), "orla/cb-1/eval/0");
         assert_eq!(r.eval_all(), "orla/cb-1/eval/**");
         assert_eq!(r.metrics(Role::Learner, 0), "orla/cb-1/metrics/learner/0");

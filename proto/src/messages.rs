@@ -164,7 +164,8 @@ impl Message for SymbolicGraph {
 pub enum Observation {
     /// Object-centric state.
     Graph(SymbolicGraph),
-    /// `channels` planes of `height*width` bytes (e.g. 4 stacked grey frames, or 4×3 RGB).
+    /// Stacked frames: `channels / 3` RGB frames, oldest first, each row-major with 3 bytes a pixel
+    /// (as rendered).
     Pixels {
         /// Width in pixels.
         width: u16,
@@ -172,7 +173,7 @@ pub enum Observation {
         height: u16,
         /// Number of planes.
         channels: u16,
-        /// `channels * height * width` bytes, plane-major.
+        /// `channels * height * width` bytes.
         data: Vec<u8>,
     },
 }
@@ -189,8 +190,10 @@ impl Observation {
             } => {
                 check_side(&format!("{field}.width"), *width)?;
                 check_side(&format!("{field}.height"), *height)?;
-                if *channels == 0 || *channels > 64 {
-                    return Err(format!("{field}.channels is {channels}, expected 1..=64"));
+                if *channels == 0 || *channels > 64 || *channels % 3 != 0 {
+                    return Err(format!(
+                        "{field}.channels is {channels}, expected a multiple of 3 in 3..=63"
+                    ));
                 }
                 let want = *channels as usize * *height as usize * *width as usize;
                 if data.len() != want {
@@ -265,13 +268,23 @@ impl Message for ExperienceChunk {
     }
 }
 
-/// A model's weights: a version that only increases, and safetensors bytes.
+/// A model's weights: a version that only increases, the learner's counters when it published
+/// them, and safetensors bytes.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct Weights {
-    /// Monotonic version (number of publications so far).
+    /// Monotonic version (number of publications so far, counting from 1).
     pub version: u64,
     /// Which model the tensors are for (e.g. `gat-dueling`), checked by the receiver.
     pub model: String,
+    /// Training frames the learner had ingested when it published (eval results are tagged with it).
+    pub frames: u64,
+    /// Training episodes the learner had counted.
+    pub episodes: u64,
+    /// The exploration rate actors use with these weights (the learner owns the ε schedule, so
+    /// that it falls per episode of the whole run however many actors there are).
+    pub epsilon: f32,
+    /// The run's last weights: eval actors evaluate them whatever their cadence, then the run ends.
+    pub last: bool,
     /// The tensors, in the safetensors format.
     pub safetensors: Vec<u8>,
 }
@@ -280,11 +293,51 @@ impl Message for Weights {
     const KIND: MessageKind = MessageKind::Weights;
     fn validate(&self) -> Result<(), String> {
         check_name("model", &self.model)?;
+        if !(0.0..=1.0).contains(&self.epsilon) {
+            return Err(format!("epsilon is {}, expected 0..=1", self.epsilon));
+        }
         // A safetensors file starts with an 8-byte little-endian header length.
         if self.safetensors.len() < 8 {
             return Err(format!(
                 "safetensors has {} bytes, too short for a header",
                 self.safetensors.len()
+            ));
+        }
+        Ok(())
+    }
+}
+
+/// Most actors one credit message accounts for.
+pub const MAX_ACTORS: usize = 4096;
+
+/// The learner's flow control (the replay ratio's backpressure): how many training frames the run
+/// may have produced so far, and how many of each actor's it has ingested. Each of the `actors`
+/// actors may have at most its share, `(frames_allowed − frames_ingested) / actors`, of frames sent
+/// but not yet ingested (at least one chunk), so actors wait instead of flooding a learner that is
+/// behind on updates, and together they overshoot the allowance by at most a chunk each.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct Credit {
+    /// Increments by one per credit message (receivers keep the newest).
+    pub seq: u64,
+    /// Frames the run may have produced by now.
+    pub frames_allowed: u64,
+    /// Frames ingested from all actors.
+    pub frames_ingested: u64,
+    /// Training actors that are up (liveliness tokens or streams, whichever is more).
+    pub actors: u32,
+    /// `(actor id, frames ingested from it)`, for the actors that are up.
+    pub per_actor: Vec<(u32, u64)>,
+    /// The frame budget is spent: training actors stop.
+    pub done: bool,
+}
+
+impl Message for Credit {
+    const KIND: MessageKind = MessageKind::Credit;
+    fn validate(&self) -> Result<(), String> {
+        if self.per_actor.len() > MAX_ACTORS {
+            return Err(format!(
+                "per_actor has {} entries, more than {MAX_ACTORS}",
+                self.per_actor.len()
             ));
         }
         Ok(())

@@ -33,8 +33,8 @@ fn chunk() -> ExperienceChunk {
                 obs: Observation::Pixels {
                     width: 16,
                     height: 16,
-                    channels: 2,
-                    data: vec![7; 512],
+                    channels: 3,
+                    data: vec![7; 768],
                 },
                 action: 1,
                 reward: 0.5,
@@ -43,8 +43,8 @@ fn chunk() -> ExperienceChunk {
                 next_obs: Observation::Pixels {
                     width: 16,
                     height: 16,
-                    channels: 2,
-                    data: vec![9; 512],
+                    channels: 3,
+                    data: vec![9; 768],
                 },
             }))
             .collect(),
@@ -89,6 +89,10 @@ fn samples() -> Vec<(MessageKind, Vec<u8>)> {
             encode(&Weights {
                 version: 4,
                 model: "gat-dueling".into(),
+                frames: 1_000,
+                episodes: 7,
+                epsilon: 0.5,
+                last: false,
                 safetensors: vec![1, 0, 0, 0, 0, 0, 0, 0, b'{'],
             })
             .unwrap(),
@@ -123,6 +127,18 @@ fn samples() -> Vec<(MessageKind, Vec<u8>)> {
             })
             .unwrap(),
         ),
+        (
+            MessageKind::Credit,
+            encode(&Credit {
+                seq: 3,
+                frames_allowed: 5_000,
+                frames_ingested: 4_200,
+                actors: 2,
+                per_actor: vec![(0, 2_000), (7, 2_200)],
+                done: false,
+            })
+            .unwrap(),
+        ),
     ]
 }
 
@@ -146,6 +162,7 @@ fn decode_all(bytes: &[u8]) -> usize {
         + one::<EvalResult>(bytes)
         + one::<Metrics>(bytes)
         + one::<Heartbeat>(bytes)
+        + one::<Credit>(bytes)
 }
 
 #[test]
@@ -259,6 +276,10 @@ fn oversized_input_and_huge_length_prefixes_are_refused_without_allocating() {
     let huge = Weights {
         version: 1,
         model: "x".into(),
+        frames: 0,
+        episodes: 0,
+        epsilon: 1.0,
+        last: false,
         safetensors: vec![0; MAX_MESSAGE_BYTES],
     };
     assert!(encode(&huge).is_err());

@@ -2,6 +2,7 @@
 
 pub mod bench;
 mod bench_learner;
+pub mod cluster;
 pub mod curves;
 pub mod envs;
 mod images;

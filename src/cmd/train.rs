@@ -2,12 +2,11 @@
 
 use std::path::PathBuf;
 
-use anyhow::{bail, Context, Result};
+use anyhow::{Context, Result};
 use clap::Args;
 use indicatif::{ProgressBar, ProgressDrawTarget, ProgressStyle};
 use orla_envs::baseline::Stats;
 use orla_envs::{Domain, EnvSpec, Frame, FrameSize, Rgb, Shape, Sprite};
-use orla_learner::config::TrainConfig;
 use orla_learner::eval::{ends, episode_returns, EvalRecord, EVAL_SEED_BASE};
 use orla_learner::net::QNetwork;
 use orla_learner::serial::{self, source_for, Progress};
@@ -17,16 +16,18 @@ use super::images;
 /// Arguments of `orla train`.
 #[derive(Args)]
 pub struct TrainArgs {
-    /// Run every role in one loop, in one thread, deterministically (the reference mode).
+    /// Run every role in one loop, in one thread, deterministically (the reference mode). Without
+    /// it, `orla train` starts a router, the learner, one actor per training instance and the
+    /// eval actor in this process, each with its own Zenoh session over loopback.
     #[arg(long)]
     serial: bool,
-    /// The run's configuration (see configs/). Default: the built-in copy of
-    /// configs/column-balls/ggat-dqn.toml (G-GAT DQN on Column-Balls 1-3, tested on 4 and 5).
-    #[arg(long)]
-    config: Option<PathBuf>,
-    /// Override a field: `section.key=value` (repeatable), e.g. `--set train.frames=20000`.
-    #[arg(long = "set", value_name = "KEY=VALUE")]
-    set: Vec<String>,
+    /// Without `--config`, the built-in copy of configs/column-balls/ggat-dqn.toml runs (G-GAT
+    /// DQN on Column-Balls 1-3, tested on 4 and 5).
+    #[command(flatten)]
+    run: super::cluster::RunFlags,
+    /// Continue the distributed run in this directory from its latest checkpoint.
+    #[arg(long, value_name = "RUN_DIR", conflicts_with_all = ["config", "serial"])]
+    resume: Option<PathBuf>,
     /// No progress bar (also off when stderr is not a terminal).
     #[arg(long)]
     quiet: bool,
@@ -34,6 +35,10 @@ pub struct TrainArgs {
     /// about twice as fast as two here, because splitting tiny matrices costs more than it saves.
     #[arg(long, default_value_t = 1)]
     threads: usize,
+    /// Zenoh flags for the embedded router (distributed mode), e.g. `--listen tcp/0.0.0.0:7447`
+    /// so that actors on other machines can join the run.
+    #[command(flatten)]
+    zenoh: super::cluster::ZenohFlags,
 }
 
 /// Fix the tensor-maths thread count before candle first reads it.
@@ -49,18 +54,27 @@ const DEFAULT_CONFIG: &str = include_str!("../../configs/column-balls/ggat-dqn.t
 /// Run `orla train`.
 pub fn train(a: TrainArgs) -> Result<()> {
     set_threads(a.threads);
-    if !a.serial {
-        bail!("the distributed runtime (issue 4) is not in this build yet: add --serial");
-    }
-    let resolved = match &a.config {
-        Some(path) => TrainConfig::load(path, &a.set)?,
-        None => TrainConfig::from_toml(DEFAULT_CONFIG, "the built-in default config", &a.set)?,
+    let default = (DEFAULT_CONFIG, "the built-in default config");
+    let local = if a.serial {
+        None
+    } else {
+        Some(super::cluster::local_settings(
+            &a.run,
+            a.resume.clone(),
+            &a.zenoh,
+            default,
+        )?)
+    };
+    let resolved = match &local {
+        Some(l) => l.learner.resolved.clone(),
+        None => a.run.resolve(Some(default))?,
     };
     let cfg = &resolved.config;
     eprintln!(
-        "training {:?}/{:?} on {} for {} frames; test instances: {}",
+        "training {:?}/{:?} ({}) on {} for {} frames; test instances: {}",
         cfg.method.kind,
         cfg.method.algo,
+        if a.serial { "serial" } else { "distributed, in-process" },
         cfg.env.train.join(" "),
         cfg.train.frames,
         cfg.env.test.join(" ")
@@ -75,8 +89,9 @@ pub fn train(a: TrainArgs) -> Result<()> {
         );
         b
     };
-    let mut observer = |p: &Progress| {
-        bar.set_position(p.frames);
+    let shown = bar.clone();
+    let mut observer = move |p: &Progress| {
+        shown.set_position(p.frames);
         let mut msg = format!("ε {:.2} |", p.epsilon);
         for (name, r) in &p.recent_returns {
             msg.push_str(&format!(" {}: {r:.1}", short(name)));
@@ -90,9 +105,12 @@ pub fn train(a: TrainArgs) -> Result<()> {
         if !test.is_empty() {
             msg.push_str(&format!(" | test norm: {}", test.join(", ")));
         }
-        bar.set_message(msg);
+        shown.set_message(msg);
     };
-    let summary = serial::run(&resolved, &mut observer)?;
+    let summary = match local {
+        Some(l) => super::cluster::run_local(l, observer)?,
+        None => serial::run(&resolved, &mut observer)?,
+    };
     bar.finish_and_clear();
     println!(
         "run {} finished: {} frames in {:.0} s ({:.0} frames/s)",
@@ -110,7 +128,7 @@ fn short(spec: &str) -> &str {
     spec.split_once(':').map(|(_, p)| p).unwrap_or(spec)
 }
 
-fn print_records(records: &[EvalRecord], json: bool) {
+pub(crate) fn print_records(records: &[EvalRecord], json: bool) {
     if !json {
         println!(
             "{:<40} {:<5} {:>9} {:>7} {:>9} {:>9} {:>10}",
