@@ -252,8 +252,7 @@ fn train(
                 let ingested_mine = c.per_actor.iter().find(|(id, _)| *id == settings.id).map_or(0, |p| p.1);
                 let outstanding = sent.saturating_sub(ingested_mine);
                 let share = c.frames_allowed.saturating_sub(c.frames_ingested) / u64::from(c.actors.max(1));
-                (outstanding + chunk_len as u64 <= share.max(chunk_len as u64)
-                    && c.frames_ingested + chunk_len as u64 <= c.frames_allowed)
+                (outstanding + chunk_len as u64 <= share.max(chunk_len as u64) && c.frames_ingested < c.frames_allowed)
                     .then_some(true)
             }
         });

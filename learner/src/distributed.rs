@@ -544,6 +544,7 @@ pub fn run(
         dir: dir.path().to_path_buf(),
         final_eval,
         frames,
+        resumed_from: frames0,
         seconds: started.elapsed().as_secs_f64(),
     })
 }

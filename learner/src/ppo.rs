@@ -708,6 +708,7 @@ pub fn run(resolved: &Resolved, observer: &mut dyn FnMut(&Progress)) -> Result<R
         dir: dir.path().to_path_buf(),
         final_eval: last_eval,
         frames,
+        resumed_from: 0,
         seconds: started.elapsed().as_secs_f64(),
     })
 }

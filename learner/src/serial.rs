@@ -49,8 +49,10 @@ pub struct RunSummary {
     pub dir: std::path::PathBuf,
     /// The final evaluation.
     pub final_eval: Vec<EvalRecord>,
-    /// Frames trained.
+    /// Frames trained (in all, a resumed run's earlier frames included).
     pub frames: u64,
+    /// Frames the run had when this process resumed it (0 for a fresh run).
+    pub resumed_from: u64,
     /// Wall-clock seconds.
     pub seconds: f64,
 }
@@ -376,6 +378,7 @@ pub fn run(resolved: &Resolved, observer: &mut dyn FnMut(&Progress)) -> Result<R
         dir: dir.path().to_path_buf(),
         final_eval: last_eval,
         frames,
+        resumed_from: 0,
         seconds: started.elapsed().as_secs_f64(),
     })
 }

@@ -61,7 +61,9 @@ impl ZenohFlags {
     }
 }
 
-/// Set the shutdown flag on Ctrl-C or SIGTERM (a second signal exits at once).
+/// Set the shutdown flag on Ctrl-C or SIGTERM. A second signal more than 2 s after the first exits
+/// at once; one sooner is taken as the same request (a terminal's Ctrl-C reaches every process of
+/// the group, and `deploy/launch.sh` then sends SIGTERM too).
 pub fn stop_on_signals(shutdown: &Shutdown) {
     let shutdown = shutdown.clone();
     thread::spawn(move || {
@@ -69,13 +71,18 @@ pub fn stop_on_signals(shutdown: &Shutdown) {
             return;
         };
         rt.block_on(async {
-            for n in 0.. {
+            let mut first: Option<std::time::Instant> = None;
+            loop {
                 wait_for_signal().await;
-                if n > 0 {
-                    std::process::exit(130);
+                match first {
+                    Some(t) if t.elapsed() > Duration::from_secs(2) => std::process::exit(130),
+                    Some(_) => {}
+                    None => {
+                        eprintln!("stopping (a checkpoint is written; signal again to exit at once)");
+                        shutdown.trigger();
+                        first = Some(std::time::Instant::now());
+                    }
                 }
-                eprintln!("stopping (a checkpoint is written; signal again to exit at once)");
-                shutdown.trigger();
             }
         });
     });
@@ -202,13 +209,20 @@ pub fn learner(a: LearnerArgs) -> Result<()> {
     Ok(())
 }
 
-fn report(summary: &RunSummary) {
+/// Print a finished run's frames, speed and final evaluation.
+pub fn report(summary: &RunSummary) {
+    let here = summary.frames - summary.resumed_from;
+    let resumed = if summary.resumed_from > 0 {
+        format!(" (resumed at {})", summary.resumed_from)
+    } else {
+        String::new()
+    };
     println!(
-        "run {} finished: {} frames in {:.0} s ({:.0} frames/s)",
+        "run {} finished: {} frames{resumed}, {here} in {:.0} s ({:.0} frames/s)",
         summary.dir.display(),
         summary.frames,
         summary.seconds,
-        summary.frames as f64 / summary.seconds.max(1e-9)
+        here as f64 / summary.seconds.max(1e-9)
     );
     super::train::print_records(&summary.final_eval, false);
 }
@@ -219,8 +233,11 @@ pub struct ActorArgs {
     #[command(flatten)]
     run: RunFlags,
     /// Step this training instance (an index into the config's `env.train`).
-    #[arg(long, required_unless_present = "eval", conflicts_with = "eval")]
+    #[arg(long, required_unless_present_any = ["eval", "list_instances"], conflicts_with = "eval")]
     instance: Option<usize>,
+    /// Print the config's training instances (`index spec`, one a line) and exit.
+    #[arg(long)]
+    list_instances: bool,
     /// Evaluate the run's train and test instances with each new weights.
     #[arg(long)]
     eval: bool,
@@ -235,6 +252,12 @@ pub struct ActorArgs {
 pub fn actor(a: ActorArgs) -> Result<()> {
     super::train::set_threads(1);
     let resolved = a.run.resolve(None)?;
+    if a.list_instances {
+        for (i, s) in resolved.train.iter().enumerate() {
+            println!("{i} {s}");
+        }
+        return Ok(());
+    }
     let run_id = a.run.run_id(&resolved)?;
     let role = match a.instance {
         Some(instance) => ActorRole::Train { instance },

@@ -112,14 +112,7 @@ pub fn train(a: TrainArgs) -> Result<()> {
         None => serial::run(&resolved, &mut observer)?,
     };
     bar.finish_and_clear();
-    println!(
-        "run {} finished: {} frames in {:.0} s ({:.0} frames/s)",
-        summary.dir.display(),
-        summary.frames,
-        summary.seconds,
-        summary.frames as f64 / summary.seconds.max(1e-9)
-    );
-    print_records(&summary.final_eval, false);
+    super::cluster::report(&summary);
     Ok(())
 }
 

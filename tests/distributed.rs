@@ -1,0 +1,605 @@
+//! The distributed runtime with real processes on localhost, as `deploy/launch.sh` runs it: a
+//! router, a learner and actor processes, each its own `orla` process with its own Zenoh session.
+//!
+//! Every test takes free ports and a unique run id, bounds every wait, and kills its children
+//! when dropped (a failing assertion leaves no process behind). The tests take turns (one lock):
+//! on two cores, several runs at once would only make each slower.
+
+use std::io::{BufRead, BufReader};
+use std::path::{Path, PathBuf};
+use std::process::{Child, Command, Stdio};
+use std::sync::{Arc, Mutex};
+use std::time::{Duration, Instant};
+
+use zenoh::Wait;
+
+static ONE_AT_A_TIME: Mutex<()> = Mutex::new(());
+
+/// A child process killed (SIGKILL) when dropped; its stderr is collected line by line.
+struct Proc {
+    name: String,
+    child: Child,
+    log: Arc<Mutex<Vec<String>>>,
+}
+
+impl Proc {
+    fn start(name: &str, args: &[String]) -> Self {
+        let mut child = Command::new(env!("CARGO_BIN_EXE_orla"))
+            .args(args)
+            .env("RUST_LOG", "info,zenoh=warn")
+            .env("NO_COLOR", "1")
+            .stdout(Stdio::piped())
+            .stderr(Stdio::piped())
+            .spawn()
+            .expect("the orla binary starts");
+        let log = Arc::new(Mutex::new(Vec::new()));
+        for stream in [
+            Box::new(child.stderr.take().unwrap()) as Box<dyn std::io::Read + Send>,
+            Box::new(child.stdout.take().unwrap()),
+        ] {
+            let log = log.clone();
+            std::thread::spawn(move || {
+                for line in BufReader::new(stream).lines().map_while(Result::ok) {
+                    log.lock().unwrap().push(line);
+                }
+            });
+        }
+        Self {
+            name: name.to_string(),
+            child,
+            log,
+        }
+    }
+
+    fn log_text(&self) -> String {
+        self.log.lock().unwrap().join("\n")
+    }
+
+    /// Wait for the process to exit (bounded); its status.
+    fn wait(&mut self, limit: Duration) -> std::process::ExitStatus {
+        let t0 = Instant::now();
+        loop {
+            if let Some(s) = self.child.try_wait().unwrap() {
+                return s;
+            }
+            assert!(
+                t0.elapsed() < limit,
+                "{} still running after {limit:?}; its log:\n{}",
+                self.name,
+                self.log_text()
+            );
+            std::thread::sleep(Duration::from_millis(50));
+        }
+    }
+
+    fn sigterm(&self) {
+        let _ = Command::new("kill")
+            .args(["-TERM", &self.child.id().to_string()])
+            .status();
+    }
+}
+
+impl Drop for Proc {
+    fn drop(&mut self) {
+        let _ = self.child.kill();
+        let _ = self.child.wait();
+    }
+}
+
+fn free_port() -> u16 {
+    std::net::TcpListener::bind("127.0.0.1:0")
+        .unwrap()
+        .local_addr()
+        .unwrap()
+        .port()
+}
+
+fn scratch(name: &str) -> PathBuf {
+    let dir = std::env::temp_dir().join(format!("orla-dist-{}-{name}", std::process::id()));
+    let _ = std::fs::remove_dir_all(&dir);
+    std::fs::create_dir_all(&dir).unwrap();
+    dir
+}
+
+/// Wait until `cond` holds, polling; panics with `what` and the logs after `limit`.
+fn wait_until(limit: Duration, what: &str, procs: &[&Proc], mut cond: impl FnMut() -> bool) {
+    let t0 = Instant::now();
+    while !cond() {
+        if t0.elapsed() > limit {
+            let logs: Vec<String> = procs
+                .iter()
+                .map(|p| format!("--- {} ---\n{}", p.name, p.log_text()))
+                .collect();
+            panic!("timed out after {limit:?} waiting for {what}\n{}", logs.join("\n"));
+        }
+        std::thread::sleep(Duration::from_millis(100));
+    }
+}
+
+fn metrics(run_dir: &Path) -> Vec<serde_json::Value> {
+    std::fs::read_to_string(run_dir.join("metrics.jsonl"))
+        .unwrap_or_default()
+        .lines()
+        .filter_map(|l| serde_json::from_str(l).ok())
+        .collect()
+}
+
+fn evals(run_dir: &Path) -> Vec<serde_json::Value> {
+    std::fs::read_to_string(run_dir.join("eval.jsonl"))
+        .unwrap_or_default()
+        .lines()
+        .filter_map(|l| serde_json::from_str(l).ok())
+        .collect()
+}
+
+/// One run of the tiny G-GAT Column-Balls configuration: its flags and processes.
+struct Run {
+    id: String,
+    endpoint: String,
+    dir: PathBuf,
+    sets: Vec<String>,
+}
+
+impl Run {
+    fn new(id: &str, endpoint: &str, dir: &Path, frames: u64) -> Self {
+        let sets = vec![
+            format!("train.frames={frames}"),
+            "train.eval_every=3000".into(),
+            "train.eval_episodes=2".into(),
+            "train.baseline_episodes=2".into(),
+            "train.log_every=300".into(),
+            format!("train.checkpoint_every={frames}"),
+            "dqn.learning_starts=200".into(),
+            "dqn.target_sync=50".into(),
+            "distributed.chunk=32".into(),
+            "distributed.final_eval_timeout_s=120".into(),
+        ];
+        Self {
+            id: format!("{id}-{}", std::process::id()),
+            endpoint: endpoint.to_string(),
+            dir: dir.to_path_buf(),
+            sets,
+        }
+    }
+
+    fn common(&self) -> Vec<String> {
+        let mut a = vec![
+            "--config".into(),
+            "configs/column-balls/ggat-dqn.toml".into(),
+            "--run-id".into(),
+            self.id.clone(),
+            "--connect".into(),
+            self.endpoint.clone(),
+        ];
+        for s in &self.sets {
+            a.push("--set".into());
+            a.push(s.clone());
+        }
+        a
+    }
+
+    fn learner(&self) -> Proc {
+        let mut a = vec![
+            "learner".to_string(),
+            "--run-dir".into(),
+            self.dir.display().to_string(),
+        ];
+        a.extend(self.common());
+        Proc::start(&format!("learner {}", self.id), &a)
+    }
+
+    fn actor(&self, instance: usize) -> Proc {
+        let mut a = vec!["actor".to_string(), "--instance".into(), instance.to_string()];
+        a.extend(self.common());
+        Proc::start(&format!("actor {instance} {}", self.id), &a)
+    }
+
+    fn eval_actor(&self) -> Proc {
+        let mut a = vec!["actor".to_string(), "--eval".into()];
+        a.extend(self.common());
+        Proc::start(&format!("eval actor {}", self.id), &a)
+    }
+}
+
+fn router(port: u16) -> Proc {
+    Proc::start(
+        "router",
+        &["router".into(), "--listen".into(), format!("tcp/127.0.0.1:{port}")],
+    )
+}
+
+fn last_u64(m: &[serde_json::Value], key: &str) -> u64 {
+    m.last().and_then(|l| l[key].as_u64()).unwrap_or(0)
+}
+
+#[test]
+fn learner_and_three_actor_processes_train_and_evaluate() {
+    let _turn = ONE_AT_A_TIME.lock().unwrap_or_else(|e| e.into_inner());
+    let port = free_port();
+    let _router = router(port);
+    let out = scratch("three");
+    let run = Run::new("three", &format!("tcp/127.0.0.1:{port}"), &out.join("run"), 6000);
+    let mut learner = run.learner();
+    let mut actors: Vec<Proc> = (0..3).map(|i| run.actor(i)).collect();
+    let mut eval = run.eval_actor();
+    let status = learner.wait(Duration::from_secs(240));
+    assert!(status.success(), "learner failed:\n{}", learner.log_text());
+
+    let m = metrics(&run.dir);
+    assert!(m.len() >= 5, "metrics lines: {}", m.len());
+    let versions: Vec<u64> = m.iter().map(|l| l["weights/version"].as_u64().unwrap()).collect();
+    assert!(
+        versions.windows(2).all(|w| w[0] <= w[1]),
+        "versions never go back: {versions:?}"
+    );
+    assert!(versions.last() > versions.first(), "versions increase: {versions:?}");
+    let last = m.last().unwrap();
+    for b in ["balls=1", "balls=2", "balls=3"] {
+        let len = last[format!("buffer/len/column-balls:{b}")].as_u64().unwrap();
+        assert!(len > 1000, "instance {b}'s buffer fills: {len}");
+    }
+    assert_eq!(last["net/garbage"], 0);
+    assert_eq!(last["net/rejected"], 0);
+    // The replay ratio held: one update per 4 frames after learning starts, whatever the actors did.
+    let (frames, updates) = (last_u64(&m, "frames"), last_u64(&m, "updates"));
+    assert!(
+        updates * 4 <= frames && updates * 4 + 1600 >= frames,
+        "frames {frames}, updates {updates}"
+    );
+
+    let e = evals(&run.dir);
+    let final_frames = e.iter().map(|r| r["frames"].as_u64().unwrap()).max().unwrap();
+    assert!(final_frames >= 6000);
+    let at_end: Vec<&str> = e
+        .iter()
+        .filter(|r| r["frames"].as_u64() == Some(final_frames))
+        .map(|r| r["env"].as_str().unwrap())
+        .collect();
+    assert_eq!(
+        at_end.len(),
+        5,
+        "the 3 train and 2 test instances at the end: {at_end:?}"
+    );
+    assert!(e.iter().all(|r| r["normalised"].is_number()));
+
+    for a in &mut actors {
+        assert!(a.wait(Duration::from_secs(60)).success(), "{}", a.log_text());
+        assert!(a.log_text().contains("actor done"), "{}", a.log_text());
+    }
+    assert!(eval.wait(Duration::from_secs(60)).success(), "{}", eval.log_text());
+    let ckpt = std::fs::read_to_string(run.dir.join("checkpoints/latest")).unwrap();
+    assert!(run
+        .dir
+        .join("checkpoints")
+        .join(ckpt.trim())
+        .join("model.safetensors")
+        .is_file());
+}
+
+#[test]
+fn a_killed_actor_leaves_the_learner_training_and_a_restarted_one_starts_from_the_latest_weights() {
+    let _turn = ONE_AT_A_TIME.lock().unwrap_or_else(|e| e.into_inner());
+    let port = free_port();
+    let _router = router(port);
+    let out = scratch("kill");
+    let run = Run::new("kill", &format!("tcp/127.0.0.1:{port}"), &out.join("run"), 10_000_000);
+    let learner = run.learner();
+    let mut actors: Vec<Option<Proc>> = (0..3).map(|i| Some(run.actor(i))).collect();
+    let procs = || -> Vec<&Proc> { vec![&learner] };
+    wait_until(Duration::from_secs(120), "three actors training", &procs(), || {
+        let m = metrics(&run.dir);
+        last_u64(&m, "updates") > 100 && last_u64(&m, "members/actors") == 3
+    });
+
+    // kill -9: no clean close, the router sees the connection drop.
+    actors[1].take().unwrap().child.kill().unwrap();
+    let updates_at_kill = last_u64(&metrics(&run.dir), "updates");
+    wait_until(
+        Duration::from_secs(60),
+        "the learner noticing the dead actor",
+        &procs(),
+        || learner.log_text().contains("actor left"),
+    );
+    wait_until(
+        Duration::from_secs(60),
+        "training going on with two actors",
+        &procs(),
+        || {
+            let m = metrics(&run.dir);
+            last_u64(&m, "members/actors") == 2 && last_u64(&m, "updates") > updates_at_kill + 100
+        },
+    );
+
+    // A restarted actor (same id) acts with the newest weights at once.
+    let version_now = last_u64(&metrics(&run.dir), "weights/version");
+    let t0 = Instant::now();
+    let restarted = run.actor(1);
+    wait_until(Duration::from_secs(30), "the restarted actor up", &[&restarted], || {
+        restarted.log_text().contains("actor up")
+    });
+    let startup = t0.elapsed();
+    let log = restarted.log_text();
+    let line = log.lines().find(|l| l.contains("actor up")).unwrap();
+    let version: u64 = line
+        .split("version=")
+        .nth(1)
+        .and_then(|v| v.split_whitespace().next())
+        .and_then(|v| v.parse().ok())
+        .unwrap_or_else(|| panic!("no version in {line}"));
+    assert!(
+        version >= version_now,
+        "started from version {version}, the learner had {version_now}"
+    );
+    assert!(startup < Duration::from_secs(15), "restart took {startup:?}");
+    wait_until(
+        Duration::from_secs(60),
+        "three actors again",
+        &[&learner, &restarted],
+        || last_u64(&metrics(&run.dir), "members/actors") == 3,
+    );
+
+    // SIGTERM: the learner checkpoints and exits cleanly.
+    learner.sigterm();
+    let mut learner = learner;
+    assert!(
+        learner.wait(Duration::from_secs(60)).success(),
+        "{}",
+        learner.log_text()
+    );
+    assert!(run.dir.join("checkpoints/latest").is_file());
+    actors.clear();
+}
+
+#[test]
+fn two_runs_on_one_router_never_see_each_other() {
+    let _turn = ONE_AT_A_TIME.lock().unwrap_or_else(|e| e.into_inner());
+    let port = free_port();
+    let _router = router(port);
+    let out = scratch("two");
+    let endpoint = format!("tcp/127.0.0.1:{port}");
+    let a = Run::new("run-a", &endpoint, &out.join("a"), 3000);
+    let mut b = Run::new("run-b", &endpoint, &out.join("b"), 3000);
+    // Run b trains on other instances, so a message crossing over would be refused and counted.
+    b.sets
+        .push("env.train=[\"column-balls:balls=2\",\"column-balls:balls=3\",\"column-balls:balls=1\"]".into());
+    let mut learners = [a.learner(), b.learner()];
+    let _actors: Vec<Proc> = (0..3).flat_map(|i| [a.actor(i), b.actor(i)]).collect();
+    let _evals = [a.eval_actor(), b.eval_actor()];
+    for l in &mut learners {
+        assert!(l.wait(Duration::from_secs(240)).success(), "{}", l.log_text());
+    }
+    for run in [&a, &b] {
+        let m = metrics(&run.dir);
+        let last = m.last().unwrap();
+        assert_eq!(last["net/rejected"], 0, "{}: {last}", run.id);
+        assert_eq!(last["net/lost_chunks"], 0, "{}: {last}", run.id);
+        assert!(
+            m.iter().all(|l| l["members/actors"].as_u64().unwrap() <= 3),
+            "{}",
+            run.id
+        );
+        assert!(m.iter().all(|l| l["members/eval"].as_u64().unwrap() <= 1), "{}", run.id);
+        assert_eq!(
+            evals(&run.dir)
+                .iter()
+                .filter(|e| e["frames"].as_u64() >= Some(3000))
+                .count(),
+            5
+        );
+    }
+    for l in &learners {
+        assert!(!l.log_text().contains("restarted"), "{}", l.log_text());
+    }
+}
+
+#[test]
+fn garbage_on_every_key_is_counted_and_dropped() {
+    let _turn = ONE_AT_A_TIME.lock().unwrap_or_else(|e| e.into_inner());
+    let port = free_port();
+    let _router = router(port);
+    let out = scratch("garbage");
+    let endpoint = format!("tcp/127.0.0.1:{port}");
+    let run = Run::new("garbage", &endpoint, &out.join("run"), 4000);
+    let mut learner = run.learner();
+    let mut actors: Vec<Proc> = (0..3).map(|i| run.actor(i)).collect();
+    let mut eval = run.eval_actor();
+
+    // A hostile client on the same router.
+    let args = orla_transport::ZenohArgs::client_of(&endpoint);
+    let session = orla_transport::open(&args, orla_transport::Mode::Client).unwrap();
+    let root = format!("orla/{}", run.id);
+    let keys = [
+        "experience/0/0",
+        "experience/1/77",
+        "experience/9/9",
+        "weights",
+        "weights/latest",
+        "credit",
+        "eval/0",
+        "metrics/learner/0",
+        "heartbeat/actor/0",
+        "extractor/detect",
+    ];
+    let mut header_ok = b"ORLA".to_vec();
+    header_ok.extend_from_slice(&orla_proto::SCHEMA_VERSION.to_le_bytes());
+    let payloads: Vec<Vec<u8>> = vec![
+        vec![],
+        b"not an orla message".to_vec(),
+        [header_ok.clone(), vec![4, 0, 0xff, 0xff, 0xff]].concat(), // an experience header, a broken body
+        [header_ok.clone(), vec![5, 0, 0xfd], vec![0xff; 8]].concat(), // weights with a huge length
+        [header_ok, vec![9, 0], vec![7; 64]].concat(),              // credit with a random body
+        vec![0xAB; 70_000],
+    ];
+    let t0 = Instant::now();
+    let mut sent = 0;
+    while t0.elapsed() < Duration::from_secs(3) {
+        for k in &keys {
+            for p in &payloads {
+                session.put(format!("{root}/{k}"), p.clone()).wait().unwrap();
+                sent += 1;
+            }
+        }
+        std::thread::sleep(Duration::from_millis(100));
+    }
+    // The latest-weights queryable still answers with real weights.
+    let replies = session
+        .get(format!("{root}/weights/latest"))
+        .timeout(Duration::from_secs(5))
+        .wait()
+        .unwrap();
+    let reply = replies.recv().expect("the learner answers");
+    let bytes = reply.result().expect("a sample").payload().to_bytes();
+    let w: orla_proto::Weights = orla_proto::decode(&bytes).expect("real weights");
+    assert!(w.version >= 1);
+    session.close().wait().unwrap();
+
+    assert!(
+        learner.wait(Duration::from_secs(240)).success(),
+        "{}",
+        learner.log_text()
+    );
+    let m = metrics(&run.dir);
+    let garbage = last_u64(&m, "net/garbage");
+    assert!(garbage > 0, "the learner counted the garbage ({sent} sent)");
+    assert_eq!(
+        evals(&run.dir)
+            .iter()
+            .filter(|e| e["frames"].as_u64() >= Some(4000))
+            .count(),
+        5
+    );
+    for a in actors.iter_mut().chain(std::iter::once(&mut eval)) {
+        assert!(a.wait(Duration::from_secs(60)).success(), "{}", a.log_text());
+        let log = a.log_text();
+        let done = log
+            .lines()
+            .find(|l| l.contains(" done: "))
+            .unwrap_or_else(|| panic!("{log}"));
+        let dropped: u64 = done
+            .split(", ")
+            .find(|p| p.ends_with("garbage dropped"))
+            .and_then(|p| p.split_whitespace().next())
+            .and_then(|n| n.parse().ok())
+            .unwrap_or_else(|| panic!("{done}"));
+        assert!(dropped > 0, "{}: {done}", a.name);
+    }
+}
+
+#[test]
+fn a_resumed_run_continues_counters_weights_and_files_without_overwriting() {
+    let _turn = ONE_AT_A_TIME.lock().unwrap_or_else(|e| e.into_inner());
+    let port = free_port();
+    let _router = router(port);
+    let out = scratch("resume");
+    let run = Run::new("resume", &format!("tcp/127.0.0.1:{port}"), &out.join("run"), 2000);
+    {
+        let mut learner = run.learner();
+        let _actors: Vec<Proc> = (0..3).map(|i| run.actor(i)).collect();
+        let _eval = run.eval_actor();
+        assert!(
+            learner.wait(Duration::from_secs(240)).success(),
+            "{}",
+            learner.log_text()
+        );
+    }
+    let config_before = std::fs::read(run.dir.join("config.toml")).unwrap();
+    let metrics_before = std::fs::read_to_string(run.dir.join("metrics.jsonl")).unwrap();
+    let eval_before = std::fs::read_to_string(run.dir.join("eval.jsonl")).unwrap();
+    let first_ckpt = std::fs::read_to_string(run.dir.join("checkpoints/latest")).unwrap();
+    let model_before = std::fs::read(
+        run.dir
+            .join("checkpoints")
+            .join(first_ckpt.trim())
+            .join("model.safetensors"),
+    )
+    .unwrap();
+    let meta: serde_json::Value = serde_json::from_slice(
+        &std::fs::read(
+            run.dir
+                .join("checkpoints")
+                .join(first_ckpt.trim())
+                .join("checkpoint.json"),
+        )
+        .unwrap(),
+    )
+    .unwrap();
+    let (frames_before, version_before) = (
+        meta["frames"].as_u64().unwrap(),
+        meta["weights_version"].as_u64().unwrap(),
+    );
+
+    // Resume with a larger budget; the actors read the run's own config.toml.
+    let resumed = Run {
+        sets: vec!["train.frames=4000".into()],
+        ..Run::new("resume", &format!("tcp/127.0.0.1:{port}"), &run.dir, 4000)
+    };
+    let mut args = vec!["learner".to_string(), "--resume".into(), run.dir.display().to_string()];
+    args.extend([
+        "--run-id".into(),
+        resumed.id.clone(),
+        "--connect".into(),
+        resumed.endpoint.clone(),
+    ]);
+    args.extend(["--set".into(), "train.frames=4000".into()]);
+    let mut learner = Proc::start("resumed learner", &args);
+    let actor_args = |extra: &[&str]| -> Vec<String> {
+        let mut a: Vec<String> = vec!["actor".into()];
+        a.extend(extra.iter().map(|s| s.to_string()));
+        a.extend([
+            "--config".into(),
+            run.dir.join("config.toml").display().to_string(),
+            "--set".into(),
+            "train.frames=4000".into(),
+            "--run-id".into(),
+            resumed.id.clone(),
+            "--connect".into(),
+            resumed.endpoint.clone(),
+        ]);
+        a
+    };
+    let _actors: Vec<Proc> = (0..3)
+        .map(|i| Proc::start(&format!("actor {i}"), &actor_args(&["--instance", &i.to_string()])))
+        .collect();
+    let _eval = Proc::start("eval", &actor_args(&["--eval"]));
+    assert!(
+        learner.wait(Duration::from_secs(240)).success(),
+        "{}",
+        learner.log_text()
+    );
+    assert!(learner.log_text().contains("resumed"), "{}", learner.log_text());
+
+    assert_eq!(
+        std::fs::read(run.dir.join("config.toml")).unwrap(),
+        config_before,
+        "config.toml kept"
+    );
+    let metrics_after = std::fs::read_to_string(run.dir.join("metrics.jsonl")).unwrap();
+    assert!(metrics_after.starts_with(&metrics_before) && metrics_after.len() > metrics_before.len());
+    let eval_after = std::fs::read_to_string(run.dir.join("eval.jsonl")).unwrap();
+    assert!(eval_after.starts_with(&eval_before) && eval_after.len() > eval_before.len());
+    let new_lines: Vec<serde_json::Value> = metrics_after[metrics_before.len()..]
+        .lines()
+        .map(|l| serde_json::from_str(l).unwrap())
+        .collect();
+    assert!(new_lines.iter().all(|l| l["frames"].as_u64().unwrap() > frames_before));
+    assert!(new_lines
+        .iter()
+        .all(|l| l["weights/version"].as_u64().unwrap() > version_before));
+    assert!(new_lines
+        .iter()
+        .all(|l| l["updates"].as_u64().unwrap() >= meta["updates"].as_u64().unwrap()));
+    // The first checkpoint is still there, unchanged, beside the new one.
+    let old = run
+        .dir
+        .join("checkpoints")
+        .join(first_ckpt.trim())
+        .join("model.safetensors");
+    assert_eq!(std::fs::read(old).unwrap(), model_before);
+    let latest = std::fs::read_to_string(run.dir.join("checkpoints/latest")).unwrap();
+    assert_ne!(latest.trim(), first_ckpt.trim());
+    let m: serde_json::Value = serde_json::from_slice(
+        &std::fs::read(run.dir.join("checkpoints").join(latest.trim()).join("checkpoint.json")).unwrap(),
+    )
+    .unwrap();
+    assert!(m["frames"].as_u64().unwrap() >= 4000);
+}
