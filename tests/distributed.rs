@@ -603,3 +603,46 @@ fn a_resumed_run_continues_counters_weights_and_files_without_overwriting() {
     .unwrap();
     assert!(m["frames"].as_u64().unwrap() >= 4000);
 }
+
+#[test]
+fn orla_train_runs_the_whole_cluster_in_one_process_for_graphs_pixels_and_random() {
+    let _turn = ONE_AT_A_TIME.lock().unwrap_or_else(|e| e.into_inner());
+    let out = scratch("one-process");
+    for (config, name, frames) in [
+        ("configs/column-balls/ggat-dqn.toml", "ggat", 3000u64),
+        ("configs/column-balls/cnn-dqn.toml", "cnn", 600),
+        ("configs/column-balls/random.toml", "random", 1000),
+    ] {
+        let sets = [
+            format!("run.out_dir={}", out.display()),
+            format!("run.name={name}"),
+            format!("train.frames={frames}"),
+            format!("train.eval_every={frames}"),
+            "train.eval_episodes=1".into(),
+            "train.baseline_episodes=2".into(),
+            format!("train.log_every={}", frames / 3),
+            "dqn.learning_starts=200".into(),
+            "dqn.batch_size=8".into(),
+            "distributed.chunk=16".into(),
+        ];
+        let mut args: Vec<String> = vec!["train".into(), "--quiet".into(), "--config".into(), config.into()];
+        for s in &sets {
+            args.extend(["--set".into(), s.clone()]);
+        }
+        let mut p = Proc::start(&format!("orla train {name}"), &args);
+        assert!(p.wait(Duration::from_secs(300)).success(), "{name}:\n{}", p.log_text());
+        let dir = out.join(name);
+        let m = metrics(&dir);
+        assert!(last_u64(&m, "frames") >= frames, "{name}: {:?}", m.last());
+        if name != "random" {
+            assert!(last_u64(&m, "updates") > 0, "{name} learned: {:?}", m.last());
+        }
+        let e = evals(&dir);
+        assert_eq!(
+            e.iter().filter(|r| r["frames"].as_u64() >= Some(frames)).count(),
+            5,
+            "{name}: the final evaluation of every instance"
+        );
+        assert!(p.log_text().contains("finished"), "{}", p.log_text());
+    }
+}

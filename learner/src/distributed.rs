@@ -72,8 +72,9 @@ struct Stream {
     alive: bool,
 }
 
-/// Everything ingest fills: the replay buffers, the streams, the counters.
-struct Intake {
+/// The learner's ingest path: checks chunks, keeps each actor's stream, fills the replay buffers.
+/// Public so that `orla bench transport` measures exactly what the learner runs.
+pub struct Intake {
     spec: NetSpec,
     train_names: Vec<String>,
     learn: bool,
@@ -91,6 +92,38 @@ struct Intake {
 }
 
 impl Intake {
+    /// Ingest for a network `spec` training on `train_names` (the run's `env.train`, in order);
+    /// `learn` false (the random method) counts frames but keeps no transitions.
+    pub fn new(spec: NetSpec, train_names: Vec<String>, learn: bool, dqn: &crate::config::DqnConfig) -> Self {
+        let n = train_names.len();
+        Self {
+            spec,
+            train_names,
+            learn,
+            n_step: dqn.n_step,
+            gamma: dqn.gamma,
+            replays: InstanceReplays::new(n, dqn.buffer_size),
+            streams: HashMap::new(),
+            recent: vec![VecDeque::new(); n],
+            ready: Vec::new(),
+            frames: 0,
+            episodes: 0,
+            rejected: 0,
+            lost_chunks: 0,
+            interval: Interval::default(),
+        }
+    }
+
+    /// Frames ingested.
+    pub fn frames(&self) -> u64 {
+        self.frames
+    }
+
+    /// The replay buffers.
+    pub fn replays(&self) -> &InstanceReplays {
+        &self.replays
+    }
+
     /// Whether instance `i` has an actor that is up.
     fn alive(&self, i: usize) -> bool {
         self.streams.values().any(|s| s.alive && s.instance == i)
@@ -98,7 +131,7 @@ impl Intake {
 
     /// Check one chunk, then feed its transitions through the actor's n-step accumulator into its
     /// instance's buffer. `version` is the newest weights version (for the policy lag).
-    fn ingest(&mut self, chunk: ExperienceChunk, version: u64) {
+    pub fn ingest(&mut self, chunk: ExperienceChunk, version: u64) {
         let i = chunk.instance as usize;
         if self.train_names.get(i) != Some(&chunk.env_spec) {
             self.rejected += 1;
@@ -324,29 +357,15 @@ pub fn run(
     tracing::info!(run = %run, dir = %dir.path().display(), instances = train_names.len(), "learner up");
 
     let mut rng = rand::rngs::SmallRng::seed_from_u64(cfg.run.seed ^ 0x00c0_ffee);
-    let mut intake = Intake {
-        spec,
-        train_names: train_names.clone(),
-        learn,
-        n_step: d.n_step,
-        gamma: d.gamma,
-        replays: InstanceReplays::new(resolved.train.len(), d.buffer_size),
-        streams: HashMap::new(),
-        recent: vec![VecDeque::new(); resolved.train.len()],
-        ready: Vec::new(),
-        frames,
-        episodes,
-        rejected: 0,
-        lost_chunks: 0,
-        interval: Interval::default(),
-    };
+    let mut intake = Intake::new(spec, train_names.clone(), learn, d);
+    (intake.frames, intake.episodes) = (frames, episodes);
     let mut eval_alive: HashMap<u32, bool> = HashMap::new();
     let mut actor_tokens: HashSet<u32> = HashSet::new();
     let mut last_stats: Option<UpdateStats> = None;
     let mut last_eval: Vec<EvalRecord> = Vec::new();
     let mut interval_clock = Instant::now();
-    let mut next_log = frames + cfg.train.log_every;
-    let mut next_ckpt = frames + cfg.train.checkpoint_every;
+    let mut next_log = (frames / cfg.train.log_every + 1) * cfg.train.log_every;
+    let mut next_ckpt = (frames / cfg.train.checkpoint_every + 1) * cfg.train.checkpoint_every;
     let mut credit_seq = 0u64;
     let mut last_credit = (Instant::now(), u64::MAX);
     let total = cfg.train.frames;
@@ -446,7 +465,7 @@ pub fn run(
         }
 
         if intake.frames >= next_log {
-            next_log = intake.frames + cfg.train.log_every;
+            next_log = (intake.frames / cfg.train.log_every + 1) * cfg.train.log_every;
             let secs = interval_clock.elapsed().as_secs_f64().max(1e-9);
             let line = metrics_line(
                 &intake,
@@ -478,7 +497,7 @@ pub fn run(
             ));
         }
         if intake.frames >= next_ckpt {
-            next_ckpt = intake.frames + cfg.train.checkpoint_every;
+            next_ckpt = (intake.frames / cfg.train.checkpoint_every + 1) * cfg.train.checkpoint_every;
             checkpoint(&dqn, &dir, &intake, version)?;
         }
         if intake.frames >= total {
@@ -495,9 +514,22 @@ pub fn run(
         }
     }
 
-    // The end: the last weights for the eval actor, actors told to stop, a checkpoint, the last
-    // evaluations.
+    // The end: a last metrics line, the last weights for the eval actor, actors told to stop, a
+    // checkpoint, the last evaluations.
     let frames = intake.frames;
+    let secs = interval_clock.elapsed().as_secs_f64().max(1e-9);
+    let line = metrics_line(
+        &intake,
+        &dqn,
+        version,
+        epsilon(intake.episodes),
+        secs,
+        last_stats,
+        &counters,
+        &eval_alive,
+    );
+    dir.metrics(&line)?;
+    let _ = wire::put_json(session, &metrics_key, &line);
     publish_weights(&dqn, &mut version, frames, intake.episodes, !interrupted)?;
     credit_pub.put(&Credit {
         seq: credit_seq + 1,

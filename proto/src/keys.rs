@@ -7,9 +7,9 @@
 //! | `orla/<run>/weights/latest` | [`crate::Weights`] | learner (queryable, for late joiners) |
 //! | `orla/<run>/credit` | [`crate::Credit`] | learner |
 //! | `orla/<run>/eval/<actor>` | [`crate::EvalResult`] | eval actors |
-//! | `orla/<run>/metrics/<role>/<id>` | JSON object | every role |
+//! | `orla/<run>/metrics/<role>/<id>` | JSON object | the learner (`metrics/learner/0`, each metrics.jsonl line) |
 //! | `orla/<run>/alive/<role>/<id>` | liveliness token | every role |
-//! | `orla/<run>/heartbeat/<role>/<id>` | [`crate::Heartbeat`] | every role |
+//! | `orla/<run>/heartbeat/<role>/<id>` | [`crate::Heartbeat`] | reserved (unused) |
 //! | `orla/<run>/extractor/detect` | [`crate::FrameBatch`] → [`crate::DetectionBatch`] | extractor (queryable) |
 //!
 //! A run id is one chunk of `[A-Za-z0-9_.-]`, so two runs on one router can never match each

@@ -37,6 +37,15 @@ pub enum BenchCommand {
         #[arg(long)]
         peer: Option<String>,
     },
+    /// Experience ingest, weights broadcast and latest-weights query, each beside raw Zenoh.
+    Transport {
+        /// One JSON object a line.
+        #[arg(long)]
+        json: bool,
+        /// Seconds to measure each figure.
+        #[arg(long, default_value_t = 3.0)]
+        seconds: f64,
+    },
     /// One thread count of `bench learner`, in its own process (used by `bench learner`).
     #[command(hide = true)]
     LearnerChild {
@@ -75,6 +84,10 @@ impl Report {
 pub fn run(cmd: BenchCommand) -> Result<()> {
     match cmd {
         BenchCommand::Envs { json, seconds, repeats } => envs(&Report::new(json), seconds, repeats.max(1)),
+        BenchCommand::Transport { json, seconds } => {
+            super::train::set_threads(1);
+            super::bench_transport::run(&Report::new(json), seconds)
+        }
         BenchCommand::Learner { json, seconds, peer } => {
             super::bench_learner::run(&Report::new(json), json, seconds, peer.as_deref())
         }

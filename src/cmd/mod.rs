@@ -2,6 +2,7 @@
 
 pub mod bench;
 mod bench_learner;
+mod bench_transport;
 pub mod cluster;
 pub mod curves;
 pub mod envs;

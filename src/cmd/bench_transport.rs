@@ -1,0 +1,375 @@
+//! `orla bench transport`: what the distributed runtime costs on top of Zenoh, each figure beside
+//! the raw Zenoh figure measured in the same sitting over the same loopback router.
+//!
+//! - **Experience ingest**: G-GAT chunks (64 transitions of Column-Balls 3) published as fast as
+//!   congestion control `Block` allows; orla decodes, validates and ingests them into the replay
+//!   buffers with the learner's own [`Intake`]; raw Zenoh only counts the samples.
+//! - **Weights broadcast** (GAT and Nature-CNN sizes): publish until each of 3 actor sessions has
+//!   decoded the weights and loaded them into its network; raw Zenoh: until each has the bytes.
+//! - **Latest-weights query**: `get` on the learner's queryable until the weights are decoded;
+//!   raw Zenoh: a `get` answered with bytes of the same size, and with 8 bytes.
+
+use std::sync::atomic::{AtomicU64, Ordering};
+use std::sync::{Arc, Mutex};
+use std::time::{Duration, Instant};
+
+use anyhow::{Context, Result};
+use orla_learner::config::DqnConfig;
+use orla_learner::distributed::Intake;
+use orla_learner::net::{NetInput, NetSpec, QNetwork};
+use orla_learner::state::{GoldGraphSource, StateSource};
+use orla_learner::wire::to_proto;
+use orla_proto::{encode, ExperienceChunk, Transition, Weights};
+use orla_transport::wire::{self, LatestBytes};
+use orla_transport::{router, Counters, Mode, ZenohArgs};
+use rand::{Rng, SeedableRng};
+use zenoh::{Session, Wait};
+
+use super::bench::Report;
+
+const CHUNK: usize = 64;
+const ACTORS: usize = 3;
+
+fn gat_spec() -> NetSpec {
+    NetSpec {
+        input: NetInput::Graph {
+            feature_dim: 7,
+            num_types: 2,
+            hidden: 128,
+            heads: 4,
+            layers: 2,
+            velocity_scale: 10.0,
+        },
+        num_actions: 3,
+    }
+}
+
+fn cnn_spec() -> NetSpec {
+    NetSpec {
+        input: NetInput::Pixels {
+            channels: 12,
+            height: 48,
+            width: 48,
+        },
+        num_actions: 3,
+    }
+}
+
+/// A chunk of real Column-Balls 3 experience under a random policy.
+fn sample_chunk(seq: u64) -> Result<ExperienceChunk> {
+    let mut env = orla_envs::make_str("column-balls:balls=3")?;
+    let mut src = GoldGraphSource::new(2, env.frame_size(), 10.0);
+    let mut rng = rand::rngs::SmallRng::seed_from_u64(seq);
+    env.reset(seq);
+    let mut obs = to_proto(&src.reset(env.as_ref()));
+    let mut transitions = Vec::with_capacity(CHUNK);
+    while transitions.len() < CHUNK {
+        let action = rng.random_range(0..3);
+        let step = env.step(action)?;
+        let next = to_proto(&src.observe(env.as_ref()));
+        transitions.push(Transition {
+            obs: std::mem::replace(&mut obs, next.clone()),
+            action: action as u16,
+            reward: step.reward,
+            terminated: step.terminated,
+            truncated: step.truncated,
+            next_obs: next,
+        });
+        if step.done() {
+            env.reset(seq + 1);
+            obs = to_proto(&src.reset(env.as_ref()));
+        }
+    }
+    Ok(ExperienceChunk {
+        actor_id: 0,
+        instance: 0,
+        env_spec: "column-balls:balls=3".into(),
+        weights_version: 1,
+        seq,
+        frames: CHUNK as u64 * (seq + 1),
+        transitions,
+        episode_returns: Vec::new(),
+    })
+}
+
+fn median(mut v: Vec<f64>) -> f64 {
+    v.sort_by(f64::total_cmp);
+    v[v.len() / 2]
+}
+
+/// Run the transport benches.
+pub fn run(report: &Report, seconds: f64) -> Result<()> {
+    let port = router::free_local_port()?;
+    let endpoint = format!("tcp/127.0.0.1:{port}");
+    let router_args = ZenohArgs {
+        mode: Some(Mode::Router),
+        listen: vec![endpoint.clone()],
+        ..ZenohArgs::default()
+    };
+    let router_session = orla_transport::open(&router_args, Mode::Router).context("bench router")?;
+    let client = ZenohArgs::client_of(&endpoint);
+    let open = || orla_transport::open(&client, Mode::Client);
+    let learner = open()?;
+    let actors: Vec<Session> = (0..ACTORS).map(|_| open()).collect::<Result<_, _>>()?;
+
+    ingest(report, &actors[0], &learner, seconds)?;
+    for (name, spec) in [("gat", gat_spec()), ("cnn", cnn_spec())] {
+        broadcast(report, name, spec, &learner, &actors, seconds)?;
+    }
+    query(report, &learner, &actors[0], seconds)?;
+
+    for s in actors.into_iter().chain([learner, router_session]) {
+        let _ = s.close().wait();
+    }
+    Ok(())
+}
+
+/// Experience ingest, raw and through the learner's intake.
+fn ingest(report: &Report, actor: &Session, learner: &Session, seconds: f64) -> Result<()> {
+    let chunks: Vec<Vec<u8>> = (0..16)
+        .map(|k| encode(&sample_chunk(k)?).map_err(anyhow::Error::from))
+        .collect::<Result<_>>()?;
+    report.figure(
+        "transport/experience_chunk_bytes",
+        chunks[0].len() as f64,
+        "bytes (64 transitions)",
+    );
+
+    // Raw Zenoh: count the samples.
+    let key = "orla/bench/raw/experience";
+    let got = Arc::new(AtomicU64::new(0));
+    let g = got.clone();
+    let sub = learner
+        .declare_subscriber(key)
+        .callback(move |_s| {
+            g.fetch_add(1, Ordering::Relaxed);
+        })
+        .wait()
+        .map_err(|e| anyhow::anyhow!("{e}"))?;
+    let publisher = orla_transport::TypedPublisher::<ExperienceChunk>::new(actor, key)?;
+    std::thread::sleep(Duration::from_millis(200));
+    let raw = pump(&publisher, &chunks, seconds, || got.load(Ordering::Relaxed));
+    drop(sub);
+    report.figure("transport/ingest_raw_zenoh", raw * CHUNK as f64, "transitions/s");
+
+    // orla: decode + validate on Zenoh's thread, then the learner's intake.
+    let key = "orla/bench/orla/experience";
+    let counters = Counters::new();
+    let inbox = wire::subscribe::<ExperienceChunk>(learner, key, 1 << 16, counters.clone())?;
+    let ingested = Arc::new(AtomicU64::new(0));
+    let stop = Arc::new(std::sync::atomic::AtomicBool::new(false));
+    let consumer = {
+        let (ingested, stop) = (ingested.clone(), stop.clone());
+        std::thread::spawn(move || {
+            let mut intake = Intake::new(
+                gat_spec(),
+                vec!["column-balls:balls=3".into()],
+                true,
+                &DqnConfig::default(),
+            );
+            let mut seq = 0;
+            while !stop.load(Ordering::Relaxed) {
+                if let Some(mut r) = inbox.recv_timeout(Duration::from_millis(10)) {
+                    // Every sample is the same few chunks again: renumber them into one stream.
+                    r.msg.seq = seq;
+                    seq += 1;
+                    intake.ingest(r.msg, 1);
+                    ingested.store(intake.frames() / CHUNK as u64, Ordering::Relaxed);
+                }
+            }
+            intake.replays().buffer(0).len()
+        })
+    };
+    let publisher = orla_transport::TypedPublisher::<ExperienceChunk>::new(actor, key)?;
+    std::thread::sleep(Duration::from_millis(200));
+    let ours = pump(&publisher, &chunks, seconds, || ingested.load(Ordering::Relaxed));
+    stop.store(true, Ordering::Relaxed);
+    let held = consumer.join().map_err(|_| anyhow::anyhow!("ingest thread panicked"))?;
+    report.figure("transport/ingest_orla", ours * CHUNK as f64, "transitions/s");
+    report.figure("transport/ingest_orla_vs_raw", ours / raw.max(1e-9), "ratio");
+    if counters.garbage() + counters.overflow() > 0 || held == 0 {
+        anyhow::bail!(
+            "ingest bench lost data: {} garbage, {} overflow, {held} held",
+            counters.garbage(),
+            counters.overflow()
+        );
+    }
+    Ok(())
+}
+
+/// Publish `chunks` round and round for `seconds`; the rate at which `received` grows, counted
+/// until what was sent has arrived (at most 5 s more).
+fn pump(
+    publisher: &orla_transport::TypedPublisher<ExperienceChunk>,
+    chunks: &[Vec<u8>],
+    seconds: f64,
+    received: impl Fn() -> u64,
+) -> f64 {
+    let start = received();
+    let t0 = Instant::now();
+    let mut sent = 0u64;
+    while t0.elapsed().as_secs_f64() < seconds {
+        if publisher
+            .put_encoded(chunks[sent as usize % chunks.len()].clone())
+            .is_err()
+        {
+            break;
+        }
+        sent += 1;
+    }
+    let deadline = Instant::now() + Duration::from_secs(5);
+    while received() - start < sent && Instant::now() < deadline {
+        std::thread::sleep(Duration::from_millis(1));
+    }
+    (received() - start) as f64 / t0.elapsed().as_secs_f64()
+}
+
+/// Weights broadcast latency to every actor, raw and decoded + loaded.
+fn broadcast(
+    report: &Report,
+    name: &str,
+    spec: NetSpec,
+    learner: &Session,
+    actors: &[Session],
+    seconds: f64,
+) -> Result<()> {
+    let net = QNetwork::new(spec, 1, &candle_core::Device::Cpu)?;
+    let weights = Weights {
+        version: 1,
+        model: spec.model_name().into(),
+        frames: 0,
+        episodes: 0,
+        epsilon: 0.1,
+        last: false,
+        safetensors: net.to_bytes()?,
+    };
+    let bytes = encode(&weights)?;
+    report.figure(&format!("transport/weights_{name}_bytes"), bytes.len() as f64, "bytes");
+    let rounds = ((seconds * 20.0) as usize).clamp(5, 200);
+
+    for orla in [false, true] {
+        let key = format!("orla/bench/{}/weights/{name}", if orla { "orla" } else { "raw" });
+        // Each actor records when it has the version (raw: the bytes; orla: decoded and loaded).
+        let seen: Arc<Mutex<Vec<u64>>> = Arc::new(Mutex::new(vec![0; actors.len()]));
+        let mut keep = Vec::new();
+        let mut appliers = Vec::new();
+        for (i, a) in actors.iter().enumerate() {
+            if orla {
+                let inbox = wire::subscribe::<Weights>(a, &key, 4, Counters::new())?;
+                let seen = seen.clone();
+                let local = QNetwork::new(spec, 2, &candle_core::Device::Cpu)?;
+                appliers.push(std::thread::spawn(move || {
+                    while let Some(r) = inbox.recv_timeout(Duration::from_secs(10)) {
+                        if local.load_bytes(&r.msg.safetensors).is_ok() {
+                            seen.lock().unwrap_or_else(|e| e.into_inner())[i] = r.msg.version;
+                        }
+                    }
+                }));
+            } else {
+                let seen = seen.clone();
+                keep.push(
+                    a.declare_subscriber(key.clone())
+                        .callback(move |s| {
+                            let b = s.payload().to_bytes();
+                            let v = u64::from(b.len() > 8);
+                            let mut g = seen.lock().unwrap_or_else(|e| e.into_inner());
+                            g[i] += v;
+                        })
+                        .wait()
+                        .map_err(|e| anyhow::anyhow!("{e}"))?,
+                );
+            }
+        }
+        let publisher = orla_transport::TypedPublisher::<Weights>::new(learner, &key)?;
+        std::thread::sleep(Duration::from_millis(300));
+        let mut lat = Vec::new();
+        for v in 1..=rounds as u64 {
+            let mut w = weights.clone();
+            w.version = v;
+            let payload = encode(&w)?;
+            let t0 = Instant::now();
+            publisher.put_encoded(payload)?;
+            let deadline = t0 + Duration::from_secs(10);
+            while seen.lock().unwrap_or_else(|e| e.into_inner()).iter().any(|s| *s < v) {
+                if Instant::now() > deadline {
+                    anyhow::bail!("weights version {v} did not reach every actor within 10 s");
+                }
+                std::hint::spin_loop();
+            }
+            lat.push(t0.elapsed().as_secs_f64() * 1e6);
+        }
+        drop(publisher);
+        drop(keep);
+        report.figure(
+            &format!(
+                "transport/weights_{name}_broadcast_{}_p50",
+                if orla { "orla" } else { "raw_zenoh" }
+            ),
+            median(lat),
+            "µs to 3 actors",
+        );
+        // The appliers end when their inbox has been quiet for 10 s; do not wait for that.
+        drop(appliers);
+    }
+    Ok(())
+}
+
+/// Latest-weights query round trip against raw `get`s.
+fn query(report: &Report, learner: &Session, actor: &Session, seconds: f64) -> Result<()> {
+    let net = QNetwork::new(gat_spec(), 1, &candle_core::Device::Cpu)?;
+    let bytes = encode(&Weights {
+        version: 7,
+        model: gat_spec().model_name().into(),
+        frames: 0,
+        episodes: 0,
+        epsilon: 0.1,
+        last: false,
+        safetensors: net.to_bytes()?,
+    })?;
+    let size = bytes.len();
+    let slot: LatestBytes = Arc::new(Mutex::new(Some(Arc::new(bytes))));
+    let _q = wire::serve_latest(learner, "orla/bench/orla/weights/latest", slot)?;
+    let small: LatestBytes = Arc::new(Mutex::new(Some(Arc::new(vec![0u8; 8]))));
+    let _q8 = wire::serve_latest(learner, "orla/bench/raw/small", small)?;
+    let same: LatestBytes = Arc::new(Mutex::new(Some(Arc::new(vec![0u8; size]))));
+    let _qs = wire::serve_latest(learner, "orla/bench/raw/same", same)?;
+    std::thread::sleep(Duration::from_millis(300));
+    let rounds = ((seconds * 200.0) as usize).clamp(20, 2000);
+    let raw = |key: &str| -> Result<f64> {
+        let mut lat = Vec::with_capacity(rounds);
+        for _ in 0..rounds {
+            let t0 = Instant::now();
+            let replies = actor
+                .get(key)
+                .timeout(Duration::from_secs(5))
+                .wait()
+                .map_err(|e| anyhow::anyhow!("{e}"))?;
+            let r = replies.recv().map_err(|e| anyhow::anyhow!("no reply on {key}: {e}"))?;
+            let _ = r.result().map_err(|e| anyhow::anyhow!("{e:?}"))?.payload().to_bytes();
+            lat.push(t0.elapsed().as_secs_f64() * 1e6);
+        }
+        Ok(median(lat))
+    };
+    let raw8 = raw("orla/bench/raw/small")?;
+    let raw_same = raw("orla/bench/raw/same")?;
+    let counters = Counters::new();
+    let mut lat = Vec::with_capacity(rounds);
+    for _ in 0..rounds {
+        let t0 = Instant::now();
+        let w = wire::query_latest::<Weights>(
+            actor,
+            "orla/bench/orla/weights/latest",
+            Duration::from_secs(5),
+            &counters,
+        )?
+        .context("the queryable did not answer")?;
+        std::hint::black_box(w);
+        lat.push(t0.elapsed().as_secs_f64() * 1e6);
+    }
+    let ours = median(lat);
+    report.figure("transport/query_raw_zenoh_8B_p50", raw8, "µs");
+    report.figure("transport/query_raw_zenoh_weights_size_p50", raw_same, "µs");
+    report.figure("transport/query_orla_weights_p50", ours, "µs (decoded)");
+    report.figure("transport/query_orla_vs_raw_same_size", ours / raw_same, "ratio");
+    Ok(())
+}
