@@ -56,6 +56,7 @@ pub struct FrameBatch {
     /// Number of frames.
     pub count: u32,
     /// `count * height * width * 3` bytes.
+    #[serde(with = "serde_bytes")]
     pub pixels: Vec<u8>,
 }
 
@@ -174,6 +175,7 @@ pub enum Observation {
         /// Number of planes.
         channels: u16,
         /// `channels * height * width` bytes.
+        #[serde(with = "serde_bytes")]
         data: Vec<u8>,
     },
 }
@@ -286,6 +288,7 @@ pub struct Weights {
     /// The run's last weights: eval actors evaluate them whatever their cadence, then the run ends.
     pub last: bool,
     /// The tensors, in the safetensors format.
+    #[serde(with = "serde_bytes")]
     pub safetensors: Vec<u8>,
 }
 
