@@ -1,0 +1,56 @@
+//! The extractor's typed errors: each names the file, field or value at fault.
+
+use std::path::PathBuf;
+
+/// Everything that can go wrong in the extractor pipeline.
+#[derive(Debug, thiserror::Error)]
+pub enum ExtractorError {
+    /// A file could not be read or written.
+    #[error("{path}: {source}")]
+    Io {
+        /// The file.
+        path: PathBuf,
+        /// The OS error.
+        source: std::io::Error,
+    },
+    /// A file exists but its content is not what the format says.
+    #[error("{path}: {what}")]
+    Format {
+        /// The file.
+        path: PathBuf,
+        /// What is wrong, naming the field and value.
+        what: String,
+    },
+    /// A caller passed a value the stage cannot use.
+    #[error("invalid {field}: {what}")]
+    Invalid {
+        /// The parameter.
+        field: &'static str,
+        /// Why, with the value.
+        what: String,
+    },
+    /// A tensor operation failed (a shape bug, not bad input).
+    #[error("tensor: {0}")]
+    Candle(#[from] candle_core::Error),
+    /// A model could not be saved or loaded.
+    #[error("model: {0}")]
+    Model(#[from] orla_models::ModelError),
+}
+
+impl ExtractorError {
+    /// An [`ExtractorError::Io`] for `path`.
+    pub fn io(path: impl Into<PathBuf>, source: std::io::Error) -> Self {
+        Self::Io {
+            path: path.into(),
+            source,
+        }
+    }
+
+    /// An [`ExtractorError::Invalid`].
+    pub fn invalid(field: &'static str, what: impl Into<String>) -> Self {
+        Self::Invalid {
+            field,
+            what: what.into(),
+        }
+    }
+}

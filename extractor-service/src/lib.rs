@@ -1,0 +1,20 @@
+//! # orla-extractor: objects from pixels, without labels
+//!
+//! ORLA's policy sees only what this crate finds (paper §3.1). The pipeline, one module a stage:
+//!
+//! 1. [`dataset`]: frames from random-policy episodes on each training instance, on disk, split
+//!    into train and validation. Gold objects are stored beside them, only ever read to *measure*.
+//! 2. [`expert`]: one unsupervised expert per training instance, an Attention U-Net whose K masks
+//!    are pulled toward Gaussians around their soft-argmax centres, trained to recompose the frame.
+//! 3. [`detector`]: one small single-shot detector for the whole domain, trained from scratch on
+//!    the union of the experts' labels; it finds a variable number of objects.
+//! 4. [`kmeans`]: object types by k-means over appearance, k = the domain's number of types.
+//! 5. [`metrics`]: precision, recall, centre error, type accuracy and count accuracy against gold.
+//!
+//! Every stage exchanges [`Detection`]s: a centre and box in pixels, a type and a score.
+
+pub mod error;
+pub mod types;
+
+pub use error::ExtractorError;
+pub use types::Detection;
