@@ -13,7 +13,10 @@
 //!
 //! Every stage exchanges [`Detection`]s: a centre and box in pixels, a type and a score.
 
+pub mod dataset;
 pub mod error;
+pub mod expert;
+pub mod label;
 pub mod types;
 
 pub use error::ExtractorError;

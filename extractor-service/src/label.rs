@@ -1,0 +1,219 @@
+//! From an expert's centres to labelled boxes: the detector's training data (§3.1.2).
+//!
+//! Why this file exists: an expert gives K centres per frame, some of them duplicates (an instance
+//! whose frame holds fewer objects than K) and none with a box. Labelling turns them into the
+//! detections a detector can learn from, using only the frame and the instance's background (no
+//! gold): a pixel is foreground when its colour is farther than `fg_threshold` from the
+//! background's; each centre snaps to the foreground component it lies on (searched within
+//! [`SNAP_RADIUS_PX`]); the component's extent is the box and its box centre the label's centre.
+//! A centre with no foreground near it is dropped, as is a second centre on the same component.
+//! When a component is too large to be one object (two touching objects), each centre on it keeps
+//! its own position and a box of the frame's median object size.
+
+use orla_envs::{BBox, FrameSize};
+
+use crate::Detection;
+
+/// How far (px) from an expert's centre a foreground pixel is looked for.
+pub const SNAP_RADIUS_PX: i32 = 3;
+/// Components wider or taller than this (px) are taken as several touching objects.
+pub const MAX_OBJECT_SIDE_PX: f32 = 16.0;
+
+/// Which pixels differ from the background by more than `threshold` (Euclidean RGB in 0..1).
+pub fn foreground(frame: &[u8], background: &[u8], threshold: f32) -> Vec<bool> {
+    let t2 = threshold * threshold * 255.0 * 255.0;
+    frame
+        .chunks_exact(3)
+        .zip(background.chunks_exact(3))
+        .map(|(p, b)| {
+            let d2: f32 = (0..3).map(|c| (p[c] as f32 - b[c] as f32).powi(2)).sum();
+            d2 > t2
+        })
+        .collect()
+}
+
+/// The 4-connected foreground components of a frame: a component id per pixel (`u32::MAX` for
+/// background) and each component's box.
+fn components(fg: &[bool], size: FrameSize) -> (Vec<u32>, Vec<BBox>) {
+    let (w, h) = (size.width as usize, size.height as usize);
+    let mut id = vec![u32::MAX; w * h];
+    let mut boxes = Vec::new();
+    let mut stack = Vec::new();
+    for start in 0..w * h {
+        if !fg[start] || id[start] != u32::MAX {
+            continue;
+        }
+        let c = boxes.len() as u32;
+        let (mut x0, mut y0, mut x1, mut y1) = (usize::MAX, usize::MAX, 0, 0);
+        id[start] = c;
+        stack.push(start);
+        while let Some(j) = stack.pop() {
+            let (x, y) = (j % w, j / w);
+            x0 = x0.min(x);
+            y0 = y0.min(y);
+            x1 = x1.max(x + 1);
+            y1 = y1.max(y + 1);
+            let mut visit = |n: usize| {
+                if fg[n] && id[n] == u32::MAX {
+                    id[n] = c;
+                    stack.push(n);
+                }
+            };
+            if x > 0 {
+                visit(j - 1);
+            }
+            if x + 1 < w {
+                visit(j + 1);
+            }
+            if y > 0 {
+                visit(j - w);
+            }
+            if y + 1 < h {
+                visit(j + w);
+            }
+        }
+        boxes.push(BBox {
+            x0: x0 as f32,
+            y0: y0 as f32,
+            x1: x1 as f32,
+            y1: y1 as f32,
+        });
+    }
+    (id, boxes)
+}
+
+/// The labels of one frame from an expert's centres (module doc).
+pub fn label_frame(
+    frame: &[u8],
+    size: FrameSize,
+    background: &[u8],
+    centres: &[[f32; 2]],
+    fg_threshold: f32,
+) -> Vec<Detection> {
+    let fg = foreground(frame, background, fg_threshold);
+    let (id, boxes) = components(&fg, size);
+    let (w, h) = (size.width as i32, size.height as i32);
+    // Each centre's component: the nearest foreground pixel within the snap radius.
+    let snapped: Vec<Option<u32>> = centres
+        .iter()
+        .map(|c| {
+            let (cx, cy) = (c[0] - 0.5, c[1] - 0.5);
+            let mut best: Option<(f32, u32)> = None;
+            for dy in -SNAP_RADIUS_PX..=SNAP_RADIUS_PX {
+                for dx in -SNAP_RADIUS_PX..=SNAP_RADIUS_PX {
+                    let (x, y) = (cx.round() as i32 + dx, cy.round() as i32 + dy);
+                    if x < 0 || y < 0 || x >= w || y >= h {
+                        continue;
+                    }
+                    let comp = id[(y * w + x) as usize];
+                    if comp == u32::MAX {
+                        continue;
+                    }
+                    let d = (x as f32 - cx).powi(2) + (y as f32 - cy).powi(2);
+                    if best.is_none_or(|(b, _)| d < b) {
+                        best = Some((d, comp));
+                    }
+                }
+            }
+            best.map(|(_, comp)| comp)
+        })
+        .collect();
+    let single = |b: &BBox| b.x1 - b.x0 <= MAX_OBJECT_SIDE_PX && b.y1 - b.y0 <= MAX_OBJECT_SIDE_PX;
+    // The median size of this frame's single-object components, for merged ones.
+    let mut sides: Vec<(f32, f32)> = boxes
+        .iter()
+        .filter(|b| single(b))
+        .map(|b| (b.x1 - b.x0, b.y1 - b.y0))
+        .collect();
+    sides.sort_by(|a, b| (a.0 * a.1).total_cmp(&(b.0 * b.1)));
+    let (mw, mh) = sides.get(sides.len() / 2).copied().unwrap_or((4.0, 4.0));
+    let mut out: Vec<Detection> = Vec::new();
+    let mut taken = vec![false; boxes.len()];
+    for (c, comp) in centres.iter().zip(&snapped) {
+        let Some(comp) = *comp else { continue };
+        let b = boxes[comp as usize];
+        if single(&b) {
+            if std::mem::replace(&mut taken[comp as usize], true) {
+                continue;
+            }
+            out.push(Detection {
+                center: b.center(),
+                bbox: b,
+                type_id: None,
+                score: 1.0,
+            });
+        } else {
+            if out.iter().any(|d| (d.center[0] - c[0]).hypot(d.center[1] - c[1]) < 2.0) {
+                continue;
+            }
+            out.push(Detection {
+                center: *c,
+                bbox: BBox {
+                    x0: c[0] - mw / 2.0,
+                    y0: c[1] - mh / 2.0,
+                    x1: c[0] + mw / 2.0,
+                    y1: c[1] + mh / 2.0,
+                },
+                type_id: None,
+                score: 1.0,
+            });
+        }
+    }
+    out
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use orla_envs::{Frame, Rgb, Shape, Sprite};
+
+    const SIZE: FrameSize = FrameSize { width: 48, height: 48 };
+
+    fn frame(boxes: &[BBox]) -> (Frame, Vec<u8>) {
+        let mut f = Frame::new(SIZE);
+        f.fill(Rgb([0, 0, 60]));
+        let bg = f.data().to_vec();
+        for b in boxes {
+            f.draw(
+                b,
+                Sprite {
+                    color: Rgb([250, 250, 250]),
+                    shape: Shape::Disc,
+                },
+            );
+        }
+        (f, bg)
+    }
+
+    fn bbox(x0: f32, y0: f32, side: f32) -> BBox {
+        BBox {
+            x0,
+            y0,
+            x1: x0 + side,
+            y1: y0 + side,
+        }
+    }
+
+    #[test]
+    fn centres_snap_to_objects_and_duplicates_and_misses_are_dropped() {
+        let (f, bg) = frame(&[bbox(10.0, 10.0, 4.0), bbox(30.0, 20.0, 4.0)]);
+        // Two centres near ball 1 (a duplicate), one 1.5 px off ball 2, one on the background.
+        let centres = [[12.3, 11.6], [11.5, 12.5], [33.0, 22.5], [40.0, 40.0]];
+        let labels = label_frame(f.data(), SIZE, &bg, &centres, 0.1);
+        assert_eq!(labels.len(), 2, "{labels:?}");
+        assert_eq!(labels[0].center, [12.0, 12.0]);
+        assert_eq!(labels[1].center, [32.0, 22.0]);
+        assert_eq!(labels[1].bbox, bbox(30.0, 20.0, 4.0));
+    }
+
+    #[test]
+    fn touching_objects_keep_their_own_centres() {
+        // A row of five touching 4-px balls makes one 20-px component: too large for one object.
+        let row: Vec<BBox> = (0..5).map(|i| bbox(4.0 + 4.0 * i as f32, 30.0, 4.0)).collect();
+        let (f, bg) = frame(&row);
+        let centres = [[6.0, 32.0], [14.0, 32.0], [14.5, 32.0]];
+        let labels = label_frame(f.data(), SIZE, &bg, &centres, 0.1);
+        assert_eq!(labels.len(), 2, "{labels:?}");
+        assert_eq!(labels[0].center, [6.0, 32.0]);
+    }
+}
