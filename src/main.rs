@@ -30,6 +30,9 @@ enum Command {
     Actor(cmd::cluster::ActorArgs),
     /// A Zenoh router (what `zenohd` does), so a deployment needs no other binary.
     Router(cmd::cluster::RouterArgs),
+    /// The object extractor: collect frames, train experts, label, train the detector, measure.
+    #[command(subcommand)]
+    Extractor(cmd::extractor::ExtractorCommand),
     /// Evaluate a checkpoint greedily on any instances, with the normalised score.
     Eval(cmd::train::EvalArgs),
     /// The Navigation goal-coverage map of a checkpoint (paper Figure 4), printed and drawn.
@@ -55,6 +58,7 @@ fn main() -> std::process::ExitCode {
         Command::Learner(a) => cmd::cluster::learner(a),
         Command::Actor(a) => cmd::cluster::actor(a),
         Command::Router(a) => cmd::cluster::router(a),
+        Command::Extractor(c) => cmd::extractor::run(c),
         Command::Eval(a) => cmd::train::eval(a),
         Command::Coverage(a) => cmd::train::coverage(a),
         Command::Curves(a) => cmd::curves::run(a),

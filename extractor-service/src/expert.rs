@@ -436,6 +436,19 @@ pub struct TrainReport {
     pub last_loss: LossParts,
 }
 
+/// Where one training step's time goes (seconds).
+#[derive(Debug, Clone, Copy, PartialEq, Serialize)]
+pub struct StepTimes {
+    /// Forward pass and loss.
+    pub forward: f64,
+    /// Backward pass.
+    pub backward: f64,
+    /// Adam.
+    pub optimiser: f64,
+    /// All three.
+    pub total: f64,
+}
+
 /// The per-pixel median of up to 2,000 frames of `set` (frames evenly spaced): the background of an
 /// instance whose objects move, without knowing where they are.
 pub fn estimate_background(set: &FrameSet) -> Result<Vec<u8>, ExtractorError> {
@@ -778,15 +791,24 @@ impl Expert {
         Ok(expert)
     }
 
-    /// One forward+backward+Adam step on `batch` frames of `set` (for benchmarks): its seconds.
-    pub fn timed_step(&self, set: &FrameSet, batch: usize, adam: &mut Adam) -> Result<f64, ExtractorError> {
+    /// One forward+backward+Adam step on `batch` frames of `set` (for benchmarks): the seconds of
+    /// the forward pass with the loss, of the backward pass and of the optimiser step.
+    pub fn timed_step(&self, set: &FrameSet, batch: usize, adam: &mut Adam) -> Result<StepTimes, ExtractorError> {
         let idx: Vec<usize> = (0..batch).map(|i| i % set.len()).collect();
         let b = self.batch(set, &idx)?;
         let t = Instant::now();
         let (loss, _) = self.loss(&b, self.cfg.sigma_px, 0.0)?;
+        let forward = t.elapsed().as_secs_f64();
         let grads = loss.backward()?;
+        let backward = t.elapsed().as_secs_f64() - forward;
         adam.step(&grads)?;
-        Ok(t.elapsed().as_secs_f64())
+        let total = t.elapsed().as_secs_f64();
+        Ok(StepTimes {
+            forward,
+            backward,
+            optimiser: total - forward - backward,
+            total,
+        })
     }
 
     /// A fresh optimiser over this expert's variables.

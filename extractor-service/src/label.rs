@@ -10,9 +10,12 @@
 //! When a component is too large to be one object (two touching objects), each centre on it keeps
 //! its own position and a box of the frame's median object size.
 
+use std::io::{BufRead, BufWriter, Write};
+use std::path::Path;
+
 use orla_envs::{BBox, FrameSize};
 
-use crate::Detection;
+use crate::{Detection, ExtractorError};
 
 /// How far (px) from an expert's centre a foreground pixel is looked for.
 pub const SNAP_RADIUS_PX: i32 = 3;
@@ -162,6 +165,59 @@ pub fn label_frame(
     out
 }
 
+/// Write labels, one line per frame: a JSON array of `[cx, cy, x0, y0, x1, y1]` arrays in pixels.
+pub fn save_labels(path: &Path, labels: &[Vec<Detection>]) -> Result<(), ExtractorError> {
+    if let Some(dir) = path.parent() {
+        std::fs::create_dir_all(dir).map_err(|e| ExtractorError::io(dir, e))?;
+    }
+    let file = std::fs::File::create(path).map_err(|e| ExtractorError::io(path, e))?;
+    let mut w = BufWriter::new(file);
+    for frame in labels {
+        let rows: Vec<[f32; 6]> = frame
+            .iter()
+            .map(|d| [d.center[0], d.center[1], d.bbox.x0, d.bbox.y0, d.bbox.x1, d.bbox.y1])
+            .collect();
+        let line = serde_json::to_string(&rows).expect("numbers serialise");
+        writeln!(w, "{line}").map_err(|e| ExtractorError::io(path, e))?;
+    }
+    w.flush().map_err(|e| ExtractorError::io(path, e))
+}
+
+/// Read what [`save_labels`] wrote; every value must be finite.
+pub fn load_labels(path: &Path) -> Result<Vec<Vec<Detection>>, ExtractorError> {
+    let file = std::fs::File::open(path).map_err(|e| ExtractorError::io(path, e))?;
+    let mut out = Vec::new();
+    for (n, line) in std::io::BufReader::new(file).lines().enumerate() {
+        let line = line.map_err(|e| ExtractorError::io(path, e))?;
+        let bad = |what: String| ExtractorError::Format {
+            path: path.to_path_buf(),
+            what: format!("line {}: {what}", n + 1),
+        };
+        let rows: Vec<[f32; 6]> = serde_json::from_str(&line).map_err(|e| bad(e.to_string()))?;
+        let frame = rows
+            .into_iter()
+            .map(|r| {
+                if r.iter().any(|v| !v.is_finite()) {
+                    return Err(bad(format!("non-finite value in {r:?}")));
+                }
+                Ok(Detection {
+                    center: [r[0], r[1]],
+                    bbox: BBox {
+                        x0: r[2],
+                        y0: r[3],
+                        x1: r[4],
+                        y1: r[5],
+                    },
+                    type_id: None,
+                    score: 1.0,
+                })
+            })
+            .collect::<Result<Vec<_>, _>>()?;
+        out.push(frame);
+    }
+    Ok(out)
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -204,6 +260,14 @@ mod tests {
         assert_eq!(labels[0].center, [12.0, 12.0]);
         assert_eq!(labels[1].center, [32.0, 22.0]);
         assert_eq!(labels[1].bbox, bbox(30.0, 20.0, 4.0));
+
+        let path = std::env::temp_dir().join(format!("orla-labels-{}.jsonl", std::process::id()));
+        save_labels(&path, &[labels.clone(), vec![]]).unwrap();
+        assert_eq!(load_labels(&path).unwrap(), vec![labels, vec![]]);
+        std::fs::write(&path, "[[1,2,3]]\n").unwrap();
+        let err = load_labels(&path).unwrap_err().to_string();
+        assert!(err.contains("line 1"), "{err}");
+        let _ = std::fs::remove_file(&path);
     }
 
     #[test]

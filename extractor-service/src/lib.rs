@@ -17,6 +17,7 @@ pub mod dataset;
 pub mod error;
 pub mod expert;
 pub mod label;
+pub mod layout;
 pub mod types;
 
 pub use error::ExtractorError;

@@ -6,5 +6,6 @@ mod bench_transport;
 pub mod cluster;
 pub mod curves;
 pub mod envs;
+pub mod extractor;
 mod images;
 pub mod train;

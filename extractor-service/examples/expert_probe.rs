@@ -1,0 +1,43 @@
+//! Probe: train one expert on a Column-Balls instance for a time budget and measure its centres
+//! against gold (a development aid; `orla extractor train-expert` is the user's command).
+use orla_envs::EnvSpec;
+use orla_extractor::dataset::collect_frames;
+use orla_extractor::expert::{estimate_background, Expert, ExpertConfig, TrainOptions};
+
+fn main() {
+    let args: Vec<String> = std::env::args().collect();
+    let spec = args.get(1).cloned().unwrap_or("column-balls:balls=3".into());
+    let seconds: f64 = args.get(2).and_then(|s| s.parse().ok()).unwrap_or(120.0);
+    let small = args.get(3).is_some_and(|s| s == "small");
+    let spec = EnvSpec::parse(&spec).unwrap();
+    let train = collect_frames(&spec, 25, 20000, 4).unwrap();
+    let val = collect_frames(&spec, 10, 2000, 99).unwrap();
+    let k = train.gold.iter().map(Vec::len).max().unwrap();
+    let bg = estimate_background(&train).unwrap();
+    let mut cfg = ExpertConfig::new(48, 48, k);
+    if small {
+        cfg.channels = [16, 32, 64, 128];
+    }
+    let mut expert = Expert::new(cfg, bg, 4).unwrap();
+    println!("{} train frames, K {k}, {} params", train.len(), expert.parameter_count());
+    let opts = TrainOptions { max_seconds: seconds, ..TrainOptions::default() };
+    let report = expert
+        .train(&train, &val, &opts, |p| {
+            if p.step % 25 == 0 {
+                println!("step {} f {:.2} {:?} val {:?} {:.3}s/step", p.step, p.fraction, p.loss, p.val_reconstruction, p.seconds_per_step);
+            }
+        })
+        .unwrap();
+    println!("{report:?}");
+    let centres = expert.centres(&val).unwrap();
+    let mut errs = Vec::new();
+    for (c, g) in centres.iter().zip(&val.gold) {
+        for o in g {
+            let d = c.iter().map(|p| (p[0] - o.center[0]).hypot(p[1] - o.center[1])).fold(f32::MAX, f32::min);
+            errs.push(d);
+        }
+    }
+    errs.sort_by(f32::total_cmp);
+    let within = errs.iter().filter(|&&d| d <= 2.0).count() as f32 / errs.len() as f32;
+    println!("gold objects {} median nearest-centre error {:.2} px, within 2 px {:.3}", errs.len(), errs[errs.len() / 2], within);
+}
