@@ -13,8 +13,14 @@
 //!
 //! Every stage exchanges [`Detection`]s: a centre and box in pixels, a type and a score.
 
+pub mod detector;
 pub mod error;
+pub mod kmeans;
+pub mod metrics;
 pub mod types;
 
+pub use detector::{Detector, DetectorConfig, TrainOptions, TrainReport, TrainSet};
 pub use error::ExtractorError;
-pub use types::Detection;
+pub use kmeans::{appearance, KMeans};
+pub use metrics::{evaluate, Report};
+pub use types::{dominant_color, Detection};

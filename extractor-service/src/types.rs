@@ -14,3 +14,31 @@ pub struct Detection {
     /// Confidence in `[0, 1]`.
     pub score: f32,
 }
+
+/// The most frequent colour of an RGB u8 frame (HWC): the background in every orla domain, where
+/// objects are small sprites on a fixed background. Ties go to the smallest colour value; an
+/// empty or partial-pixel tail is ignored (an empty frame gives black).
+pub fn dominant_color(pixels: &[u8]) -> [u8; 3] {
+    let mut counts: std::collections::HashMap<[u8; 3], u32> = std::collections::HashMap::new();
+    for px in pixels.chunks_exact(3) {
+        *counts.entry([px[0], px[1], px[2]]).or_insert(0) += 1;
+    }
+    counts
+        .into_iter()
+        .max_by(|a, b| a.1.cmp(&b.1).then(b.0.cmp(&a.0)))
+        .map_or([0; 3], |(c, _)| c)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn dominant_color_is_the_mode() {
+        let mut px = vec![10u8; 30]; // ten pixels of (10, 10, 10)
+        px[..6].copy_from_slice(&[1, 2, 3, 1, 2, 3]);
+        assert_eq!(dominant_color(&px), [10, 10, 10]);
+        assert_eq!(dominant_color(&[]), [0, 0, 0]);
+        assert_eq!(dominant_color(&[5, 5, 5, 4, 4, 4, 9]), [4, 4, 4]);
+    }
+}

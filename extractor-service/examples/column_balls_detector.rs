@@ -1,0 +1,150 @@
+//! Trains the detector on real Column-Balls frames and measures it against gold.
+//!
+//! Why this example exists: the unit tests use synthetic sprites; this checks the same detector on
+//! the frames the pipeline will actually see, and measures batch-inference speed. Gold objects are
+//! used as *labels* here only for the experiment (the real pipeline labels come from the experts).
+//!
+//! Frames come from random-policy episodes of the training suite (1-3 balls in fixed columns); the
+//! detector is then evaluated on `column-balls:balls=5` (fixed columns) and
+//! `column-balls:balls=5,columns=random` (the test suite's layout), types are fitted by k-means
+//! (k = 2: paddle, ball) on the appearance of the detections on the training frames.
+//!
+//! ```text
+//! cargo run -p orla-extractor --release --example column_balls_detector -- [train seconds, default 60]
+//! ```
+
+use std::time::Instant;
+
+/// Errors of every stage, boxed (an example needs no error enum of its own).
+type Res<T> = Result<T, Box<dyn std::error::Error>>;
+
+use orla_envs::{make_str, Domain, Env, Frame, GoldObject};
+use orla_extractor::detector::{Detector, DetectorConfig, TrainOptions, TrainSet};
+use orla_extractor::kmeans::{appearances, KMeans};
+use orla_extractor::{evaluate, Detection};
+use rand::rngs::StdRng;
+use rand::{Rng, SeedableRng};
+
+/// `n` frames of `spec` under a uniformly random policy, one every `every` steps, with their gold.
+fn collect(spec: &str, n: usize, every: usize, seed: u64) -> Res<(Vec<u8>, Vec<Vec<GoldObject>>)> {
+    let mut env: Box<dyn Env> = make_str(spec)?;
+    let mut rng = StdRng::seed_from_u64(seed);
+    let mut frame = Frame::new(env.frame_size());
+    let (mut pixels, mut gold) = (Vec::new(), Vec::new());
+    let mut episode = seed * 1000;
+    env.reset(episode);
+    while gold.len() < n {
+        for _ in 0..every {
+            let a = rng.random_range(0..env.num_actions());
+            if env.step(a)?.done() {
+                episode += 1;
+                env.reset(episode);
+            }
+        }
+        env.render(&mut frame);
+        pixels.extend_from_slice(frame.data());
+        let mut objs = Vec::new();
+        env.objects(&mut objs);
+        gold.push(objs);
+    }
+    Ok((pixels, gold))
+}
+
+fn as_labels(gold: &[GoldObject]) -> Vec<Detection> {
+    gold.iter()
+        .map(|g| Detection {
+            center: g.center,
+            bbox: g.bbox,
+            type_id: Some(g.type_id),
+            score: 1.0,
+        })
+        .collect()
+}
+
+fn main() -> Res<()> {
+    let seconds: f64 = std::env::args().nth(1).map(|s| s.parse()).transpose()?.unwrap_or(60.0);
+    let domain = Domain::ColumnBalls;
+    let mut train = TrainSet::default();
+    for (i, spec) in domain.train_suite().iter().enumerate() {
+        let (px, gold) = collect(&spec.to_string(), 1500, 3, 1 + i as u64)?;
+        let frame_len = px.len() / gold.len();
+        for (f, g) in px.chunks(frame_len).zip(&gold) {
+            train.push(f, as_labels(g));
+        }
+    }
+    let max_train = train.labels.iter().map(Vec::len).max().unwrap_or(0);
+    println!("train: {} frames, at most {max_train} objects a frame", train.len());
+
+    let mut det = Detector::new(DetectorConfig::default(), 0)?;
+    let opts = TrainOptions {
+        max_steps: usize::MAX,
+        max_seconds: seconds,
+        ..TrainOptions::default()
+    };
+    let report = det.train(&train, &opts, |p| {
+        if p.step % 250 == 0 {
+            println!(
+                "step {:5} {:6.1}s  heatmap {:.4} offset {:.4} size {:.4}",
+                p.step, p.seconds, p.losses.heatmap, p.losses.offset, p.losses.size
+            );
+        }
+    })?;
+    println!(
+        "trained: {} steps in {:.1}s ({:.1} steps/s), final losses {:?}",
+        report.steps,
+        report.seconds,
+        report.steps as f64 / report.seconds,
+        report.final_losses
+    );
+
+    // Types: k-means on the appearance of what the detector finds on (a sample of) training frames.
+    let size = orla_envs::FrameSize::DEFAULT;
+    let sample = 600.min(train.len());
+    let step = train.len() / sample;
+    let mut feats = Vec::new();
+    for i in (0..train.len()).step_by(step.max(1)) {
+        let f = &train.frames[i * size.rgb_len()..(i + 1) * size.rgb_len()];
+        let dets = det.detect(f, 1, 16)?.remove(0);
+        feats.extend(appearances(f, size, &dets)?);
+    }
+    let km = KMeans::fit(&feats, domain.info().type_names.len(), 0, 100)?;
+    println!("k-means on {} detections: centroids {:?}", feats.len(), km.centroids);
+
+    for spec in [
+        "column-balls:balls=5",
+        "column-balls:balls=5,columns=random",
+        "column-balls:balls=3",
+    ] {
+        let (px, gold) = collect(spec, 500, 5, 77)?;
+        let mut pred = det.detect(&px, gold.len(), 16)?;
+        for (i, p) in pred.iter_mut().enumerate() {
+            km.label(&px[i * size.rgb_len()..(i + 1) * size.rgb_len()], size, p)?;
+        }
+        for tol in [2.0, 3.0] {
+            println!("{spec:38} tol {tol} px: {}", evaluate(&pred, &gold, tol)?);
+        }
+    }
+
+    // Inference speed, batch 1 and batch 16 (release build, RAYON_NUM_THREADS as set).
+    let (px, _) = collect("column-balls:balls=5", 256, 3, 5)?;
+    for batch in [1usize, 16, 64] {
+        let frame_len = size.rgb_len();
+        let chunk = &px[..batch * frame_len];
+        for _ in 0..20 {
+            det.detect(chunk, batch, 16)?;
+        }
+        let t = Instant::now();
+        let mut frames = 0;
+        while t.elapsed().as_secs_f64() < 2.0 {
+            det.detect(chunk, batch, 16)?;
+            frames += batch;
+        }
+        let s = t.elapsed().as_secs_f64();
+        println!(
+            "detect batch {batch:3}: {:8.0} frames/s ({:.3} ms a call)",
+            frames as f64 / s,
+            1e3 * s * batch as f64 / frames as f64
+        );
+    }
+    Ok(())
+}
