@@ -10,7 +10,7 @@
 //! (k = 2: paddle, ball) on the appearance of the detections on the training frames.
 //!
 //! ```text
-//! cargo run -p orla-extractor --release --example column_balls_detector -- [train seconds, default 60]
+//! cargo run -p orla-extractor --release --example column_balls_detector -- [train seconds, default 60] [channels, default 16,16,16]
 //! ```
 
 use std::time::Instant;
@@ -75,7 +75,12 @@ fn main() -> Res<()> {
     let max_train = train.labels.iter().map(Vec::len).max().unwrap_or(0);
     println!("train: {} frames, at most {max_train} objects a frame", train.len());
 
-    let mut det = Detector::new(DetectorConfig::default(), 0)?;
+    let mut cfg = DetectorConfig::default();
+    if let Some(ch) = std::env::args().nth(2) {
+        cfg.channels = ch.split(',').map(|c| c.parse()).collect::<Result<_, _>>()?;
+    }
+    println!("detector config: {cfg:?}");
+    let mut det = Detector::new(cfg, 0)?;
     let opts = TrainOptions {
         max_steps: usize::MAX,
         max_seconds: seconds,
@@ -123,6 +128,26 @@ fn main() -> Res<()> {
         for tol in [2.0, 3.0] {
             println!("{spec:38} tol {tol} px: {}", evaluate(&pred, &gold, tol)?);
         }
+        // Objects drawn over one another (centres under 4 px apart, the ball diameter) show as one
+        // blob: no detector can separate them, so they bound the recall.
+        let overlapped: usize = gold
+            .iter()
+            .map(|g| {
+                g.iter()
+                    .enumerate()
+                    .filter(|(i, a)| {
+                        g.iter()
+                            .enumerate()
+                            .any(|(j, b)| *i != j && (a.center[0] - b.center[0]).hypot(a.center[1] - b.center[1]) < 4.0)
+                    })
+                    .count()
+            })
+            .sum();
+        let total: usize = gold.iter().map(Vec::len).sum();
+        println!(
+            "{spec:38} gold objects overlapping another (centres < 4 px apart): {overlapped} of {total} ({:.1}%)",
+            100.0 * overlapped as f64 / total as f64
+        );
     }
 
     // Inference speed, batch 1 and batch 16 (release build, RAYON_NUM_THREADS as set).

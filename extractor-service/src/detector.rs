@@ -111,12 +111,12 @@ pub struct DetectorConfig {
 }
 
 impl Default for DetectorConfig {
-    /// 48×48 frames, three 32-channel convolutions, threshold 0.3, separation 3 px.
+    /// 48×48 frames, three 16-channel convolutions, threshold 0.3, separation 3 px.
     fn default() -> Self {
         Self {
             width: 48,
             height: 48,
-            channels: vec![32, 32, 32],
+            channels: vec![16, 16, 16],
             score_threshold: 0.3,
             min_separation_px: 3.0,
         }
@@ -954,19 +954,6 @@ pub(crate) mod tests {
         (set, types)
     }
 
-    /// Fraction of gold centres with a detection within 1.5 px, and of detections with a gold one.
-    fn recall_precision(pred: &[Vec<Detection>], gold: &[Vec<Detection>]) -> (f32, f32) {
-        let near = |a: &Detection, b: &Detection| (a.center[0] - b.center[0]).hypot(a.center[1] - b.center[1]) <= 1.5;
-        let (mut hit_g, mut n_g, mut hit_p, mut n_p) = (0, 0, 0, 0);
-        for (p, g) in pred.iter().zip(gold) {
-            n_g += g.len();
-            n_p += p.len();
-            hit_g += g.iter().filter(|gd| p.iter().any(|pd| near(pd, gd))).count();
-            hit_p += p.iter().filter(|pd| g.iter().any(|gd| near(pd, gd))).count();
-        }
-        (hit_g as f32 / n_g.max(1) as f32, hit_p as f32 / n_p.max(1) as f32)
-    }
-
     fn logit(p: f32) -> f32 {
         (p / (1.0 - p)).ln()
     }
@@ -1169,21 +1156,29 @@ pub(crate) mod tests {
         let (test, _) = synthetic(24, 5, 6, 12);
         let mut det = Detector::new(DetectorConfig::default(), 1).unwrap();
         let opts = TrainOptions {
-            max_steps: 300,
-            max_seconds: 25.0,
+            // A step budget, not a time budget, so the outcome does not depend on machine load.
+            max_steps: 200,
+            max_seconds: 120.0,
             ..TrainOptions::default()
         };
         let mut last = None;
         let report = det.train(&train, &opts, |p| last = Some(p.losses)).unwrap();
-        assert!(report.steps > 50, "{report:?}");
+        assert_eq!(report.steps, 200, "{report:?}");
         assert!(last.is_some());
         let pred = det.detect(&test.frames, test.len(), 16).unwrap();
-        let (recall, precision) = recall_precision(&pred, &test.labels);
-        eprintln!("synthetic: {report:?} recall {recall:.3} precision {precision:.3}");
-        assert!(
-            recall >= 0.9 && precision >= 0.9,
-            "recall {recall}, precision {precision}"
-        );
+        let gold: Vec<Vec<orla_envs::GoldObject>> = test
+            .labels
+            .iter()
+            .map(|l| {
+                l.iter()
+                    .map(|d| orla_envs::GoldObject::new(d.type_id.unwrap_or(0), d.bbox))
+                    .collect()
+            })
+            .collect();
+        let r = crate::metrics::evaluate(&pred, &gold, 1.5).unwrap();
+        eprintln!("synthetic: {report:?}\n{r}");
+        assert!(r.recall >= 0.9 && r.precision >= 0.9, "{r}");
+        assert!(r.mean_center_error_px.unwrap() < 0.75, "{r}");
         assert!(test.labels.iter().all(|l| l.len() >= 5));
     }
 
