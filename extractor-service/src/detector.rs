@@ -1226,6 +1226,39 @@ pub(crate) mod tests {
     }
 
     #[test]
+    fn batched_detection_equals_frame_by_frame() {
+        let mut det = Detector::new(DetectorConfig::default(), 4).unwrap();
+        let (set, _) = synthetic(19, 1, 4, 8);
+        det.train(
+            &set,
+            &TrainOptions {
+                max_steps: 5,
+                ..TrainOptions::default()
+            },
+            |_| {},
+        )
+        .unwrap();
+        det.set_thresholds(0.05, 3.0).unwrap();
+        // 19 frames: data-parallel slices with a ragged last one; frame order must be kept.
+        let all = det.detect(&set.frames, set.len(), 6).unwrap();
+        assert_eq!(all.len(), set.len());
+        assert!(
+            all.iter().map(Vec::len).sum::<usize>() > set.len(),
+            "too few detections to compare"
+        );
+        for (i, frame) in set.frames.chunks(det.config().frame_len()).enumerate() {
+            let one = det.detect(frame, 1, 6).unwrap().remove(0);
+            assert_eq!(one.len(), all[i].len(), "frame {i}");
+            for (a, b) in one.iter().zip(&all[i]) {
+                assert!(
+                    (a.center[0] - b.center[0]).abs() < 1e-3 && (a.score - b.score).abs() < 1e-4,
+                    "frame {i}"
+                );
+            }
+        }
+    }
+
+    #[test]
     fn save_load_round_trip_gives_identical_detections() {
         let mut det = Detector::new(DetectorConfig::default(), 2).unwrap();
         let (train, _) = synthetic(16, 1, 3, 3);

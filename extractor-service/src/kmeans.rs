@@ -436,4 +436,53 @@ mod tests {
         };
         assert_eq!(appearance(frame, size, &off).unwrap().len(), APPEARANCE_DIM);
     }
+
+    /// Real frames: k-means on the appearance of the gold boxes recovers every domain type of the
+    /// balls domains (paddle vs ball; paddle vs green vs red ball), measured with `metrics`.
+    #[test]
+    fn types_of_real_balls_frames() {
+        for (spec, k) in [("multitype-balls:green=2,red=2", 3), ("column-balls:balls=3", 2)] {
+            let mut env = orla_envs::make_str(spec).unwrap();
+            let size = env.frame_size();
+            env.reset(3);
+            let mut rng = StdRng::seed_from_u64(4);
+            let (mut frames, mut gold) = (Vec::new(), Vec::new());
+            for _ in 0..60 {
+                for _ in 0..3 {
+                    let a = rng.random_range(0..env.num_actions());
+                    if env.step(a).unwrap().done() {
+                        env.reset(rng.random());
+                    }
+                }
+                frames.push(env.render_new());
+                let mut objs = Vec::new();
+                env.objects(&mut objs);
+                gold.push(objs);
+            }
+            let mut dets: Vec<Vec<Detection>> = gold
+                .iter()
+                .map(|g| {
+                    g.iter()
+                        .map(|o| Detection {
+                            center: o.center,
+                            bbox: o.bbox,
+                            type_id: None,
+                            score: 1.0,
+                        })
+                        .collect()
+                })
+                .collect();
+            let mut feats = Vec::new();
+            for (f, d) in frames.iter().zip(&dets) {
+                feats.extend(appearances(f.data(), size, d).unwrap());
+            }
+            let km = KMeans::fit(&feats, k, 0, 100).unwrap();
+            for (f, d) in frames.iter().zip(&mut dets) {
+                km.label(f.data(), size, d).unwrap();
+            }
+            let r = crate::metrics::evaluate(&dets, &gold, 0.5).unwrap();
+            assert_eq!(r.type_accuracy, Some(1.0), "{spec}: {r}");
+            assert_eq!(r.type_mapping.len(), k, "{spec}: {r}");
+        }
+    }
 }
