@@ -14,11 +14,18 @@
 //! Every stage exchanges [`Detection`]s: a centre and box in pixels, a type and a score.
 
 pub mod dataset;
+pub mod detector;
 pub mod error;
 pub mod expert;
+pub mod kmeans;
 pub mod label;
 pub mod layout;
+pub mod metrics;
+pub mod model;
 pub mod types;
 
+pub use detector::{Detector, DetectorConfig};
 pub use error::ExtractorError;
-pub use types::Detection;
+pub use kmeans::{appearance, KMeans};
+pub use metrics::{evaluate, Report};
+pub use types::{dominant_color, Detection};
