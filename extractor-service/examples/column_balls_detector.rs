@@ -7,10 +7,12 @@
 //! Frames come from random-policy episodes of the training suite (1-3 balls in fixed columns); the
 //! detector is then evaluated on `column-balls:balls=5` (fixed columns) and
 //! `column-balls:balls=5,columns=random` (the test suite's layout), types are fitted by k-means
-//! (k = 2: paddle, ball) on the appearance of the detections on the training frames.
+//! (k = 2: paddle, ball) on the appearance of the detections on the training frames. A third
+//! argument names another domain: it is then trained on that domain's train suite and evaluated
+//! on its test suite.
 //!
 //! ```text
-//! cargo run -p orla-extractor --release --example column_balls_detector -- [train seconds, default 60] [channels, default 16,16,16]
+//! cargo run -p orla-extractor --release --example column_balls_detector -- [train seconds, default 60] [channels, default 12,12,12] [domain, default column-balls]
 //! ```
 
 use std::time::Instant;
@@ -63,7 +65,10 @@ fn as_labels(gold: &[GoldObject]) -> Vec<Detection> {
 
 fn main() -> Res<()> {
     let seconds: f64 = std::env::args().nth(1).map(|s| s.parse()).transpose()?.unwrap_or(60.0);
-    let domain = Domain::ColumnBalls;
+    let domain = match std::env::args().nth(3) {
+        Some(name) => Domain::from_name(&name).ok_or(format!("unknown domain {name}"))?,
+        None => Domain::ColumnBalls,
+    };
     let mut train = TrainSet::default();
     for (i, spec) in domain.train_suite().iter().enumerate() {
         let (px, gold) = collect(&spec.to_string(), 1500, 3, 1 + i as u64)?;
@@ -115,11 +120,19 @@ fn main() -> Res<()> {
     let km = KMeans::fit(&feats, domain.info().type_names.len(), 0, 100)?;
     println!("k-means on {} detections: centroids {:?}", feats.len(), km.centroids);
 
-    for spec in [
-        "column-balls:balls=5",
-        "column-balls:balls=5,columns=random",
-        "column-balls:balls=3",
-    ] {
+    let eval_specs: Vec<String> = if domain == Domain::ColumnBalls {
+        [
+            "column-balls:balls=5",
+            "column-balls:balls=5,columns=random",
+            "column-balls:balls=3",
+        ]
+        .map(String::from)
+        .to_vec()
+    } else {
+        domain.test_suite().iter().map(|s| s.to_string()).collect()
+    };
+    for spec in &eval_specs {
+        let spec = spec.as_str();
         let (px, gold) = collect(spec, 500, 5, 77)?;
         let mut pred = det.detect(&px, gold.len(), 16)?;
         for (i, p) in pred.iter_mut().enumerate() {
@@ -151,7 +164,7 @@ fn main() -> Res<()> {
     }
 
     // Inference speed, batch 1 and batch 16 (release build, RAYON_NUM_THREADS as set).
-    let (px, _) = collect("column-balls:balls=5", 256, 3, 5)?;
+    let (px, _) = collect(&eval_specs[0], 256, 3, 5)?;
     for batch in [1usize, 16, 64] {
         let frame_len = size.rgb_len();
         let chunk = &px[..batch * frame_len];

@@ -6,7 +6,7 @@
 //! (`shared/peers/torch_unet_bench.py`).
 //!
 //! ```text
-//! cargo run -p orla-extractor --release --example detector_speed -- [channels, default 16,16,16]
+//! cargo run -p orla-extractor --release --example detector_speed -- [channels, default 12,12,12]
 //! ```
 
 use std::time::Instant;

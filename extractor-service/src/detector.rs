@@ -25,13 +25,16 @@
 //! grid cell is `3 + 4·(layers − 1)` pixels (11 px for the default three convolutions), more than the
 //! largest sprite of every domain (the 8-px paddle), which the heatmap peak needs to find a centre.
 //!
-//! Why the default is three 16-channel layers and not a wider, stride-1 stem: inference speed on
+//! Why the default is three 12-channel layers and not a wider, stride-1 stem: inference speed on
 //! candle's CPU backend is FLOP-bound (every layer is already one fused im2col + GEMM + bias + ReLU
-//! op of `orla_models::ops`, the whole forward five ops). A `3→32 (stride 1) → 64 (stride 2) → 64 →
-//! 64` stack costs ~110 MFLOP a 48×48 frame and ran at ~600 frames/s here; `[32, 32, 32]` with the
-//! stride-2 stem ~22 MFLOP, ~1,600-2,000 frames/s; `[16, 16, 16]` ~5.9 MFLOP, 5,000-7,000 frames/s
-//! at batch 16 on the (loaded) 2-core machine, and it still reaches precision 1.000 / recall 0.997
-//! and 0.03 px centre error on Column-Balls (`examples/column_balls_detector.rs`). Wider stacks are
+//! op of `orla_models::ops`, the whole forward five ops). Measured on the 2-core machine, in release,
+//! batch 16, while other builds kept it loaded (load average 5-8, so these are lower bounds): a
+//! `3→32 (stride 1) → 64 (stride 2) → 64 → 64` stack costs ~110 MFLOP a 48×48 frame and ran at ~600
+//! frames/s; `[32, 32, 32]` with the stride-2 stem ~22 MFLOP, 1,400-1,900 frames/s; `[16, 16, 16]`
+//! ~5.9 MFLOP, 4,300-5,500 frames/s; `[12, 12, 12]` ~3.4 MFLOP, 7,000-9,900 frames/s. On
+//! Column-Balls, Navigation and Pizza the 12- and 16-channel stacks are equally accurate after 40-60 s
+//! of training (precision 1.000; recall 0.984-0.997 where the misses are sprites drawn over one
+//! another; centre error 0.02-0.12 px; `examples/column_balls_detector.rs`). Wider stacks are
 //! one config field away (`channels`). The grid stays at stride 2 rather than the stride 4 of many
 //! small CenterNets: on Navigation's 11×11 grid, adjacent objects are 4.4 px apart, which a 4-px grid
 //! would merge under the 3×3 peak suppression.
@@ -132,12 +135,12 @@ pub struct DetectorConfig {
 }
 
 impl Default for DetectorConfig {
-    /// 48×48 frames, three 16-channel convolutions, threshold 0.3, separation 3 px.
+    /// 48×48 frames, three 12-channel convolutions, threshold 0.3, separation 3 px.
     fn default() -> Self {
         Self {
             width: 48,
             height: 48,
-            channels: vec![16, 16, 16],
+            channels: vec![12, 12, 12],
             score_threshold: 0.3,
             min_separation_px: 3.0,
         }
@@ -715,6 +718,13 @@ pub fn decode(
             ),
         ));
     }
+    let (fw, fh) = frame;
+    if !(fw.is_finite() && fh.is_finite() && fw >= 1.0 && fh >= 1.0) {
+        return Err(ExtractorError::invalid(
+            "frame",
+            format!("{fw}x{fh}: sides must be finite and >= 1"),
+        ));
+    }
     let heat = &maps[..cells];
     let mut peaks: Vec<(f32, usize)> = Vec::new();
     for gy in 0..gh {
@@ -737,7 +747,6 @@ pub fn decode(
         }
     }
     peaks.sort_by(|a, b| b.0.total_cmp(&a.0).then(a.1.cmp(&b.1)));
-    let (fw, fh) = frame;
     let s = STRIDE as f32;
     let sep2 = min_separation_px * min_separation_px;
     let mut out: Vec<Detection> = Vec::new();
@@ -1088,6 +1097,8 @@ pub(crate) mod tests {
         flat[2 * gw + 3] = logit(0.9);
         assert_eq!(decode(&flat, (gw, gh), (16.0, 12.0), 0.3, 3.0, 10).unwrap().len(), 1);
         assert!(decode(&flat[1..], (gw, gh), (16.0, 12.0), 0.3, 3.0, 10).is_err());
+        assert!(decode(&flat, (gw, gh), (0.5, f32::NAN), 0.3, 3.0, 10).is_err());
+        assert!(decode(&[], (0, 0), (16.0, 12.0), 0.3, 3.0, 10).unwrap().is_empty());
     }
 
     #[test]
