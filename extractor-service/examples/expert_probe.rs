@@ -19,12 +19,22 @@ fn main() {
         cfg.channels = [16, 32, 64, 128];
     }
     let mut expert = Expert::new(cfg, bg, 4).unwrap();
-    println!("{} train frames, K {k}, {} params", train.len(), expert.parameter_count());
-    let opts = TrainOptions { max_seconds: seconds, ..TrainOptions::default() };
+    println!(
+        "{} train frames, K {k}, {} params",
+        train.len(),
+        expert.parameter_count()
+    );
+    let opts = TrainOptions {
+        max_seconds: seconds,
+        ..TrainOptions::default()
+    };
     let report = expert
         .train(&train, &val, &opts, |p| {
             if p.step % 25 == 0 {
-                println!("step {} f {:.2} {:?} val {:?} {:.3}s/step", p.step, p.fraction, p.loss, p.val_reconstruction, p.seconds_per_step);
+                println!(
+                    "step {} f {:.2} {:?} val {:?} {:.3}s/step",
+                    p.step, p.fraction, p.loss, p.val_reconstruction, p.seconds_per_step
+                );
             }
         })
         .unwrap();
@@ -33,11 +43,19 @@ fn main() {
     let mut errs = Vec::new();
     for (c, g) in centres.iter().zip(&val.gold) {
         for o in g {
-            let d = c.iter().map(|p| (p[0] - o.center[0]).hypot(p[1] - o.center[1])).fold(f32::MAX, f32::min);
+            let d = c
+                .iter()
+                .map(|p| (p[0] - o.center[0]).hypot(p[1] - o.center[1]))
+                .fold(f32::MAX, f32::min);
             errs.push(d);
         }
     }
     errs.sort_by(f32::total_cmp);
     let within = errs.iter().filter(|&&d| d <= 2.0).count() as f32 / errs.len() as f32;
-    println!("gold objects {} median nearest-centre error {:.2} px, within 2 px {:.3}", errs.len(), errs[errs.len() / 2], within);
+    println!(
+        "gold objects {} median nearest-centre error {:.2} px, within 2 px {:.3}",
+        errs.len(),
+        errs[errs.len() / 2],
+        within
+    );
 }

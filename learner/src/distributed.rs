@@ -69,6 +69,10 @@ struct Stream {
     nstep: NStep,
     decoder: ObsDecoder,
     ingested: u64,
+    /// The actor's own count of frames sent, as of its newest chunk: what the credit acknowledges,
+    /// so that chunks lost in transit (a transport closed under load) do not hold the actor's
+    /// outstanding frames up forever.
+    acked: u64,
     alive: bool,
 }
 
@@ -186,6 +190,7 @@ impl Intake {
             }
         }
         s.ingested += n;
+        s.acked = s.acked.max(chunk.frames).max(s.ingested);
         self.frames += n;
         self.episodes += chunk.episode_returns.len() as u64;
         for r in &chunk.episode_returns {
@@ -209,6 +214,7 @@ impl Stream {
             nstep: NStep::new(n_step, gamma),
             decoder: ObsDecoder::new(),
             ingested: 0,
+            acked: 0,
             alive: true,
         }
     }
@@ -436,7 +442,7 @@ pub fn run(
                     .streams
                     .iter()
                     .filter(|(_, s)| s.alive)
-                    .map(|(id, s)| (*id, s.ingested))
+                    .map(|(id, s)| (*id, s.acked))
                     .take(orla_proto::MAX_ACTORS)
                     .collect(),
                 done: false,

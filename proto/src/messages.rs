@@ -328,7 +328,9 @@ pub struct Credit {
     pub frames_ingested: u64,
     /// Training actors that are up (liveliness tokens or streams, whichever is more).
     pub actors: u32,
-    /// `(actor id, frames ingested from it)`, for the actors that are up.
+    /// `(actor id, frames acknowledged from it)`, for the actors that are up: the actor's own
+    /// count of frames sent as of its newest chunk ingested, so chunks lost in transit count as
+    /// acknowledged.
     pub per_actor: Vec<(u32, u64)>,
     /// The frame budget is spent: training actors stop.
     pub done: bool,

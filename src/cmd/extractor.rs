@@ -268,7 +268,8 @@ fn train_expert(a: &TrainExpertArgs) -> Result<()> {
         "validation_against_gold": binding,
     });
     let path = out.join("report.json");
-    std::fs::write(&path, serde_json::to_string_pretty(&report_json)?).with_context(|| format!("writing {}", path.display()))?;
+    std::fs::write(&path, serde_json::to_string_pretty(&report_json)?)
+        .with_context(|| format!("writing {}", path.display()))?;
     println!(
         "{}: {} steps in {:.0} s, kept step {} (val rec {:.4}); on validation frames vs gold: {binding}",
         out.display(),
@@ -286,7 +287,12 @@ fn label(a: &DomainArgs) -> Result<()> {
     let meta = DatasetMeta::load(&data).context("run `orla extractor collect` first")?;
     for instance in &meta.instances {
         let dir = layout.expert(&instance.slug);
-        let expert = Expert::load(&dir).with_context(|| format!("no expert for {} ({}): run `orla extractor train-expert --instance {}`", instance.slug, instance.spec, instance.slug))?;
+        let expert = Expert::load(&dir).with_context(|| {
+            format!(
+                "no expert for {} ({}): run `orla extractor train-expert --instance {}`",
+                instance.slug, instance.spec, instance.slug
+            )
+        })?;
         let train = FrameSet::load(&DatasetMeta::instance_dir(&data, &instance.slug), "train")?;
         let centres = expert.centres(&train)?;
         let threshold = expert.config().fg_threshold;
@@ -298,7 +304,13 @@ fn label(a: &DomainArgs) -> Result<()> {
         let path = layout.labels(&instance.slug);
         save_labels(&path, &labels)?;
         let report = metrics::evaluate(&labels, &train.gold, 2.0)?;
-        println!("{} ({}): {} frames labelled into {}; vs gold: {report}", instance.slug, instance.spec, labels.len(), path.display());
+        println!(
+            "{} ({}): {} frames labelled into {}; vs gold: {report}",
+            instance.slug,
+            instance.spec,
+            labels.len(),
+            path.display()
+        );
     }
     Ok(())
 }
@@ -312,7 +324,12 @@ fn eval_frames(spec: &str, episodes: u32, frames: usize) -> Result<FrameSet> {
 fn evaluate(a: &EvaluateArgs) -> Result<()> {
     let model = Model::load(&a.model)?;
     if !a.json {
-        println!("{} {}: a detection counts within {} px of a gold centre", model.kind(), a.model.display(), a.tolerance);
+        println!(
+            "{} {}: a detection counts within {} px of a gold centre",
+            model.kind(),
+            a.model.display(),
+            a.tolerance
+        );
     }
     for spec in &a.env {
         let set = eval_frames(spec, a.episodes, a.frames)?;

@@ -58,6 +58,9 @@ pub struct ZenohArgs {
     pub multicast_scouting: bool,
 }
 
+/// How long (µs) a `Block` send may wait for queue space before zenoh closes the transport.
+pub const BLOCK_WAIT_BEFORE_CLOSE_US: u64 = 60_000_000;
+
 impl ZenohArgs {
     /// Flags for a client of the router at `endpoint` (what `orla train` gives its roles).
     pub fn client_of(endpoint: &str) -> Self {
@@ -104,6 +107,16 @@ impl ZenohArgs {
             "scouting/multicast/enabled",
             self.multicast_scouting.to_string(),
         )?;
+        if self.config_file.is_none() {
+            // `Block` sends close the whole transport after 5 s without queue progress (zenoh's
+            // default): on a loaded 2-core machine a learner busy with a CNN update can stall its
+            // receive side that long. A minute keeps the link; a config file decides for itself.
+            set(
+                &mut c,
+                "transport/link/tx/queue/congestion_control/block/wait_before_close",
+                BLOCK_WAIT_BEFORE_CLOSE_US.to_string(),
+            )?;
+        }
         if mode == Some(Mode::Client) || mode == Some(Mode::Peer) {
             // A client or peer with explicit endpoints keeps retrying them rather than failing at
             // once when its router is a moment late (the roles of one launch start together).
@@ -142,6 +155,11 @@ mod tests {
         assert_eq!(c.get_json("mode").unwrap(), "\"client\"");
         assert!(c.get_json("connect/endpoints").unwrap().contains("tcp/127.0.0.1:7447"));
         assert_eq!(c.get_json("scouting/multicast/enabled").unwrap(), "false");
+        assert_eq!(
+            c.get_json("transport/link/tx/queue/congestion_control/block/wait_before_close")
+                .unwrap(),
+            BLOCK_WAIT_BEFORE_CLOSE_US.to_string()
+        );
     }
 
     #[test]
