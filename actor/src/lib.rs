@@ -20,7 +20,7 @@ use orla_envs::{Env, EnvSpec};
 use orla_learner::config::{Method, Resolved};
 use orla_learner::eval::{episode_returns, EVAL_SEED_BASE};
 use orla_learner::net::{NetSpec, QNetwork};
-use orla_learner::serial::{net_spec, source_for};
+use orla_learner::serial::{load_extractor, net_spec, source_with};
 use orla_learner::state::{Obs, StateSource};
 use orla_learner::wire::to_proto;
 use orla_learner::LearnerError;
@@ -214,7 +214,8 @@ fn train(
     let run = &settings.run_id;
     let mut env = orla_envs::make(spec).map_err(LearnerError::from)?;
     let net_spec = net_spec(resolved, env.as_ref())?;
-    let mut source = source_for(&net_spec, env.as_ref())?;
+    let extractor = load_extractor(resolved)?;
+    let mut source = source_with(&net_spec, env.as_ref(), extractor.as_ref())?;
     let random = cfg.method.kind == Method::Random;
     let chunk_len = cfg.distributed.chunk;
 
@@ -336,13 +337,14 @@ fn evaluate(settings: &ActorSettings, session: &Session, shutdown: &Shutdown) ->
     let run = &settings.run_id;
     let first = orla_envs::make(&resolved.train[0]).map_err(LearnerError::from)?;
     let net_spec = net_spec(resolved, first.as_ref())?;
+    let extractor = load_extractor(resolved)?;
     let mut instances: Vec<EvalInstance> = resolved
         .train
         .iter()
         .chain(&resolved.test)
         .map(|s| {
             let env = orla_envs::make(s).map_err(LearnerError::from)?;
-            let source = source_for(&net_spec, env.as_ref())?;
+            let source = source_with(&net_spec, env.as_ref(), extractor.as_ref())?;
             Ok(EvalInstance {
                 spec: s.clone(),
                 env,

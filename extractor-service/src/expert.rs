@@ -22,7 +22,7 @@
 //!
 //! ## Gaussian module and decoder
 //!
-//! Each mask's centre is its soft-argmax: `p_k = softmax(m_k + λ(t)·prior_k)` over the pixels and
+//! Each mask's centre is its soft-argmax: `p_k = softmax(β·m_k + λ(t)·prior_k)` over the pixels and
 //! `μ_k = Σ_j p_k(j)·pos_j`, with pixel `j`'s position at its centre (`x + 0.5`, `y + 0.5`), the
 //! convention of gold centres. The Gaussian is `g_k(j) = exp(−‖pos_j − μ_k‖² / 2σ²)`. The decoder
 //! recomposes the frame from the objects' contents on the background: with `bg` the instance's
@@ -91,6 +91,11 @@ pub struct ExpertConfig {
     pub fg_weight: f32,
     /// Colour distance (0..1 per channel, Euclidean over RGB) above which a pixel is foreground.
     pub fg_threshold: f32,
+    /// Inverse temperature of the spatial softmax: `p_k = softmax(scale · m_k + λ·prior_k)`. A
+    /// freshly initialised network's logits differ by a fraction of a unit, so at scale 1 every
+    /// mask's softmax is nearly uniform (its centre the frame's centre) and takes hundreds of steps
+    /// to concentrate on ~1% of the pixels.
+    pub softmax_scale: f32,
 }
 
 impl ExpertConfig {
@@ -107,6 +112,7 @@ impl ExpertConfig {
             mask_weight: 1.0,
             fg_weight: 1.0,
             fg_threshold: 0.1,
+            softmax_scale: 10.0,
         }
     }
 
@@ -139,6 +145,12 @@ impl ExpertConfig {
                     "σ {} px, start {} px: need 0 < σ ≤ start",
                     self.sigma_px, self.sigma_start_px
                 ),
+            ));
+        }
+        if !(self.softmax_scale.is_finite() && self.softmax_scale > 0.0) {
+            return Err(ExtractorError::invalid(
+                "softmax_scale",
+                format!("{} must be positive", self.softmax_scale),
             ));
         }
         if !(0.0..=1.0).contains(&self.anneal_fraction) {
@@ -265,6 +277,8 @@ struct Grid {
     ys: Tensor,
     /// `(1, K, H·W)`: each mask's anchor prior (log-density up to a constant).
     prior: Tensor,
+    /// The softmax's inverse temperature.
+    scale: f32,
     /// `(K, 2)` anchor positions.
     anchors: Vec<[f32; 2]>,
 }
@@ -306,13 +320,14 @@ impl Grid {
             ys: Tensor::from_vec(ys, (1, 1, w * h), device)?,
             prior: Tensor::from_vec(prior, (1, k, w * h), device)?,
             anchors,
+            scale: cfg.softmax_scale,
         })
     }
 
     /// Soft-argmax of each mask: the softmax `(B, K, H·W)` and the centres `(B, K, 2)`.
     fn soft_argmax(&self, logits: &Tensor, prior_weight: f32) -> candle_core::Result<(Tensor, Tensor)> {
         let (b, k, h, w) = logits.dims4()?;
-        let mut flat = logits.reshape((b, k, h * w))?;
+        let mut flat = (logits.reshape((b, k, h * w))? * self.scale as f64)?;
         if prior_weight > 0.0 {
             flat = flat.broadcast_add(&(&self.prior * prior_weight as f64)?)?;
         }

@@ -10,6 +10,11 @@
 //!    the union of the experts' labels; it finds a variable number of objects.
 //! 4. [`kmeans`]: object types by k-means over appearance, k = the domain's number of types.
 //! 5. [`metrics`]: precision, recall, centre error, type accuracy and count accuracy against gold.
+//! 6. [`service`]: the extractor as a Zenoh queryable that batches frames from many actors.
+//!
+//! [`label`] turns expert centres into boxes, [`pipeline`] joins the experts' outputs into the
+//! detector and the types, [`model`] loads whichever extractor a directory holds, and [`layout`]
+//! says where each stage's artefacts live.
 //!
 //! Every stage exchanges [`Detection`]s: a centre and box in pixels, a type and a score.
 
@@ -22,6 +27,8 @@ pub mod label;
 pub mod layout;
 pub mod metrics;
 pub mod model;
+pub mod pipeline;
+pub mod service;
 pub mod types;
 
 pub use detector::{Detector, DetectorConfig};

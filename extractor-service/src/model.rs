@@ -8,7 +8,9 @@
 use std::path::Path;
 
 use crate::dataset::FrameSet;
+use crate::detector::Detector;
 use crate::expert::Expert;
+use crate::kmeans::KMeans;
 use crate::label::label_frame;
 use crate::{Detection, ExtractorError};
 
@@ -17,11 +19,32 @@ use crate::{Detection, ExtractorError};
 pub enum Model {
     /// One instance's expert: its centres, snapped and de-duplicated as labelling does.
     Expert(Expert),
+    /// The domain's detector, with its k-means types when they have been fitted.
+    Detector {
+        /// The detector.
+        detector: Detector,
+        /// The types (`types.json`), if present.
+        types: Option<KMeans>,
+    },
 }
 
+/// At most this many objects are kept per frame (the top by score after suppression): more than
+/// any instance of the five domains draws.
+pub const MAX_DETECTIONS: usize = 16;
+
 impl Model {
-    /// Load the extractor in `dir`: an expert when `expert.json` is there.
+    /// Load the extractor in `dir`: the detector (and types) when `detector.json` is there, an
+    /// expert when `expert.json` is.
     pub fn load(dir: &Path) -> Result<Model, ExtractorError> {
+        if dir.join("detector.json").exists() {
+            let detector = Detector::load(dir)?;
+            let types = if dir.join("types.json").exists() {
+                Some(KMeans::load(dir)?)
+            } else {
+                None
+            };
+            return Ok(Model::Detector { detector, types });
+        }
         if dir.join("expert.json").exists() {
             return Ok(Model::Expert(Expert::load(dir)?));
         }
@@ -31,10 +54,25 @@ impl Model {
         })
     }
 
+    /// The frame size the model reads.
+    pub fn frame_size(&self) -> orla_envs::FrameSize {
+        match self {
+            Model::Expert(e) => orla_envs::FrameSize {
+                width: e.config().width,
+                height: e.config().height,
+            },
+            Model::Detector { detector, .. } => orla_envs::FrameSize {
+                width: detector.config().width,
+                height: detector.config().height,
+            },
+        }
+    }
+
     /// What kind of model this is, for messages.
     pub fn kind(&self) -> &'static str {
         match self {
             Model::Expert(_) => "expert",
+            Model::Detector { .. } => "detector",
         }
     }
 
@@ -49,6 +87,15 @@ impl Model {
                     .enumerate()
                     .map(|(i, c)| label_frame(set.frame(i), set.size, expert.background(), c, threshold))
                     .collect())
+            }
+            Model::Detector { detector, types } => {
+                let mut out = detector.detect(&set.pixels, set.len(), MAX_DETECTIONS)?;
+                if let Some(types) = types {
+                    for (i, dets) in out.iter_mut().enumerate() {
+                        types.label(set.frame(i), set.size, dets)?;
+                    }
+                }
+                Ok(out)
             }
         }
     }

@@ -144,6 +144,10 @@ pub struct MethodConfig {
     /// `dqn` or `ppo`.
     #[serde(default = "default_algo")]
     pub algo: Algo,
+    /// Method `orla` only: the trained extractor's directory (what `orla extractor pipeline`
+    /// writes; default `runs/extractor/<domain>/model`).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub extractor: Option<std::path::PathBuf>,
 }
 
 fn default_algo() -> Algo {

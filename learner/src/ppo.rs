@@ -42,7 +42,7 @@ use crate::error::{LearnerError, Result};
 use crate::eval::{ends, episode_returns, Ends, EvalRecord, EVAL_SEED_BASE};
 use crate::net::{batch, NetInput, NetSpec, ObsBatch};
 use crate::rundir::{write_checkpoint, CheckpointFiles, CheckpointMeta, RunDir};
-use crate::serial::{episode_seed, net_spec, progress, source_for, Progress, RunSummary};
+use crate::serial::{episode_seed, net_spec, progress, Progress, RunSummary};
 use crate::state::{Obs, StateSource};
 
 /// The name of a weight that only a policy network has (the first actor layer): how a checkpoint
@@ -460,9 +460,10 @@ pub fn run(resolved: &Resolved, observer: &mut dyn FnMut(&Progress)) -> Result<R
     dir.write("config.toml", cfg.to_toml().as_bytes())?;
     tracing::info!(dir = %dir.path().display(), method = ?cfg.method.kind, "serial PPO run");
 
+    let extractor = crate::serial::load_extractor(resolved)?;
     let make_instance = |s: &EnvSpec, split: &'static str| -> Result<Instance> {
         let env = orla_envs::make(s)?;
-        let source = source_for(&spec, env.as_ref())?;
+        let source = crate::serial::source_with(&spec, env.as_ref(), extractor.as_ref())?;
         Ok(Instance {
             spec: s.clone(),
             split,
@@ -879,7 +880,7 @@ epochs = 2
             .load_bytes(&std::fs::read(ckpt.join("model.safetensors")).unwrap())
             .unwrap();
         let mut env = orla_envs::make_str("column-balls:balls=2").unwrap();
-        let mut src = source_for(net.spec(), env.as_ref()).unwrap();
+        let mut src = crate::serial::source_for(net.spec(), env.as_ref()).unwrap();
         env.reset(5);
         let obs = src.reset(env.as_ref());
         assert_eq!(net.greedy(&obs).unwrap(), policy.greedy(&obs).unwrap());
@@ -923,7 +924,7 @@ epochs = 2
         };
         let mut ppo = Ppo::new(spec, cfg, 1).unwrap();
         let mut env = env;
-        let mut src = source_for(&spec, env.as_ref()).unwrap();
+        let mut src = crate::serial::source_for(&spec, env.as_ref()).unwrap();
         env.reset(2);
         let obs = src.reset(env.as_ref());
         let prob = |ppo: &Ppo, a: usize| {

@@ -13,6 +13,7 @@
 //!   checkpoint is written.
 
 use std::collections::VecDeque;
+use std::sync::Arc;
 use std::time::Instant;
 
 use orla_envs::{Env, EnvSpec};
@@ -25,7 +26,7 @@ use crate::eval::{ends, episode_returns, Ends, EvalRecord, EVAL_SEED_BASE};
 use crate::net::{NetInput, NetSpec};
 use crate::replay::{InstanceReplays, NStep, Transition};
 use crate::rundir::{CheckpointMeta, RunDir};
-use crate::state::{GoldGraphSource, Obs, PixelSource, StateSource};
+use crate::state::{ExtractorGraphSource, GoldGraphSource, Obs, PixelSource, StateSource};
 
 /// What the progress display is told after every episode and evaluation.
 #[derive(Debug, Clone)]
@@ -62,7 +63,7 @@ pub fn net_spec(resolved: &Resolved, env: &dyn Env) -> Result<NetSpec> {
     let m = &resolved.config.model;
     let num_types = env.info().type_names.len();
     let input = match resolved.config.method.kind {
-        Method::Ggat | Method::Random => NetInput::Graph {
+        Method::Ggat | Method::Random | Method::Orla => NetInput::Graph {
             feature_dim: 5 + num_types,
             num_types,
             hidden: m.hidden,
@@ -75,16 +76,63 @@ pub fn net_spec(resolved: &Resolved, env: &dyn Env) -> Result<NetSpec> {
             height: env.frame_size().height as usize,
             width: env.frame_size().width as usize,
         },
-        Method::Orla => {
-            return Err(LearnerError::Unsupported(
-                "method `orla` needs the object extractor, which this build does not include yet".into(),
-            ))
-        }
     };
     Ok(NetSpec {
         input,
         num_actions: env.num_actions(),
     })
+}
+
+/// The extractor directory of a method-`orla` run: `method.extractor`, or the pipeline's default
+/// for the domain.
+pub fn extractor_dir(resolved: &Resolved) -> std::path::PathBuf {
+    let cfg = &resolved.config;
+    cfg.method.extractor.clone().unwrap_or_else(|| {
+        orla_extractor::layout::Layout::new(orla_extractor::layout::Layout::default_root(&cfg.env.domain)).model()
+    })
+}
+
+/// Load the extractor a method-`orla` run reads (None for other methods), with an error that says
+/// how to make one when it is missing.
+pub fn load_extractor(resolved: &Resolved) -> Result<Option<Arc<orla_extractor::model::Model>>> {
+    if resolved.config.method.kind != Method::Orla {
+        return Ok(None);
+    }
+    let dir = extractor_dir(resolved);
+    let model = orla_extractor::model::Model::load(&dir).map_err(|e| {
+        LearnerError::Unsupported(format!(
+            "method `orla` reads the object extractor in {}: {e}; train it with `orla extractor pipeline --domain {}` or set method.extractor",
+            dir.display(),
+            resolved.config.env.domain
+        ))
+    })?;
+    Ok(Some(Arc::new(model)))
+}
+
+/// [`source_for`], except that graphs come from `extractor` when one is given (method `orla`).
+pub fn source_with(
+    spec: &NetSpec,
+    env: &dyn Env,
+    extractor: Option<&Arc<orla_extractor::model::Model>>,
+) -> Result<Box<dyn StateSource>> {
+    let source = source_for(spec, env)?;
+    let (
+        Some(model),
+        NetInput::Graph {
+            num_types,
+            velocity_scale,
+            ..
+        },
+    ) = (extractor, spec.input)
+    else {
+        return Ok(source);
+    };
+    Ok(Box::new(ExtractorGraphSource::new(
+        model.clone(),
+        num_types,
+        env.frame_size(),
+        velocity_scale,
+    )))
 }
 
 /// The state source a network spec reads, for `env`; refuses instances it cannot read (another
@@ -165,9 +213,10 @@ pub fn run(resolved: &Resolved, observer: &mut dyn FnMut(&Progress)) -> Result<R
 
     let first = orla_envs::make(&resolved.train[0])?;
     let spec = net_spec(resolved, first.as_ref())?;
+    let extractor = load_extractor(resolved)?;
     let make_instance = |s: &EnvSpec, split: &'static str| -> Result<Instance> {
         let env = orla_envs::make(s)?;
-        let source = source_for(&spec, env.as_ref())?;
+        let source = source_with(&spec, env.as_ref(), extractor.as_ref())?;
         Ok(Instance {
             spec: s.clone(),
             split,

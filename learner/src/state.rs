@@ -4,7 +4,8 @@
 //! - [`GoldGraphSource`]: the symbolic graph of the gold objects (G-GAT).
 //! - [`PixelSource`]: the last `k` RGB frames stacked channel-wise (the Nature-CNN baseline).
 //!
-//! The extractor's source (ORLA) feeds the same [`orla_envs::symbolic::GraphBuilder`] with detections.
+//! - [`ExtractorGraphSource`]: the symbolic graph of what the object extractor finds in the
+//!   rendered frame (ORLA), built by the same [`orla_envs::symbolic::GraphBuilder`] as the gold one.
 
 use orla_envs::symbolic::{Graph, GraphBuilder, GraphConfig, ObjectObs};
 use std::sync::Arc;
@@ -87,6 +88,67 @@ impl GoldGraphSource {
 }
 
 impl StateSource for GoldGraphSource {
+    fn reset(&mut self, env: &dyn Env) -> Obs {
+        self.builder.reset();
+        self.graph(env)
+    }
+    fn observe(&mut self, env: &dyn Env) -> Obs {
+        self.graph(env)
+    }
+}
+
+/// The graph of the objects a trained extractor finds in each rendered frame (method `orla`): the
+/// policy never sees gold objects, only pixels through the extractor.
+pub struct ExtractorGraphSource {
+    model: Arc<orla_extractor::model::Model>,
+    builder: GraphBuilder,
+    frame: Frame,
+    set: orla_extractor::dataset::FrameSet,
+    objects: Vec<ObjectObs>,
+}
+
+impl ExtractorGraphSource {
+    /// A source reading frames of `size` through `model`, for `num_types` object types.
+    pub fn new(
+        model: Arc<orla_extractor::model::Model>,
+        num_types: usize,
+        size: FrameSize,
+        velocity_scale: f32,
+    ) -> Self {
+        let mut cfg = GraphConfig::new(num_types);
+        cfg.velocity_scale = velocity_scale;
+        let mut set = orla_extractor::dataset::FrameSet::new(size);
+        set.pixels = vec![0; size.rgb_len()];
+        set.gold = vec![Vec::new()];
+        Self {
+            model,
+            builder: GraphBuilder::new(cfg, size),
+            frame: Frame::new(size),
+            set,
+            objects: Vec::new(),
+        }
+    }
+
+    fn graph(&mut self, env: &dyn Env) -> Obs {
+        env.render(&mut self.frame);
+        self.set.pixels.copy_from_slice(self.frame.data());
+        self.objects.clear();
+        // The model was checked against this frame size when the source was made, so detection
+        // cannot fail on shapes; should it fail anyway, the frame shows no objects.
+        match self.model.detect(&self.set) {
+            Ok(found) => self.objects.extend(found[0].iter().map(|d| ObjectObs {
+                type_id: d.type_id.unwrap_or(0),
+                center: d.center,
+            })),
+            Err(e) => tracing::error!(error = %e, "extractor failed on a frame: no objects"),
+        }
+        let mut g = Graph::default();
+        self.builder.build(&self.objects, &mut g);
+        Obs::Graph(g)
+    }
+}
+
+impl StateSource for ExtractorGraphSource {
     fn reset(&mut self, env: &dyn Env) -> Obs {
         self.builder.reset();
         self.graph(env)

@@ -52,7 +52,7 @@ impl ZenohFlags {
     }
 
     /// The flags of a role that talks through a router (learner, actors).
-    fn role_args(&self) -> ZenohArgs {
+    pub(crate) fn role_args(&self) -> ZenohArgs {
         let mut a = self.args();
         if a.connect.is_empty() && a.config_file.is_none() && a.mode.unwrap_or(Mode::Client) == Mode::Client {
             a.connect.push("tcp/127.0.0.1:7447".into());

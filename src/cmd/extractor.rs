@@ -11,7 +11,7 @@ use indicatif::{ProgressBar, ProgressDrawTarget, ProgressStyle};
 use orla_envs::{Domain, EnvSpec, Frame, Rgb};
 use orla_extractor::dataset::{collect_domain, collect_frames, CollectOptions, DatasetMeta, FrameSet};
 use orla_extractor::expert::{estimate_background, Expert, ExpertConfig, TrainOptions};
-use orla_extractor::label::{label_frame, load_labels, save_labels};
+use orla_extractor::label::{label_frame, save_labels};
 use orla_extractor::layout::Layout;
 use orla_extractor::metrics;
 use orla_extractor::model::Model;
@@ -26,8 +26,16 @@ pub enum ExtractorCommand {
     TrainExpert(TrainExpertArgs),
     /// Label every instance's training frames with its expert's boxes.
     Label(DomainArgs),
+    /// Train the domain's detector from scratch on the union of the experts' labels.
+    TrainDetector(TrainDetectorArgs),
+    /// Fit the k-means object types (k = the domain's number of types) on the labelled objects.
+    FitTypes(FitTypesArgs),
+    /// Every stage in order, skipping those whose artefacts exist; then measures the model.
+    Pipeline(PipelineArgs),
     /// Measure an extractor (an expert's or the domain's model directory) against gold objects.
     Evaluate(EvaluateArgs),
+    /// Serve an extractor over Zenoh: frame batches in, detections out (replicas share the load).
+    Serve(ServeArgs),
     /// Draw a grid of frames with what an extractor found (boxes, centres) beside gold.
     Show(ShowArgs),
 }
@@ -98,6 +106,51 @@ pub struct TrainExpertArgs {
     seed: u64,
 }
 
+/// `orla extractor train-detector`.
+#[derive(Args)]
+pub struct TrainDetectorArgs {
+    #[command(flatten)]
+    domain: DomainArgs,
+    /// Time budget in seconds.
+    #[arg(long, default_value_t = 90.0)]
+    seconds: f64,
+    /// Step budget.
+    #[arg(long, default_value_t = 5000)]
+    steps: usize,
+    /// Seed of the weights, batches and augmentation.
+    #[arg(long, default_value_t = 4)]
+    seed: u64,
+}
+
+/// `orla extractor fit-types`.
+#[derive(Args)]
+pub struct FitTypesArgs {
+    #[command(flatten)]
+    domain: DomainArgs,
+    /// Seed of k-means++.
+    #[arg(long, default_value_t = 4)]
+    seed: u64,
+}
+
+/// `orla extractor pipeline`.
+#[derive(Args)]
+pub struct PipelineArgs {
+    #[command(flatten)]
+    domain: DomainArgs,
+    /// Time budget of each expert, in seconds.
+    #[arg(long, default_value_t = 600.0)]
+    expert_seconds: f64,
+    /// Time budget of the detector, in seconds.
+    #[arg(long, default_value_t = 90.0)]
+    detector_seconds: f64,
+    /// Channels of the experts' four down blocks.
+    #[arg(long, default_value = "32,64,128,256", value_parser = parse_channels)]
+    channels: [usize; 4],
+    /// Seed of every stage.
+    #[arg(long, default_value_t = 4)]
+    seed: u64,
+}
+
 /// `orla extractor evaluate`.
 #[derive(Args)]
 pub struct EvaluateArgs {
@@ -119,6 +172,22 @@ pub struct EvaluateArgs {
     /// One JSON object a line.
     #[arg(long)]
     json: bool,
+}
+
+/// `orla extractor serve`.
+#[derive(Args)]
+pub struct ServeArgs {
+    /// An extractor directory.
+    #[arg(long)]
+    model: PathBuf,
+    /// The run whose key space to serve (`orla/<run>/extractor/detect`).
+    #[arg(long)]
+    run_id: String,
+    /// This replica's id.
+    #[arg(long, default_value_t = 0)]
+    id: u32,
+    #[command(flatten)]
+    zenoh: super::cluster::ZenohFlags,
 }
 
 /// `orla extractor show`.
@@ -159,8 +228,12 @@ pub fn run(command: ExtractorCommand) -> Result<()> {
         ExtractorCommand::Collect(a) => collect(&a),
         ExtractorCommand::TrainExpert(a) => train_expert(&a),
         ExtractorCommand::Label(a) => label(&a),
+        ExtractorCommand::TrainDetector(a) => train_detector(&a.domain, a.seconds, a.steps, a.seed),
+        ExtractorCommand::FitTypes(a) => fit_types(&a.domain, a.seed),
+        ExtractorCommand::Pipeline(a) => pipeline(&a),
         ExtractorCommand::Evaluate(a) => evaluate(&a),
         ExtractorCommand::Show(a) => show(&a),
+        ExtractorCommand::Serve(a) => serve(&a),
     }
 }
 
@@ -196,6 +269,101 @@ fn progress_bar(len: u64, template: &str) -> ProgressBar {
     let bar = ProgressBar::with_draw_target(Some(len), ProgressDrawTarget::stderr_with_hz(4));
     bar.set_style(ProgressStyle::with_template(template).unwrap_or_else(|_| ProgressStyle::default_bar()));
     bar
+}
+
+fn train_detector(d: &DomainArgs, seconds: f64, steps: usize, seed: u64) -> Result<()> {
+    let (_, layout) = d.resolve()?;
+    let meta = DatasetMeta::load(&layout.data()).context("run `orla extractor collect` first")?;
+    let opts = orla_extractor::detector::TrainOptions {
+        max_seconds: seconds,
+        max_steps: steps,
+        seed,
+        ..Default::default()
+    };
+    let bar = progress_bar(1000, "{bar:30} {percent:>3}% {elapsed_precise} {msg}");
+    let report = orla_extractor::pipeline::train_detector(&layout, &meta, &opts, |p| {
+        let f = (p.step as f64 / opts.max_steps as f64).max(p.seconds / opts.max_seconds);
+        bar.set_position((f.min(1.0) * 1000.0) as u64);
+        bar.set_message(format!("step {} loss {:.4}", p.step, p.losses.total()));
+    })?;
+    bar.finish_and_clear();
+    println!(
+        "detector: {} steps in {:.0} s, final losses {:?}, saved in {}",
+        report.steps,
+        report.seconds,
+        report.final_losses,
+        layout.model().display()
+    );
+    Ok(())
+}
+
+fn fit_types(d: &DomainArgs, seed: u64) -> Result<()> {
+    let (domain, layout) = d.resolve()?;
+    let meta = DatasetMeta::load(&layout.data()).context("run `orla extractor collect` first")?;
+    let k = domain.info().type_names.len();
+    let report = orla_extractor::pipeline::fit_types(&layout, &meta, k, seed)?;
+    println!(
+        "types: k-means with k = {k} over {} labelled objects, cluster sizes {:?}, saved in {}",
+        report.objects,
+        report.sizes,
+        layout.model().join("types.json").display()
+    );
+    Ok(())
+}
+
+fn pipeline(a: &PipelineArgs) -> Result<()> {
+    let (domain, layout) = a.domain.resolve()?;
+    let skip = |what: &str, path: &std::path::Path| {
+        let exists = path.exists();
+        if exists {
+            eprintln!("{what}: {} exists, skipped", path.display());
+        }
+        exists
+    };
+    if !skip("collect", &layout.data().join("dataset.json")) {
+        collect(&CollectArgs {
+            domain: a.domain.clone(),
+            train_episodes: None,
+            val_episodes: None,
+            max_frames: 25_000,
+            seed: a.seed,
+        })?;
+    }
+    let meta = DatasetMeta::load(&layout.data())?;
+    for instance in &meta.instances {
+        if !skip("train-expert", &layout.expert(&instance.slug).join("expert.json")) {
+            train_expert(&TrainExpertArgs {
+                domain: a.domain.clone(),
+                instance: instance.slug.clone(),
+                seconds: a.expert_seconds,
+                steps: None,
+                batch: 16,
+                channels: a.channels,
+                seed: a.seed,
+            })?;
+        }
+    }
+    if meta.instances.iter().any(|i| !layout.labels(&i.slug).exists()) {
+        label(&a.domain)?;
+    } else {
+        eprintln!("label: every instance's labels exist, skipped");
+    }
+    if !skip("train-detector", &layout.model().join("detector.json")) {
+        train_detector(&a.domain, a.detector_seconds, usize::MAX, a.seed)?;
+    }
+    if !skip("fit-types", &layout.model().join("types.json")) {
+        fit_types(&a.domain, a.seed)?;
+    }
+    let mut envs: Vec<String> = domain.train_suite().iter().map(|s| s.to_string()).collect();
+    envs.extend(domain.test_suite().iter().map(|s| s.to_string()));
+    evaluate(&EvaluateArgs {
+        model: layout.model(),
+        env: envs,
+        episodes: 10,
+        frames: 2000,
+        tolerance: 2.0,
+        json: false,
+    })
 }
 
 fn train_expert(a: &TrainExpertArgs) -> Result<()> {
@@ -344,6 +512,25 @@ fn evaluate(a: &EvaluateArgs) -> Result<()> {
             println!("{spec:<40} {report}");
         }
     }
+    Ok(())
+}
+
+fn serve(a: &ServeArgs) -> Result<()> {
+    let settings = orla_extractor::service::ServiceSettings {
+        model_dir: a.model.clone(),
+        run_id: orla_proto::RunId::new(&a.run_id)?,
+        id: a.id,
+    };
+    let shutdown = orla_transport::Shutdown::new();
+    super::cluster::stop_on_signals(&shutdown);
+    let session = orla_transport::open(&a.zenoh.role_args(), orla_transport::Mode::Client)?;
+    let result = orla_extractor::service::run(&settings, &session, &shutdown);
+    let _ = zenoh::Wait::wait(session.close());
+    let s = result?;
+    println!(
+        "extractor service done: {} queries answered, {} frames in {} model calls, {} garbage, {} refused",
+        s.answered, s.frames, s.batches, s.garbage, s.refused
+    );
     Ok(())
 }
 

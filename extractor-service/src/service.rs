@@ -1,0 +1,364 @@
+//! The extractor as a Zenoh service: a queryable on `orla/<run>/extractor/detect` that answers
+//! [`FrameBatch`]es with [`DetectionBatch`]es.
+//!
+//! Why this file exists: actors on machines without the model, or many actors sharing one, send
+//! frames instead of running the detector themselves. The queryable's callback only hands each
+//! query to a channel (zenoh's receive threads must not run a network); one worker drains
+//! everything waiting, runs the detector once over all their frames of one size (batching requests
+//! from many actors) and replies to each with its own frames' detections. Several replicas can
+//! serve one run: every replica declares the same queryable and a query goes to one of them.
+//!
+//! Requests are untrusted: a payload that does not decode as a valid, current-version
+//! `FrameBatch` (sizes bounded by `orla-proto`) is counted and answered with nothing; a frame size
+//! other than the model's is answered with an error reply naming both sizes.
+
+use std::path::PathBuf;
+use std::sync::mpsc::{sync_channel, Receiver, RecvTimeoutError};
+use std::sync::Arc;
+use std::time::{Duration, Instant};
+
+use orla_envs::FrameSize;
+use orla_proto::codec::{decode, encode};
+use orla_proto::keys::RunId;
+use orla_proto::{DetectionBatch, FrameBatch, Role};
+use orla_transport::shutdown::Shutdown;
+use orla_transport::wire::{declare_token, Counters};
+use zenoh::query::Query;
+use zenoh::{Session, Wait};
+
+use crate::dataset::FrameSet;
+use crate::model::Model;
+use crate::{Detection, ExtractorError};
+
+/// Queries waiting for the worker beyond this many are refused (the requester times out).
+pub const QUEUE: usize = 1024;
+
+/// What [`run`] needs.
+#[derive(Debug, Clone)]
+pub struct ServiceSettings {
+    /// The extractor to serve (`<root>/model`, or an expert's directory).
+    pub model_dir: PathBuf,
+    /// The run whose key space it serves.
+    pub run_id: RunId,
+    /// This replica's id (for its liveliness token).
+    pub id: u32,
+}
+
+/// What a service did, reported when it stops.
+#[derive(Debug, Clone, Default, PartialEq, Eq)]
+pub struct ServiceSummary {
+    /// Queries answered with detections.
+    pub answered: u64,
+    /// Frames run through the model.
+    pub frames: u64,
+    /// Model calls (each over every query waiting at that moment).
+    pub batches: u64,
+    /// Queries whose payload was not a valid `FrameBatch`.
+    pub garbage: u64,
+    /// Queries refused for a frame size the model does not read.
+    pub refused: u64,
+}
+
+/// Serve `settings.model_dir` until `shutdown` is triggered.
+pub fn run(
+    settings: &ServiceSettings,
+    session: &Session,
+    shutdown: &Shutdown,
+) -> Result<ServiceSummary, ExtractorError> {
+    let model = Model::load(&settings.model_dir)?;
+    let size = model.frame_size();
+    let key = settings.run_id.extractor();
+    let (tx, rx) = sync_channel::<Query>(QUEUE);
+    let _queryable = session
+        .declare_queryable(key.clone())
+        .callback(move |q| {
+            let _ = tx.try_send(q);
+        })
+        .wait()
+        .map_err(|e| ExtractorError::invalid("service", format!("cannot declare the queryable {key}: {e}")))?;
+    let _token = declare_token(session, &settings.run_id.alive(Role::Extractor, settings.id))
+        .map_err(|e| ExtractorError::invalid("service", e.to_string()))?;
+    tracing::info!(key = %settings.run_id.extractor(), model = %settings.model_dir.display(), kind = model.kind(), "extractor service up");
+    let mut summary = ServiceSummary::default();
+    while !shutdown.is_triggered() {
+        serve_waiting(&model, size, &rx, &mut summary)?;
+    }
+    tracing::info!(?summary, "extractor service down");
+    Ok(summary)
+}
+
+/// Wait up to 50 ms for a query, then answer it and every other one already waiting.
+fn serve_waiting(
+    model: &Model,
+    size: FrameSize,
+    rx: &Receiver<Query>,
+    summary: &mut ServiceSummary,
+) -> Result<(), ExtractorError> {
+    let first = match rx.recv_timeout(Duration::from_millis(50)) {
+        Ok(q) => q,
+        Err(RecvTimeoutError::Timeout) => return Ok(()),
+        Err(RecvTimeoutError::Disconnected) => return Err(ExtractorError::invalid("service", "the queryable closed")),
+    };
+    let mut queries = vec![first];
+    while let Ok(q) = rx.try_recv() {
+        queries.push(q);
+    }
+    let mut accepted: Vec<(Query, FrameBatch)> = Vec::new();
+    for q in queries {
+        let Some(payload) = q.payload() else {
+            summary.garbage += 1;
+            continue;
+        };
+        match decode::<FrameBatch>(&payload.to_bytes()) {
+            Ok(batch) if batch.width as u32 == size.width && batch.height as u32 == size.height => {
+                accepted.push((q, batch))
+            }
+            Ok(batch) => {
+                summary.refused += 1;
+                let why = format!(
+                    "frames are {}x{}, the extractor reads {}x{}",
+                    batch.width, batch.height, size.width, size.height
+                );
+                let _ = q.reply_err(why.into_bytes()).wait();
+            }
+            Err(e) => {
+                summary.garbage += 1;
+                tracing::debug!(error = %e, "undecodable extractor query");
+            }
+        }
+    }
+    if accepted.is_empty() {
+        return Ok(());
+    }
+    let mut set = FrameSet::new(size);
+    for (_, b) in &accepted {
+        set.pixels.extend_from_slice(&b.pixels);
+        set.gold.extend((0..b.count).map(|_| Vec::new()));
+    }
+    let found = model.detect(&set)?;
+    summary.batches += 1;
+    summary.frames += set.len() as u64;
+    let mut offset = 0;
+    for (q, b) in accepted {
+        let frames = found[offset..offset + b.count as usize]
+            .iter()
+            .map(|d| d.iter().map(to_proto).collect())
+            .collect();
+        offset += b.count as usize;
+        let reply = DetectionBatch {
+            request_id: b.request_id,
+            frames,
+        };
+        match encode(&reply) {
+            Ok(bytes) => {
+                if let Err(e) = q.reply(q.key_expr().clone(), bytes).wait() {
+                    tracing::warn!(error = %e, "extractor reply failed");
+                } else {
+                    summary.answered += 1;
+                }
+            }
+            Err(e) => tracing::error!(error = %e, "extractor reply does not encode"),
+        }
+    }
+    Ok(())
+}
+
+fn to_proto(d: &Detection) -> orla_proto::Detection {
+    orla_proto::Detection {
+        center: d.center,
+        bbox: [d.bbox.x0, d.bbox.y0, d.bbox.x1, d.bbox.y1],
+        type_id: d.type_id.unwrap_or(0),
+        score: d.score.clamp(0.0, 1.0),
+    }
+}
+
+/// A client of a run's extractor service.
+#[derive(Debug, Clone)]
+pub struct RemoteExtractor {
+    session: Session,
+    key: String,
+    timeout: Duration,
+    counters: Arc<Counters>,
+    next_id: u64,
+}
+
+impl RemoteExtractor {
+    /// A client of `run`'s service; each request waits at most `timeout`.
+    pub fn new(session: Session, run: &RunId, timeout: Duration) -> Self {
+        Self {
+            session,
+            key: run.extractor(),
+            timeout,
+            counters: Counters::new(),
+            next_id: 0,
+        }
+    }
+
+    /// The detections of every frame of `set`, from whichever replica answers first.
+    pub fn detect(&mut self, set: &FrameSet) -> Result<Vec<Vec<Detection>>, ExtractorError> {
+        self.next_id += 1;
+        let request = FrameBatch {
+            request_id: self.next_id,
+            width: set.size.width as u16,
+            height: set.size.height as u16,
+            count: set.len() as u32,
+            pixels: set.pixels.clone(),
+        };
+        let bytes = encode(&request).map_err(|e| ExtractorError::invalid("frames", e.to_string()))?;
+        let started = Instant::now();
+        let replies = self
+            .session
+            .get(self.key.clone())
+            .payload(bytes)
+            .timeout(self.timeout)
+            .wait()
+            .map_err(|e| ExtractorError::invalid("service", format!("query {}: {e}", self.key)))?;
+        while let Ok(reply) = replies.recv() {
+            match reply.result() {
+                Ok(sample) => match decode::<DetectionBatch>(&sample.payload().to_bytes()) {
+                    Ok(batch) if batch.request_id == request.request_id && batch.frames.len() == set.len() => {
+                        return Ok(batch
+                            .frames
+                            .iter()
+                            .map(|f| f.iter().map(from_proto).collect())
+                            .collect());
+                    }
+                    Ok(_) => self.counters.record_garbage(&self.key, &"reply for another request"),
+                    Err(e) => self.counters.record_garbage(&self.key, &e),
+                },
+                Err(e) => {
+                    let why = String::from_utf8_lossy(&e.payload().to_bytes()).into_owned();
+                    return Err(ExtractorError::invalid(
+                        "service",
+                        format!("{} refused the frames: {why}", self.key),
+                    ));
+                }
+            }
+        }
+        Err(ExtractorError::invalid(
+            "service",
+            format!(
+                "no extractor answered on {} within {:?} (is `orla extractor serve` running?)",
+                self.key,
+                started.elapsed()
+            ),
+        ))
+    }
+
+    /// Replies that did not decode.
+    pub fn garbage(&self) -> u64 {
+        self.counters.garbage()
+    }
+}
+
+fn from_proto(d: &orla_proto::Detection) -> Detection {
+    Detection {
+        center: d.center,
+        bbox: orla_envs::BBox {
+            x0: d.bbox[0],
+            y0: d.bbox[1],
+            x1: d.bbox[2],
+            y1: d.bbox[3],
+        },
+        type_id: Some(d.type_id),
+        score: d.score,
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::dataset::collect_frames;
+    use crate::detector::{Detector, DetectorConfig};
+    use orla_transport::{Mode, ZenohArgs};
+
+    #[test]
+    fn frames_round_trip_through_the_service_and_bad_queries_are_refused() {
+        // A detector (untrained: its answers are arbitrary but deterministic) in a temp dir.
+        let dir = std::env::temp_dir().join(format!("orla-service-{}", std::process::id()));
+        let det = Detector::new(
+            DetectorConfig {
+                score_threshold: 0.0,
+                ..DetectorConfig::default()
+            },
+            7,
+        )
+        .unwrap();
+        det.save(&dir).unwrap();
+        let set = collect_frames(&orla_envs::EnvSpec::parse("column-balls:balls=3").unwrap(), 1, 5, 2).unwrap();
+        let local = Model::load(&dir).unwrap().detect(&set).unwrap();
+
+        let port = orla_transport::router::free_local_port().unwrap();
+        let endpoint = format!("tcp/127.0.0.1:{port}");
+        let router = orla_transport::open(
+            &ZenohArgs {
+                mode: Some(Mode::Router),
+                listen: vec![endpoint.clone()],
+                ..ZenohArgs::default()
+            },
+            Mode::Router,
+        )
+        .unwrap();
+        let client_args = ZenohArgs::client_of(&endpoint);
+        let server_session = orla_transport::open(&client_args, Mode::Client).unwrap();
+        let run_id = RunId::new("svc-test").unwrap();
+        let settings = ServiceSettings {
+            model_dir: dir.clone(),
+            run_id: run_id.clone(),
+            id: 0,
+        };
+        let shutdown = Shutdown::new();
+        let server = {
+            let (settings, session, shutdown) = (settings.clone(), server_session.clone(), shutdown.clone());
+            std::thread::spawn(move || run(&settings, &session, &shutdown))
+        };
+        let client_session = orla_transport::open(&client_args, Mode::Client).unwrap();
+        let mut remote = RemoteExtractor::new(client_session.clone(), &run_id, Duration::from_secs(5));
+        // The queryable may take a moment to propagate.
+        let t0 = Instant::now();
+        let answer = loop {
+            match remote.detect(&set) {
+                Ok(a) => break a,
+                Err(e) if t0.elapsed() < Duration::from_secs(10) => {
+                    let _ = e;
+                    std::thread::sleep(Duration::from_millis(100));
+                }
+                Err(e) => panic!("{e}"),
+            }
+        };
+        assert_eq!(answer.len(), set.len());
+        for (a, l) in answer.iter().zip(&local) {
+            assert_eq!(a.len(), l.len());
+            for (x, y) in a.iter().zip(l) {
+                assert_eq!(x.center, y.center);
+                assert_eq!(x.score, y.score);
+            }
+        }
+        // Another frame size: an error reply that names both sizes.
+        let mut small = FrameSet::new(FrameSize { width: 32, height: 32 });
+        small.pixels = vec![0; 32 * 32 * 3];
+        small.gold = vec![Vec::new()];
+        let err = remote.detect(&small).unwrap_err().to_string();
+        assert!(err.contains("32x32") && err.contains("48x48"), "{err}");
+        // Garbage bytes: no answer, and the service keeps serving.
+        let replies = client_session
+            .get(run_id.extractor())
+            .payload(vec![1u8, 2, 3])
+            .timeout(Duration::from_millis(500))
+            .wait()
+            .unwrap();
+        assert!(replies.recv().is_err(), "garbage gets no reply");
+        assert_eq!(remote.detect(&set).unwrap().len(), set.len());
+
+        shutdown.trigger();
+        let summary = server.join().unwrap().unwrap();
+        assert!(
+            summary.answered >= 2 && summary.garbage == 1 && summary.refused == 1,
+            "{summary:?}"
+        );
+        for s in [client_session, server_session, router] {
+            let _ = s.close().wait();
+        }
+        let _ = std::fs::remove_dir_all(&dir);
+    }
+}
