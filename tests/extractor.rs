@@ -1,0 +1,189 @@
+//! The extractor pipeline end to end through the `orla` binary, on a few frames and tiny budgets:
+//! collect, experts, labels, detector, types, evaluation, drawing, and a method-`orla` policy run
+//! that reads its graphs from the trained extractor.
+
+use std::path::PathBuf;
+use std::process::{Command, Output};
+
+fn orla(args: &[&str]) -> Output {
+    Command::new(env!("CARGO_BIN_EXE_orla"))
+        .args(args)
+        .env("RUST_LOG", "warn")
+        .output()
+        .expect("the orla binary runs")
+}
+
+fn ok(o: &Output) -> String {
+    assert!(
+        o.status.success(),
+        "stdout:\n{}\nstderr:\n{}",
+        String::from_utf8_lossy(&o.stdout),
+        String::from_utf8_lossy(&o.stderr)
+    );
+    String::from_utf8_lossy(&o.stdout).into_owned()
+}
+
+fn scratch(name: &str) -> PathBuf {
+    let dir = std::env::temp_dir().join(format!("orla-extractor-{}-{name}", std::process::id()));
+    let _ = std::fs::remove_dir_all(&dir);
+    std::fs::create_dir_all(&dir).unwrap();
+    dir
+}
+
+#[test]
+fn the_pipeline_runs_every_stage_then_skips_them_and_an_orla_policy_trains_on_its_objects() {
+    let root = scratch("pipeline");
+    let r = root.to_str().unwrap();
+    let out = ok(&orla(&[
+        "extractor",
+        "collect",
+        "--domain",
+        "column-balls",
+        "--root",
+        r,
+        "--train-episodes",
+        "1",
+        "--val-episodes",
+        "1",
+        "--max-frames",
+        "48",
+    ]));
+    assert_eq!(out.lines().count(), 3, "one line per training instance: {out}");
+    let tiny = [
+        "extractor",
+        "pipeline",
+        "--domain",
+        "column-balls",
+        "--root",
+        r,
+        "--expert-seconds",
+        "2",
+        "--detector-seconds",
+        "2",
+        "--channels",
+        "4,8,8,8",
+    ];
+    let out = ok(&orla(&tiny));
+    for f in [
+        "experts/i0/expert.json",
+        "experts/i2/report.json",
+        "labels/i1.jsonl",
+        "model/detector.json",
+        "model/detector.safetensors",
+        "model/types.json",
+    ] {
+        assert!(root.join(f).is_file(), "{f} missing");
+    }
+    // The closing evaluation: every train and test instance, measured against gold.
+    let table = out.lines().filter(|l| l.starts_with("column-balls:") && l.contains("precision")).count();
+    assert_eq!(table, 5, "{out}");
+    assert!(out.contains("column-balls:balls=5,columns=random"), "{out}");
+    // A second run finds every artefact and only evaluates.
+    let again = orla(&tiny);
+    let err = String::from_utf8_lossy(&again.stderr);
+    assert!(again.status.success() && err.matches("skipped").count() >= 6, "{err}");
+
+    let json = ok(&orla(&[
+        "extractor",
+        "evaluate",
+        "--model",
+        root.join("model").to_str().unwrap(),
+        "--env",
+        "column-balls:balls=4",
+        "--frames",
+        "50",
+        "--json",
+    ]));
+    let v: serde_json::Value = serde_json::from_str(json.trim()).unwrap();
+    assert_eq!(v["env"], "column-balls:balls=4");
+    assert!(v["precision"].is_number() && v["frames"] == 50, "{v}");
+    let png = root.join("show.png");
+    ok(&orla(&[
+        "extractor",
+        "show",
+        "--model",
+        root.join("experts/i2").to_str().unwrap(),
+        "--env",
+        "column-balls:balls=3",
+        "--out",
+        png.to_str().unwrap(),
+        "--frames",
+        "4",
+    ]));
+    assert!(std::fs::metadata(&png).unwrap().len() > 100);
+
+    // Method `orla`: a tiny serial DQN run whose graphs come from the extractor.
+    let runs = root.join("runs");
+    let sets = [
+        format!("method.extractor={}", root.join("model").display()),
+        format!("run.out_dir={}", runs.display()),
+        "run.name=orla".into(),
+        "train.frames=400".into(),
+        "train.eval_every=400".into(),
+        "train.eval_episodes=1".into(),
+        "train.baseline_episodes=1".into(),
+        "train.log_every=200".into(),
+        "train.checkpoint_every=400".into(),
+        "dqn.learning_starts=200".into(),
+    ];
+    let mut args = vec![
+        "train",
+        "--serial",
+        "--quiet",
+        "--config",
+        "configs/column-balls/orla-dqn.toml",
+    ];
+    for s in &sets {
+        args.extend(["--set", s.as_str()]);
+    }
+    ok(&orla(&args));
+    assert!(runs.join("orla/eval.jsonl").is_file());
+    // Without an extractor the error says how to make one.
+    let missing = orla(&[
+        "train",
+        "--serial",
+        "--quiet",
+        "--config",
+        "configs/column-balls/orla-dqn.toml",
+        "--set",
+        "method.extractor=/nonexistent/model",
+        "--set",
+        "train.frames=100",
+    ]);
+    let err = String::from_utf8_lossy(&missing.stderr);
+    assert!(
+        !missing.status.success() && err.contains("orla extractor pipeline"),
+        "{err}"
+    );
+    let _ = std::fs::remove_dir_all(&root);
+}
+
+#[test]
+fn bad_extractor_input_is_named() {
+    let o = orla(&["extractor", "collect", "--domain", "nowhere"]);
+    assert!(!o.status.success() && String::from_utf8_lossy(&o.stderr).contains("unknown domain `nowhere`"));
+    let dir = scratch("bad");
+    let o = orla(&[
+        "extractor",
+        "evaluate",
+        "--model",
+        dir.to_str().unwrap(),
+        "--env",
+        "column-balls",
+    ]);
+    let err = String::from_utf8_lossy(&o.stderr);
+    assert!(!o.status.success() && err.contains("holds no extractor"), "{err}");
+    let o = orla(&[
+        "extractor",
+        "train-expert",
+        "--domain",
+        "column-balls",
+        "--root",
+        dir.to_str().unwrap(),
+        "--instance",
+        "0",
+    ]);
+    let err = String::from_utf8_lossy(&o.stderr);
+    assert!(!o.status.success() && err.contains("dataset.json"), "{err}");
+    let _ = std::fs::remove_dir_all(&dir);
+}
