@@ -75,7 +75,10 @@ fn the_pipeline_runs_every_stage_then_skips_them_and_an_orla_policy_trains_on_it
         assert!(root.join(f).is_file(), "{f} missing");
     }
     // The closing evaluation: every train and test instance, measured against gold.
-    let table = out.lines().filter(|l| l.starts_with("column-balls:") && l.contains("precision")).count();
+    let table = out
+        .lines()
+        .filter(|l| l.starts_with("column-balls:") && l.contains("precision"))
+        .count();
     assert_eq!(table, 5, "{out}");
     assert!(out.contains("column-balls:balls=5,columns=random"), "{out}");
     // A second run finds every artefact and only evaluates.

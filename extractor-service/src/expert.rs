@@ -91,10 +91,10 @@ pub struct ExpertConfig {
     pub fg_weight: f32,
     /// Colour distance (0..1 per channel, Euclidean over RGB) above which a pixel is foreground.
     pub fg_threshold: f32,
-    /// Inverse temperature of the spatial softmax: `p_k = softmax(scale · m_k + λ·prior_k)`. A
-    /// freshly initialised network's logits differ by a fraction of a unit, so at scale 1 every
-    /// mask's softmax is nearly uniform (its centre the frame's centre) and takes hundreds of steps
-    /// to concentrate on ~1% of the pixels.
+    /// Inverse temperature of the spatial softmax: `p_k = softmax(scale · m_k + λ·prior_k)`.
+    /// Measured on Column-Balls (4-minute budgets, 2 cores): at 10 the softmax saturates on single
+    /// pixels early and its gradient vanishes (mass on the background stayed at 0.98-1.0 on two of
+    /// three instances); at 1 the mass moved onto the foreground within 150 steps (0.96 → 0.001).
     pub softmax_scale: f32,
 }
 
@@ -112,7 +112,7 @@ impl ExpertConfig {
             mask_weight: 1.0,
             fg_weight: 1.0,
             fg_threshold: 0.1,
-            softmax_scale: 10.0,
+            softmax_scale: 1.0,
         }
     }
 

@@ -46,6 +46,21 @@ pub enum BenchCommand {
         #[arg(long, default_value_t = 3.0)]
         seconds: f64,
     },
+    /// Expert training step (batch 16) and detector frames/s (batch 1, 16), beside PyTorch with --peer.
+    Extractor {
+        /// One JSON object a line.
+        #[arg(long)]
+        json: bool,
+        /// Timed expert steps (the median is reported).
+        #[arg(long, default_value_t = 5)]
+        steps: usize,
+        /// Seconds to measure each detector figure.
+        #[arg(long, default_value_t = 3.0)]
+        seconds: f64,
+        /// A Python with torch 2.15 (see shared/peers/README.md) to run the peer in the same sitting.
+        #[arg(long)]
+        peer: Option<String>,
+    },
     /// One thread count of `bench learner`, in its own process (used by `bench learner`).
     #[command(hide = true)]
     LearnerChild {
@@ -91,6 +106,12 @@ pub fn run(cmd: BenchCommand) -> Result<()> {
         BenchCommand::Learner { json, seconds, peer } => {
             super::bench_learner::run(&Report::new(json), json, seconds, peer.as_deref())
         }
+        BenchCommand::Extractor {
+            json,
+            steps,
+            seconds,
+            peer,
+        } => super::bench_extractor::run(&Report::new(json), json, steps, seconds, peer.as_deref()),
         BenchCommand::LearnerChild { threads, seconds } => {
             super::bench_learner::measure_here(&Report::new(true), threads, seconds)
         }

@@ -179,7 +179,7 @@ pub fn run(report: &Report, json: bool, seconds: f64, peer: Option<&str>) -> Res
         }
         return Ok(());
     };
-    let script = peer_script()?;
+    let script = peer_script("torch_gat_dqn_bench.py")?;
     for threads in [1usize, 2] {
         let out = Command::new(python)
             .arg(&script)
@@ -213,16 +213,16 @@ pub fn run(report: &Report, json: bool, seconds: f64, peer: Option<&str>) -> Res
     Ok(())
 }
 
-/// The peer script: `shared/peers/` beside the repository (as laid out for developers and CI).
-fn peer_script() -> Result<std::path::PathBuf> {
+/// A peer script in `shared/peers/` beside the repository (as laid out for developers and CI).
+pub fn peer_script(name: &str) -> Result<std::path::PathBuf> {
     for base in [
         std::path::PathBuf::from("../shared/peers"),
         std::path::PathBuf::from("shared/peers"),
     ] {
-        let p = base.join("torch_gat_dqn_bench.py");
+        let p = base.join(name);
         if p.is_file() {
             return Ok(p);
         }
     }
-    anyhow::bail!("cannot find shared/peers/torch_gat_dqn_bench.py beside the repository")
+    anyhow::bail!("cannot find shared/peers/{name} beside the repository")
 }

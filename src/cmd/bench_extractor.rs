@@ -1,0 +1,116 @@
+//! `orla bench extractor`: the extractor's hot paths beside the PyTorch peer.
+//!
+//! - the expert's training step: the paper's Attention U-Net (32..256 channels, K = 4 masks),
+//!   batch 16 of 48×48 frames, forward + backward + Adam, the shapes of
+//!   `shared/peers/torch_unet_bench.py` (median of the timed steps, and where the time goes);
+//! - the detector's inference, frames/s at batch 1 and 16 (u8 frames in, decoded detections out).
+//!
+//! With `--peer PYTHON` the peer script runs right after, in the same sitting, on 2 threads.
+
+use std::process::Command;
+use std::time::Instant;
+
+use anyhow::{Context, Result};
+use orla_envs::EnvSpec;
+use orla_extractor::dataset::collect_frames;
+use orla_extractor::detector::{Detector, DetectorConfig};
+use orla_extractor::expert::{estimate_background, Expert, ExpertConfig};
+
+use super::bench::Report;
+
+fn median(mut v: Vec<f64>) -> f64 {
+    v.sort_by(f64::total_cmp);
+    v[v.len() / 2]
+}
+
+/// Run the extractor benches (and the peer when asked).
+pub fn run(report: &Report, json: bool, steps: usize, seconds: f64, peer: Option<&str>) -> Result<()> {
+    if cfg!(debug_assertions) {
+        eprintln!("warning: this is a debug build; build with --release for meaningful figures");
+    }
+    let set = collect_frames(&EnvSpec::parse("column-balls:balls=3")?, 4, 256, 4)?;
+    let expert = Expert::new(ExpertConfig::new(48, 48, 4), estimate_background(&set)?, 4)?;
+    let mut adam = expert.optimiser(5e-4);
+    for _ in 0..2 {
+        expert.timed_step(&set, 16, &mut adam)?;
+    }
+    let times: Vec<_> = (0..steps.max(1))
+        .map(|_| expert.timed_step(&set, 16, &mut adam))
+        .collect::<Result<_, _>>()?;
+    let ours_step = median(times.iter().map(|t| t.total).collect());
+    report.figure("extractor/expert-step/batch=16", ours_step, "s");
+    report.figure(
+        "extractor/expert-step/forward",
+        median(times.iter().map(|t| t.forward).collect()),
+        "s",
+    );
+    report.figure(
+        "extractor/expert-step/backward",
+        median(times.iter().map(|t| t.backward).collect()),
+        "s",
+    );
+    report.figure(
+        "extractor/expert-step/adam",
+        median(times.iter().map(|t| t.optimiser).collect()),
+        "s",
+    );
+
+    let det = Detector::new(DetectorConfig::default(), 4)?;
+    let mut ours_det = 0.0;
+    for batch in [1usize, 16] {
+        let pixels = &set.pixels[..batch * set.size.rgb_len()];
+        det.detect(pixels, batch, 16)?;
+        let mut runs = Vec::new();
+        for _ in 0..3 {
+            let t = Instant::now();
+            let mut frames = 0;
+            while t.elapsed().as_secs_f64() < seconds / 3.0 {
+                det.detect(pixels, batch, 16)?;
+                frames += batch;
+            }
+            runs.push(frames as f64 / t.elapsed().as_secs_f64());
+        }
+        let fps = median(runs);
+        if batch == 16 {
+            ours_det = fps;
+        }
+        report.figure(&format!("extractor/detector/batch={batch}"), fps, "frames/s");
+    }
+
+    let Some(python) = peer else {
+        if !json {
+            println!("(add --peer /path/to/python with torch installed to run the PyTorch peer beside these)");
+        }
+        return Ok(());
+    };
+    let script = super::bench_learner::peer_script("torch_unet_bench.py")?;
+    let out = Command::new(python)
+        .arg(&script)
+        .arg("2")
+        .output()
+        .with_context(|| format!("running {python} {}", script.display()))?;
+    anyhow::ensure!(
+        out.status.success(),
+        "peer failed: {}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    for line in String::from_utf8_lossy(&out.stdout).lines() {
+        let mut parts = line.split_whitespace();
+        let (Some(key), Some(val)) = (parts.next(), parts.next()) else {
+            continue;
+        };
+        let Ok(val) = val.parse::<f64>() else { continue };
+        match key {
+            "unet_expert_step_s" => {
+                report.figure("peer/extractor/expert-step/batch=16", val, "s");
+                report.figure("ratio/extractor/expert-step (ours/peer time)", ours_step / val, "x");
+            }
+            "detector_frames_per_s" => {
+                report.figure("peer/extractor/detector/batch=16", val, "frames/s");
+                report.figure("ratio/extractor/detector (ours/peer frames/s)", ours_det / val, "x");
+            }
+            _ => {}
+        }
+    }
+    Ok(())
+}
