@@ -42,6 +42,10 @@
 //! - `L_fg = mean_k Σ_j p_k(j) · [j is background]`: each mask's softmax mass should sit on
 //!   foreground pixels. This gives every mask a gradient toward objects however far they are, which
 //!   the reconstruction term alone lacks (a Gaussian feels only the objects within ~3σ).
+//!   Tried instead: weighting by the foreground that the *other* masks leave uncovered
+//!   (`[fg] · max(0, 1 − Σ_{k'≠k} g_k')`, meant to push masks sharing an object apart). On
+//!   Column-Balls 3 with the same 7-minute budget it labelled fewer objects (recall 0.41 against
+//!   0.51 after ~150 steps), so the plain term stays.
 //! - Two annealed aids, both gone by `anneal_fraction` of the budget: σ starts at `sigma_start_px`
 //!   and shrinks linearly to `sigma_px`, and each mask's logits get a prior
 //!   `prior_k(j) = −‖pos_j − a_k‖² / 2s²` toward its own anchor `a_k` (anchors spread on a grid,
