@@ -44,7 +44,20 @@ enum Command {
     Bench(cmd::bench::BenchCommand),
 }
 
+/// Zenoh's runtime threads, unless `ZENOH_RUNTIME` says otherwise. Zenoh routes a message on the
+/// receive thread of the link it came in on, and with congestion control `Block` that thread waits
+/// while the outgoing queue is full. `orla train` runs the router and every role in one process, so
+/// they share Zenoh's receive threads (2 by default): two actors' chunks blocked on the learner's
+/// full queue took both, nothing was left to read the learner's socket, and the run stopped (the CNN
+/// config's 1 MB chunks did it within seconds). With more receive threads than links the learner's
+/// link always has one.
+const ZENOH_RUNTIME_DEFAULT: &str = "(rx: (worker_threads: 16))";
+
 fn main() -> std::process::ExitCode {
+    if std::env::var_os("ZENOH_RUNTIME").is_none() {
+        // Before any thread exists and before Zenoh reads it (at its first use).
+        std::env::set_var("ZENOH_RUNTIME", ZENOH_RUNTIME_DEFAULT);
+    }
     tracing_subscriber::fmt()
         .with_env_filter(tracing_subscriber::EnvFilter::try_from_default_env().unwrap_or_else(|_| "info".into()))
         .with_writer(std::io::stderr)
