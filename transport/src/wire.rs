@@ -241,40 +241,17 @@ pub fn put_json(session: &Session, key: &str, value: &serde_json::Value) -> Resu
 /// Bytes a queryable answers with; replaced as newer values are published.
 pub type LatestBytes = Arc<Mutex<Option<Arc<Vec<u8>>>>>;
 
-/// Queries waiting for [`serve_latest`]'s replying thread beyond this many go unanswered (the
-/// querier times out and asks again).
-pub const QUERY_QUEUE: usize = 64;
-
 /// Answer every query on `key` with the bytes in `slot` (no reply while it is empty).
-///
-/// The callback only queues the query; a thread of its own replies. Replying inside the callback
-/// would block one of Zenoh's receive threads until a large reply (1.4 MB of CNN weights) is
-/// queued, and in one process, where every session shares Zenoh's runtime, the router's receive
-/// path can then wait on that very thread: a deadlock measured with `orla train` on the CNN config.
-/// The thread ends when the queryable is undeclared.
 pub fn serve_latest(session: &Session, key: &str, slot: LatestBytes) -> Result<Queryable<()>> {
-    let (tx, rx) = std::sync::mpsc::sync_channel::<zenoh::query::Query>(QUERY_QUEUE);
-    std::thread::Builder::new()
-        .name("orla-latest-reply".into())
-        .spawn(move || {
-            for query in rx {
-                let bytes = slot.lock().unwrap_or_else(|e| e.into_inner()).clone();
-                if let Some(b) = bytes {
-                    if let Err(e) = query.reply(query.key_expr().clone(), b.as_ref().clone()).wait() {
-                        tracing::warn!(key = %query.key_expr(), error = %e, "reply failed");
-                    }
-                }
-            }
-        })
-        .map_err(|e| TransportError::Declare {
-            what: "a queryable's reply thread",
-            key: key.to_string(),
-            reason: e.to_string(),
-        })?;
     session
         .declare_queryable(key.to_string())
         .callback(move |query| {
-            let _ = tx.try_send(query);
+            let bytes = slot.lock().unwrap_or_else(|e| e.into_inner()).clone();
+            if let Some(b) = bytes {
+                if let Err(e) = query.reply(query.key_expr().clone(), b.as_ref().clone()).wait() {
+                    tracing::warn!(key = %query.key_expr(), error = %e, "reply failed");
+                }
+            }
         })
         .wait()
         .map_err(declare_err("a queryable", key))
