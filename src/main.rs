@@ -50,12 +50,15 @@ enum Command {
 /// they share Zenoh's receive threads (2 by default): two actors' chunks blocked on the learner's
 /// full queue took both, nothing was left to read the learner's socket, and the run stopped (the CNN
 /// config's 1 MB chunks did it within seconds). With more receive threads than links the learner's
-/// link always has one.
+/// link always has one. Set for `orla train` only: with it, the separate-process learner of the
+/// garbage test left a latest-weights query unanswered (not yet understood).
 const ZENOH_RUNTIME_DEFAULT: &str = "(rx: (worker_threads: 16))";
 
 fn main() -> std::process::ExitCode {
-    if std::env::var_os("ZENOH_RUNTIME").is_none() {
-        // Before any thread exists and before Zenoh reads it (at its first use).
+    let cli = Cli::parse();
+    // Only the one-process cluster needs it (separate processes have a router of their own); set
+    // before any thread exists and before Zenoh reads it (at its first use).
+    if matches!(cli.command, Command::Train(_)) && std::env::var_os("ZENOH_RUNTIME").is_none() {
         std::env::set_var("ZENOH_RUNTIME", ZENOH_RUNTIME_DEFAULT);
     }
     tracing_subscriber::fmt()
@@ -63,7 +66,6 @@ fn main() -> std::process::ExitCode {
         .with_writer(std::io::stderr)
         .with_ansi(std::io::IsTerminal::is_terminal(&std::io::stderr()) && std::env::var_os("NO_COLOR").is_none())
         .init();
-    let cli = Cli::parse();
     let result = match cli.command {
         Command::Envs(c) => cmd::envs::run(c),
         Command::Bench(c) => cmd::bench::run(c),

@@ -194,6 +194,13 @@ fn every_shipped_config_runs_a_tiny_budget() {
     for domain in std::fs::read_dir("configs").unwrap() {
         for cfg in std::fs::read_dir(domain.unwrap().path()).unwrap() {
             let cfg = cfg.unwrap().path();
+            // Method `orla` needs a trained extractor: tests/extractor.rs trains a tiny one and runs it.
+            if cfg
+                .file_name()
+                .is_some_and(|f| f.to_string_lossy().starts_with("orla-"))
+            {
+                continue;
+            }
             let name = format!("c{n}");
             let run = tiny_run(cfg.to_str().unwrap(), &out, &name, 400);
             assert!(run.join("checkpoints/latest").is_file(), "{}", cfg.display());
