@@ -7,10 +7,9 @@
 //!
 //! With `--peer PYTHON` the peer script runs right after, in the same sitting, on 2 threads.
 
-use std::process::Command;
 use std::time::Instant;
 
-use anyhow::{Context, Result};
+use anyhow::Result;
 use orla_envs::EnvSpec;
 use orla_extractor::dataset::collect_frames;
 use orla_extractor::detector::{Detector, DetectorConfig};
@@ -83,24 +82,8 @@ pub fn run(report: &Report, json: bool, steps: usize, seconds: f64, peer: Option
         }
         return Ok(());
     };
-    let script = super::bench_learner::peer_script("torch_unet_bench.py")?;
-    let out = Command::new(python)
-        .arg(&script)
-        .arg("2")
-        .output()
-        .with_context(|| format!("running {python} {}", script.display()))?;
-    anyhow::ensure!(
-        out.status.success(),
-        "peer failed: {}",
-        String::from_utf8_lossy(&out.stderr)
-    );
-    for line in String::from_utf8_lossy(&out.stdout).lines() {
-        let mut parts = line.split_whitespace();
-        let (Some(key), Some(val)) = (parts.next(), parts.next()) else {
-            continue;
-        };
-        let Ok(val) = val.parse::<f64>() else { continue };
-        match key {
+    for (key, val) in super::bench_learner::run_peer(python, "torch_unet_bench.py", 2)? {
+        match key.as_str() {
             "unet_expert_step_s" => {
                 report.figure("peer/extractor/expert-step/batch=16", val, "s");
                 report.figure("ratio/extractor/expert-step (ours/peer time)", ours_step / val, "x");

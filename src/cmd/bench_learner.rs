@@ -179,25 +179,9 @@ pub fn run(report: &Report, json: bool, seconds: f64, peer: Option<&str>) -> Res
         }
         return Ok(());
     };
-    let script = peer_script("torch_gat_dqn_bench.py")?;
     for threads in [1usize, 2] {
-        let out = Command::new(python)
-            .arg(&script)
-            .arg(threads.to_string())
-            .output()
-            .with_context(|| format!("running {python} {}", script.display()))?;
-        anyhow::ensure!(
-            out.status.success(),
-            "peer failed: {}",
-            String::from_utf8_lossy(&out.stderr)
-        );
-        for line in String::from_utf8_lossy(&out.stdout).lines() {
-            let mut parts = line.split_whitespace();
-            let (Some(key), Some(val)) = (parts.next(), parts.next()) else {
-                continue;
-            };
-            let Ok(val) = val.parse::<f64>() else { continue };
-            let (ours_name, unit) = match key {
+        for (key, val) in run_peer(python, "torch_gat_dqn_bench.py", threads)? {
+            let (ours_name, unit) = match key.as_str() {
                 "gat_dqn_update_per_s" => ("learner/gat-dqn-update", "updates/s"),
                 "gat_act_per_s" => ("learner/gat-act", "acts/s"),
                 "cnn_dqn_update_per_s" => ("learner/cnn-dqn-update", "updates/s"),
@@ -213,8 +197,32 @@ pub fn run(report: &Report, json: bool, seconds: f64, peer: Option<&str>) -> Res
     Ok(())
 }
 
+/// Run peer script `name` on `threads` threads; its `key value` output lines.
+pub fn run_peer(python: &str, name: &str, threads: usize) -> Result<Vec<(String, f64)>> {
+    let script = peer_script(name)?;
+    let out = Command::new(python)
+        .arg(&script)
+        .arg(threads.to_string())
+        .output()
+        .with_context(|| format!("running {python} {}", script.display()))?;
+    anyhow::ensure!(
+        out.status.success(),
+        "peer failed: {}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    Ok(String::from_utf8_lossy(&out.stdout)
+        .lines()
+        .filter_map(|line| {
+            let mut parts = line.split_whitespace();
+            let key = parts.next()?;
+            let val = parts.next()?.parse::<f64>().ok()?;
+            Some((key.to_string(), val))
+        })
+        .collect())
+}
+
 /// A peer script in `shared/peers/` beside the repository (as laid out for developers and CI).
-pub fn peer_script(name: &str) -> Result<std::path::PathBuf> {
+fn peer_script(name: &str) -> Result<std::path::PathBuf> {
     for base in [
         std::path::PathBuf::from("../shared/peers"),
         std::path::PathBuf::from("shared/peers"),
