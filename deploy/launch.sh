@@ -1,7 +1,7 @@
 #!/usr/bin/env bash
 # Start one orla run as separate processes on this machine: a Zenoh router (unless --connect names
-# one), the learner, N actors per training instance and the eval actor. One log per process goes
-# to <run dir>/logs/; Ctrl-C (or SIGTERM) stops them all, the learner writing a checkpoint first.
+# one), the learner, N actors per training instance, the eval actor and (method `orla`) the
+# extractor service. One log per process goes to <run dir>/logs/; Ctrl-C (or SIGTERM) stops them.
 #
 #   deploy/launch.sh CONFIG [--actors-per-instance N] [--connect ENDPOINT] [--port P]
 #                           [--run-dir DIR] [--run-id ID] [--set KEY=VALUE]...
@@ -96,6 +96,8 @@ for line in "${instances[@]}"; do
   done
 done
 "$orla" actor --eval --id 0 "${common[@]}" >>"$logs/eval.log" 2>&1 & pids+=($!)
+# Method `orla`: the actors read the extractor service (for other methods it exits at once).
+"$orla" extractor serve "${common[@]}" >>"$logs/extractor.log" 2>&1 & pids+=($!)
 echo "launch.sh: run $run_id in $run_dir: router $endpoint, ${#instances[@]} instances x $per actors, logs in $logs" >&2
 
 status=0

@@ -141,6 +141,25 @@ fn the_pipeline_runs_every_stage_then_skips_them_and_an_orla_policy_trains_on_it
     }
     ok(&orla(&args));
     assert!(runs.join("orla/eval.jsonl").is_file());
+    // The same in `orla train`: the actors query the extractor service it starts in-process, and
+    // they act (and the eval actor evaluates) only once the service answers.
+    let mut args = vec!["train", "--quiet", "--config", "configs/column-balls/orla-dqn.toml"];
+    let mut dist: Vec<String> = sets
+        .iter()
+        .map(|s| s.replace("run.name=orla", "run.name=orla-dist"))
+        .collect();
+    dist.extend(["distributed.chunk=16".into(), "dqn.batch_size=8".into()]);
+    for s in &dist {
+        args.extend(["--set", s.as_str()]);
+    }
+    ok(&orla(&args));
+    let evals = std::fs::read_to_string(runs.join("orla-dist/eval.jsonl")).unwrap();
+    let finals = evals
+        .lines()
+        .map(|l| serde_json::from_str::<serde_json::Value>(l).unwrap())
+        .filter(|r| r["frames"].as_u64() >= Some(400))
+        .count();
+    assert_eq!(finals, 5, "the final evaluation of every instance: {evals}");
     // Without an extractor the error says how to make one.
     let missing = orla(&[
         "train",
@@ -157,6 +176,19 @@ fn the_pipeline_runs_every_stage_then_skips_them_and_an_orla_policy_trains_on_it
     assert!(
         !missing.status.success() && err.contains("orla extractor pipeline"),
         "{err}"
+    );
+    let missing = orla(&[
+        "train",
+        "--quiet",
+        "--config",
+        "configs/column-balls/orla-dqn.toml",
+        "--set",
+        "method.extractor=/nonexistent/model",
+    ]);
+    let err = String::from_utf8_lossy(&missing.stderr);
+    assert!(
+        !missing.status.success() && err.contains("orla extractor pipeline"),
+        "orla train names the missing extractor: {err}"
     );
     let _ = std::fs::remove_dir_all(&root);
 }

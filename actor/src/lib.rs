@@ -20,7 +20,7 @@ use orla_envs::{Env, EnvSpec};
 use orla_learner::config::{Method, Resolved};
 use orla_learner::eval::{episode_returns, EVAL_SEED_BASE};
 use orla_learner::net::{NetSpec, QNetwork};
-use orla_learner::serial::{load_extractor, net_spec, source_with};
+use orla_learner::serial::{net_spec, source_with, ExtractorHandle};
 use orla_learner::state::{Obs, StateSource};
 use orla_learner::wire::to_proto;
 use orla_learner::LearnerError;
@@ -39,6 +39,9 @@ pub enum ActorError {
     /// Zenoh failed.
     #[error(transparent)]
     Transport(#[from] TransportError),
+    /// The run's extractor service refused this actor's frames (method `orla`).
+    #[error("extractor service: {0}")]
+    Extractor(#[from] orla_extractor::ExtractorError),
     /// The instance index is not one of the run's training instances.
     #[error("--instance {index}: the run trains {count} instances (0..{count})")]
     NoSuchInstance {
@@ -188,6 +191,32 @@ fn weights_source(
     Ok(Some(latest))
 }
 
+/// Wait until the run's extractor service answers one of `env`'s frames (method `orla`): false if
+/// the run stopped first, an error if the service refuses the frames (another frame size).
+fn wait_for_extractor(session: &Session, run: &RunId, env: &dyn Env, shutdown: &Shutdown) -> Result<bool, ActorError> {
+    use orla_extractor::ExtractorError;
+    let mut client = orla_extractor::service::RemoteExtractor::new(session.clone(), run, Duration::from_secs(1));
+    let frame = env.render_new();
+    let mut set = orla_extractor::dataset::FrameSet::new(frame.size());
+    set.pixels.extend_from_slice(frame.data());
+    set.gold.push(Vec::new());
+    let t0 = Instant::now();
+    let mut warned = false;
+    while !shutdown.is_triggered() {
+        match client.detect(&set) {
+            Ok(_) => return Ok(true),
+            Err(ExtractorError::NoAnswer { .. }) => {}
+            Err(e) => return Err(e.into()),
+        }
+        if !warned && t0.elapsed() > Duration::from_secs(5) {
+            tracing::warn!(run = %run, "no extractor service answers yet: waiting (method `orla` reads `orla extractor serve`)");
+            warned = true;
+        }
+        shutdown.wait_timeout(Duration::from_millis(100));
+    }
+    Ok(false)
+}
+
 /// The seed of episode `k` of actor `id` in a run seeded `seed` (SplitMix64, below the eval seeds).
 fn episode_seed(seed: u64, id: u32, k: u64) -> u64 {
     let mut z = seed
@@ -214,7 +243,7 @@ fn train(
     let run = &settings.run_id;
     let mut env = orla_envs::make(spec).map_err(LearnerError::from)?;
     let net_spec = net_spec(resolved, env.as_ref())?;
-    let extractor = load_extractor(resolved)?;
+    let extractor = ExtractorHandle::service_for(resolved, session, run);
     let mut source = source_with(&net_spec, env.as_ref(), extractor.as_ref())?;
     let random = cfg.method.kind == Method::Random;
     let chunk_len = cfg.distributed.chunk;
@@ -227,6 +256,9 @@ fn train(
     let Some(weights) = weights_source(session, run, &counters, shutdown)? else {
         return Ok(summary);
     };
+    if extractor.is_some() && !wait_for_extractor(session, run, env.as_ref(), shutdown)? {
+        return Ok(summary);
+    }
     let mut policy = LocalPolicy::new(net_spec)?;
     policy.refresh(&weights);
     tracing::info!(actor = settings.id, instance, spec = %spec, version = policy.version, "actor up");
@@ -337,7 +369,7 @@ fn evaluate(settings: &ActorSettings, session: &Session, shutdown: &Shutdown) ->
     let run = &settings.run_id;
     let first = orla_envs::make(&resolved.train[0]).map_err(LearnerError::from)?;
     let net_spec = net_spec(resolved, first.as_ref())?;
-    let extractor = load_extractor(resolved)?;
+    let extractor = ExtractorHandle::service_for(resolved, session, run);
     let mut instances: Vec<EvalInstance> = resolved
         .train
         .iter()
@@ -353,6 +385,9 @@ fn evaluate(settings: &ActorSettings, session: &Session, shutdown: &Shutdown) ->
         })
         .collect::<Result<_, ActorError>>()?;
     let random = cfg.method.kind == Method::Random;
+    if extractor.is_some() && !wait_for_extractor(session, run, first.as_ref(), shutdown)? {
+        return Ok(ActorSummary::default());
+    }
 
     let counters = Counters::new();
     let _token = wire::declare_token(session, &run.alive(Role::EvalActor, settings.id))?;

@@ -18,6 +18,10 @@ fn main() {
     if small {
         cfg.channels = [16, 32, 64, 128];
     }
+    if let Some(tau) = std::env::var("SCOPE").ok().and_then(|v| v.parse().ok()) {
+        cfg.scope_sharpness = tau;
+    }
+    let batch = std::env::var("BATCH").ok().and_then(|v| v.parse().ok()).unwrap_or(16);
     let mut expert = Expert::new(cfg, bg, 4).unwrap();
     println!(
         "{} train frames, K {k}, {} params",
@@ -26,6 +30,7 @@ fn main() {
     );
     let opts = TrainOptions {
         max_seconds: seconds,
+        batch,
         ..TrainOptions::default()
     };
     let report = expert

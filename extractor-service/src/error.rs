@@ -29,6 +29,22 @@ pub enum ExtractorError {
         /// Why, with the value.
         what: String,
     },
+    /// The extractor service refused a request (e.g. frames of another size than its model's).
+    #[error("{key} refused the frames: {why}")]
+    Refused {
+        /// The service's key expression.
+        key: String,
+        /// The service's reason.
+        why: String,
+    },
+    /// No extractor service answered a request in time.
+    #[error("no extractor answered on {key} within {waited:?} (is `orla extractor serve` running?)")]
+    NoAnswer {
+        /// The service's key expression.
+        key: String,
+        /// How long the request waited.
+        waited: std::time::Duration,
+    },
     /// A tensor operation failed (a shape bug, not bad input).
     #[error("tensor: {0}")]
     Candle(#[from] candle_core::Error),

@@ -227,22 +227,17 @@ impl RemoteExtractor {
                     Err(e) => self.counters.record_garbage(&self.key, &e),
                 },
                 Err(e) => {
-                    let why = String::from_utf8_lossy(&e.payload().to_bytes()).into_owned();
-                    return Err(ExtractorError::invalid(
-                        "service",
-                        format!("{} refused the frames: {why}", self.key),
-                    ));
+                    return Err(ExtractorError::Refused {
+                        key: self.key.clone(),
+                        why: String::from_utf8_lossy(&e.payload().to_bytes()).into_owned(),
+                    });
                 }
             }
         }
-        Err(ExtractorError::invalid(
-            "service",
-            format!(
-                "no extractor answered on {} within {:?} (is `orla extractor serve` running?)",
-                self.key,
-                started.elapsed()
-            ),
-        ))
+        Err(ExtractorError::NoAnswer {
+            key: self.key.clone(),
+            waited: started.elapsed(),
+        })
     }
 
     /// Replies that did not decode.

@@ -26,7 +26,7 @@ use crate::eval::{ends, episode_returns, Ends, EvalRecord, EVAL_SEED_BASE};
 use crate::net::{NetInput, NetSpec};
 use crate::replay::{InstanceReplays, NStep, Transition};
 use crate::rundir::{CheckpointMeta, RunDir};
-use crate::state::{ExtractorGraphSource, GoldGraphSource, Obs, PixelSource, StateSource};
+use crate::state::{ExtractorGraphSource, GoldGraphSource, ObjectFinder, Obs, PixelSource, StateSource};
 
 /// What the progress display is told after every episode and evaluation.
 #[derive(Debug, Clone)]
@@ -92,9 +92,64 @@ pub fn extractor_dir(resolved: &Resolved) -> std::path::PathBuf {
     })
 }
 
+/// How a method-`orla` run reaches its object extractor.
+#[derive(Clone)]
+pub enum ExtractorHandle {
+    /// The model, loaded in this process (serial mode).
+    Local(Arc<orla_extractor::model::Model>),
+    /// The run's extractor service (`orla extractor serve`; actors of a distributed run): each
+    /// state source gets a client of its own, and a request waits at most `timeout`.
+    Service {
+        /// The actor's session.
+        session: zenoh::Session,
+        /// The run whose service to query.
+        run: orla_proto::RunId,
+        /// How long one request may wait.
+        timeout: std::time::Duration,
+    },
+}
+
+impl ExtractorHandle {
+    /// The service of `run` for a method-`orla` run (None for other methods).
+    pub fn service_for(resolved: &Resolved, session: &zenoh::Session, run: &orla_proto::RunId) -> Option<Self> {
+        (resolved.config.method.kind == Method::Orla).then(|| Self::Service {
+            session: session.clone(),
+            run: run.clone(),
+            timeout: EXTRACTOR_TIMEOUT,
+        })
+    }
+
+    /// A finder for a source reading `size` frames; a local model must read that size.
+    fn finder(&self, size: orla_envs::FrameSize) -> Result<Box<dyn ObjectFinder>> {
+        match self {
+            Self::Local(model) => {
+                if model.frame_size() != size {
+                    return Err(LearnerError::Unsupported(format!(
+                        "the extractor reads {}x{} frames, the environment renders {}x{}",
+                        model.frame_size().width,
+                        model.frame_size().height,
+                        size.width,
+                        size.height
+                    )));
+                }
+                Ok(Box::new(model.clone()))
+            }
+            Self::Service { session, run, timeout } => Ok(Box::new(orla_extractor::service::RemoteExtractor::new(
+                session.clone(),
+                run,
+                *timeout,
+            ))),
+        }
+    }
+}
+
+/// How long an actor's extractor request waits for the service before the frame counts as
+/// showing no objects (the service answers in milliseconds; this covers a replica restarting).
+pub const EXTRACTOR_TIMEOUT: std::time::Duration = std::time::Duration::from_secs(5);
+
 /// Load the extractor a method-`orla` run reads (None for other methods), with an error that says
 /// how to make one when it is missing.
-pub fn load_extractor(resolved: &Resolved) -> Result<Option<Arc<orla_extractor::model::Model>>> {
+pub fn load_extractor(resolved: &Resolved) -> Result<Option<ExtractorHandle>> {
     if resolved.config.method.kind != Method::Orla {
         return Ok(None);
     }
@@ -106,18 +161,14 @@ pub fn load_extractor(resolved: &Resolved) -> Result<Option<Arc<orla_extractor::
             resolved.config.env.domain
         ))
     })?;
-    Ok(Some(Arc::new(model)))
+    Ok(Some(ExtractorHandle::Local(Arc::new(model))))
 }
 
 /// [`source_for`], except that graphs come from `extractor` when one is given (method `orla`).
-pub fn source_with(
-    spec: &NetSpec,
-    env: &dyn Env,
-    extractor: Option<&Arc<orla_extractor::model::Model>>,
-) -> Result<Box<dyn StateSource>> {
+pub fn source_with(spec: &NetSpec, env: &dyn Env, extractor: Option<&ExtractorHandle>) -> Result<Box<dyn StateSource>> {
     let source = source_for(spec, env)?;
     let (
-        Some(model),
+        Some(extractor),
         NetInput::Graph {
             num_types,
             velocity_scale,
@@ -128,7 +179,7 @@ pub fn source_with(
         return Ok(source);
     };
     Ok(Box::new(ExtractorGraphSource::new(
-        model.clone(),
+        extractor.finder(env.frame_size())?,
         num_types,
         env.frame_size(),
         velocity_scale,

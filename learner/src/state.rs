@@ -11,6 +11,10 @@ use orla_envs::symbolic::{Graph, GraphBuilder, GraphConfig, ObjectObs};
 use std::sync::Arc;
 
 use orla_envs::{Env, Frame, FrameSize, GoldObject};
+use orla_extractor::dataset::FrameSet;
+use orla_extractor::model::Model;
+use orla_extractor::service::RemoteExtractor;
+use orla_extractor::{Detection, ExtractorError};
 
 /// One observation.
 #[derive(Debug, Clone, PartialEq)]
@@ -97,50 +101,85 @@ impl StateSource for GoldGraphSource {
     }
 }
 
+/// Where an [`ExtractorGraphSource`] gets its detections: the model in this process (serial
+/// mode), or a run's extractor service over Zenoh (actors of a distributed run).
+pub trait ObjectFinder: Send {
+    /// The detections of every frame of `set`.
+    fn find(&mut self, set: &FrameSet) -> Result<Vec<Vec<Detection>>, ExtractorError>;
+}
+
+impl ObjectFinder for Arc<Model> {
+    fn find(&mut self, set: &FrameSet) -> Result<Vec<Vec<Detection>>, ExtractorError> {
+        self.detect(set)
+    }
+}
+
+impl ObjectFinder for RemoteExtractor {
+    fn find(&mut self, set: &FrameSet) -> Result<Vec<Vec<Detection>>, ExtractorError> {
+        self.detect(set)
+    }
+}
+
 /// The graph of the objects a trained extractor finds in each rendered frame (method `orla`): the
 /// policy never sees gold objects, only pixels through the extractor.
 pub struct ExtractorGraphSource {
-    model: Arc<orla_extractor::model::Model>,
+    finder: Box<dyn ObjectFinder>,
     builder: GraphBuilder,
     frame: Frame,
-    set: orla_extractor::dataset::FrameSet,
+    set: FrameSet,
     objects: Vec<ObjectObs>,
+    failures: u64,
 }
 
 impl ExtractorGraphSource {
-    /// A source reading frames of `size` through `model`, for `num_types` object types.
-    pub fn new(
-        model: Arc<orla_extractor::model::Model>,
-        num_types: usize,
-        size: FrameSize,
-        velocity_scale: f32,
-    ) -> Self {
+    /// A source reading frames of `size` through `finder`, for `num_types` object types.
+    pub fn new(finder: Box<dyn ObjectFinder>, num_types: usize, size: FrameSize, velocity_scale: f32) -> Self {
         let mut cfg = GraphConfig::new(num_types);
         cfg.velocity_scale = velocity_scale;
-        let mut set = orla_extractor::dataset::FrameSet::new(size);
+        let mut set = FrameSet::new(size);
         set.pixels = vec![0; size.rgb_len()];
         set.gold = vec![Vec::new()];
         Self {
-            model,
+            finder,
             builder: GraphBuilder::new(cfg, size),
             frame: Frame::new(size),
             set,
             objects: Vec::new(),
+            failures: 0,
         }
     }
 
-    fn graph(&mut self, env: &dyn Env) -> Obs {
+    /// Detect the objects of `env`'s current frame (an error is the finder's: a shape the model
+    /// does not read, or a service that did not answer).
+    pub fn detect(&mut self, env: &dyn Env) -> Result<&[ObjectObs], ExtractorError> {
         env.render(&mut self.frame);
         self.set.pixels.copy_from_slice(self.frame.data());
         self.objects.clear();
-        // The model was checked against this frame size when the source was made, so detection
-        // cannot fail on shapes; should it fail anyway, the frame shows no objects.
-        match self.model.detect(&self.set) {
-            Ok(found) => self.objects.extend(found[0].iter().map(|d| ObjectObs {
+        let found = self.finder.find(&self.set)?;
+        if let Some(frame) = found.first() {
+            self.objects.extend(frame.iter().map(|d| ObjectObs {
                 type_id: d.type_id.unwrap_or(0),
                 center: d.center,
-            })),
-            Err(e) => tracing::error!(error = %e, "extractor failed on a frame: no objects"),
+            }));
+        }
+        Ok(&self.objects)
+    }
+
+    /// Frames on which the finder failed (each then showed no objects).
+    pub fn failures(&self) -> u64 {
+        self.failures
+    }
+
+    fn graph(&mut self, env: &dyn Env) -> Obs {
+        // The frame size was checked when the source was made, so a failure is a service that did
+        // not answer in time; the frame then shows no objects (logged, counted) rather than
+        // stopping the actor.
+        if let Err(e) = self.detect(env) {
+            self.failures += 1;
+            self.objects.clear();
+            if self.failures.is_power_of_two() {
+                tracing::error!(error = %e, failures = self.failures, "extractor failed on a frame: no objects");
+            }
         }
         let mut g = Graph::default();
         self.builder.build(&self.objects, &mut g);

@@ -149,7 +149,21 @@ impl RunFlags {
     }
 
     fn run_id(&self, resolved: &Resolved) -> Result<RunId> {
-        let id = self.run_id.as_deref().unwrap_or(&resolved.config.run.name);
+        self.run_id_of(Some(resolved))
+    }
+
+    /// Whether `--config` was given.
+    pub fn config_given(&self) -> bool {
+        self.config.is_some()
+    }
+
+    /// `--run-id`, else the config's `run.name`; an error if neither is there.
+    pub fn run_id_of(&self, resolved: Option<&Resolved>) -> Result<RunId> {
+        let id = match (&self.run_id, resolved) {
+            (Some(id), _) => id.as_str(),
+            (None, Some(r)) => r.config.run.name.as_str(),
+            (None, None) => bail!("--run-id ID (or --config FILE) is required"),
+        };
         RunId::new(id).with_context(|| "--run-id")
     }
 }
@@ -295,6 +309,7 @@ pub struct LocalRun {
 enum Finished {
     Learner(orla_learner::Result<RunSummary>),
     Actor(String, Result<ActorSummary, orla_actor::ActorError>),
+    Extractor(Result<orla_extractor::service::ServiceSummary, orla_extractor::ExtractorError>),
 }
 
 /// The resolved settings of `orla train` without `--serial`.
@@ -341,6 +356,27 @@ pub fn run_local(run: LocalRun, observer: impl FnMut(&Progress) + Send + 'static
                     r
                 });
             let _ = tx.send(Finished::Learner(r));
+        })?);
+    }
+    if resolved.config.method.kind == orla_learner::config::Method::Orla {
+        // Method `orla`: the actors read the extractor service, started here as one more role.
+        // Loading the model first turns a missing one into the error that says how to make it.
+        orla_learner::serial::load_extractor(&resolved)?;
+        let settings = orla_extractor::service::ServiceSettings {
+            model_dir: orla_learner::serial::extractor_dir(&resolved),
+            run_id: run.learner.run_id.clone(),
+            id: 0,
+        };
+        let (tx, shutdown, client) = (tx.clone(), shutdown.clone(), client.clone());
+        handles.push(thread::Builder::new().name("extractor".into()).spawn(move || {
+            let r = orla_transport::open(&client, Mode::Client)
+                .map_err(|e| orla_extractor::ExtractorError::invalid("service", e.to_string()))
+                .and_then(|session| {
+                    let r = orla_extractor::service::run(&settings, &session, &shutdown);
+                    let _ = session.close().wait();
+                    r
+                });
+            let _ = tx.send(Finished::Extractor(r));
         })?);
     }
     let per = resolved.config.distributed.actors_per_instance;
@@ -390,6 +426,12 @@ pub fn run_local(run: LocalRun, observer: impl FnMut(&Progress) + Send + 'static
                     break Err(anyhow::anyhow!("every training actor failed (the last: {name}: {e})"));
                 }
             }
+            Ok(Finished::Extractor(Err(e))) => {
+                shutdown.trigger();
+                let _ = rx.recv_timeout(Duration::from_secs(30));
+                break Err(anyhow::anyhow!("the extractor service failed: {e}"));
+            }
+            Ok(Finished::Extractor(Ok(s))) => tracing::debug!(?s, "extractor service finished"),
             Ok(Finished::Actor(name, Ok(s))) => {
                 tracing::debug!(role = %name, frames = s.frames, "role finished");
             }

@@ -90,13 +90,13 @@ pub struct TrainExpertArgs {
     #[arg(long)]
     instance: String,
     /// Time budget in seconds.
-    #[arg(long, default_value_t = 600.0)]
+    #[arg(long, default_value_t = 300.0)]
     seconds: f64,
     /// Step budget (whichever budget ends first).
     #[arg(long)]
     steps: Option<u64>,
-    /// Frames per step.
-    #[arg(long, default_value_t = 16)]
+    /// Frames per step (8 binds Column-Balls 3 in 5 minutes on 2 cores; see expert.rs).
+    #[arg(long, default_value_t = 8)]
     batch: usize,
     /// Channels of the four down blocks, comma-separated (the paper's 32,64,128,256).
     #[arg(long, default_value = "32,64,128,256", value_parser = parse_channels)]
@@ -138,7 +138,7 @@ pub struct PipelineArgs {
     #[command(flatten)]
     domain: DomainArgs,
     /// Time budget of each expert, in seconds.
-    #[arg(long, default_value_t = 600.0)]
+    #[arg(long, default_value_t = 300.0)]
     expert_seconds: f64,
     /// Time budget of the detector, in seconds.
     #[arg(long, default_value_t = 90.0)]
@@ -177,12 +177,13 @@ pub struct EvaluateArgs {
 /// `orla extractor serve`.
 #[derive(Args)]
 pub struct ServeArgs {
-    /// An extractor directory.
-    #[arg(long)]
-    model: PathBuf,
-    /// The run whose key space to serve (`orla/<run>/extractor/detect`).
-    #[arg(long)]
-    run_id: String,
+    /// An extractor directory (default: the one the run's config reads, `method.extractor` or
+    /// `runs/extractor/<domain>/model`).
+    #[arg(long, required_unless_present = "config")]
+    model: Option<PathBuf>,
+    /// The run's configuration: gives the model directory and, without --run-id, the run id.
+    #[command(flatten)]
+    run: super::cluster::RunFlags,
     /// This replica's id.
     #[arg(long, default_value_t = 0)]
     id: u32,
@@ -337,7 +338,7 @@ fn pipeline(a: &PipelineArgs) -> Result<()> {
                 instance: instance.slug.clone(),
                 seconds: a.expert_seconds,
                 steps: None,
-                batch: 16,
+                batch: 8,
                 channels: a.channels,
                 seed: a.seed,
             })?;
@@ -516,9 +517,25 @@ fn evaluate(a: &EvaluateArgs) -> Result<()> {
 }
 
 fn serve(a: &ServeArgs) -> Result<()> {
+    let resolved = a.run.config_given().then(|| a.run.resolve(None)).transpose()?;
+    if let (None, Some(r)) = (&a.model, &resolved) {
+        if r.config.method.kind != orla_learner::config::Method::Orla {
+            println!(
+                "method {:?} reads no extractor: nothing to serve (method `orla` does)",
+                r.config.method.kind
+            );
+            return Ok(());
+        }
+    }
+    let model_dir = match (&a.model, &resolved) {
+        (Some(dir), _) => dir.clone(),
+        (None, Some(r)) => orla_learner::serial::extractor_dir(r),
+        (None, None) => bail!("--model DIR or --config FILE is required"),
+    };
+    let run_id = a.run.run_id_of(resolved.as_ref())?;
     let settings = orla_extractor::service::ServiceSettings {
-        model_dir: a.model.clone(),
-        run_id: orla_proto::RunId::new(&a.run_id)?,
+        model_dir,
+        run_id,
         id: a.id,
     };
     let shutdown = orla_transport::Shutdown::new();
