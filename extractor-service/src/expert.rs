@@ -41,10 +41,12 @@
 //!
 //! A mask cannot settle on an object an earlier mask holds (its pixels sit τ·ln ε ≈ −37 below the
 //! uncovered foreground), so K masks go to K distinct objects from the first step, and the network
-//! only has to learn which object each mask takes. This was the step that made experts bind:
-//! on Column-Balls 3 (K = 4: three balls and the paddle), 16..128 channels, batch 8, 4 minutes on 2
-//! cores (569 steps), 96.1% of gold objects got a centre within 2 px (median 0.22 px); without it,
-//! the same budget labelled about half of them (the masks shared objects). The scope needs the
+//! only has to learn which object each mask takes. This was the step that made experts bind, on
+//! Column-Balls 3 (K = 4: three balls and the paddle), batch 8, 2 quiet cores
+//! (`examples/expert_probe.rs`): with the paper's 32..256 channels, 394 steps in 5 minutes put a
+//! centre within 2 px of 100% of the gold objects (median 0.05 px); with 16..128 channels, 569
+//! steps in 4 minutes, 96.1% (median 0.22 px). Without it, the paper network labelled about half
+//! of them after 160 steps in 7 minutes (the masks shared objects). The scope needs the
 //! foreground, hence the background, at inference as well; both come with the expert.
 //!
 //! ## Loss, and what makes it bind in minutes

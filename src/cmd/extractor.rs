@@ -90,12 +90,12 @@ pub struct TrainExpertArgs {
     #[arg(long)]
     instance: String,
     /// Time budget in seconds.
-    #[arg(long, default_value_t = 300.0)]
+    #[arg(long, default_value_t = 600.0)]
     seconds: f64,
     /// Step budget (whichever budget ends first).
     #[arg(long)]
     steps: Option<u64>,
-    /// Frames per step (8 binds Column-Balls 3 in 5 minutes on 2 cores; see expert.rs).
+    /// Frames per step (at 8, 10 minutes bind Column-Balls 3 on 2 cores; see expert.rs).
     #[arg(long, default_value_t = 8)]
     batch: usize,
     /// Channels of the four down blocks, comma-separated (the paper's 32,64,128,256).
@@ -138,8 +138,12 @@ pub struct PipelineArgs {
     #[command(flatten)]
     domain: DomainArgs,
     /// Time budget of each expert, in seconds.
-    #[arg(long, default_value_t = 300.0)]
+    #[arg(long, default_value_t = 600.0)]
     expert_seconds: f64,
+    /// Step budget of each expert (whichever budget ends first; a step budget makes the result
+    /// independent of the machine's load).
+    #[arg(long)]
+    expert_steps: Option<u64>,
     /// Time budget of the detector, in seconds.
     #[arg(long, default_value_t = 90.0)]
     detector_seconds: f64,
@@ -337,7 +341,7 @@ fn pipeline(a: &PipelineArgs) -> Result<()> {
                 domain: a.domain.clone(),
                 instance: instance.slug.clone(),
                 seconds: a.expert_seconds,
-                steps: None,
+                steps: a.expert_steps,
                 batch: 8,
                 channels: a.channels,
                 seed: a.seed,
