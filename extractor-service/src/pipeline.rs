@@ -20,7 +20,8 @@ use crate::ExtractorError;
 /// At most this many objects are clustered when fitting types.
 pub const MAX_TYPE_SAMPLES: usize = 20_000;
 
-/// Every instance's training frames with their expert labels, as one detector training set.
+/// Every instance's labelled training frames (the first ones of its split, as many as it has label
+/// lines) with their expert labels, as one detector training set.
 pub fn labelled_frames(layout: &Layout, meta: &DatasetMeta) -> Result<(TrainSet, FrameSize), ExtractorError> {
     let mut set = TrainSet::default();
     let size = FrameSize {
@@ -31,7 +32,8 @@ pub fn labelled_frames(layout: &Layout, meta: &DatasetMeta) -> Result<(TrainSet,
         let frames = FrameSet::load(&DatasetMeta::instance_dir(&layout.data(), &instance.slug), "train")?;
         let path = layout.labels(&instance.slug);
         let labels = load_labels(&path)?;
-        if labels.len() != frames.len() {
+        // Labels cover the first frames of the split (`orla extractor label --max-frames`).
+        if labels.is_empty() || labels.len() > frames.len() {
             return Err(ExtractorError::Format {
                 path,
                 what: format!(

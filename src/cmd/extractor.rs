@@ -25,7 +25,7 @@ pub enum ExtractorCommand {
     /// Train one instance's unsupervised expert (Attention U-Net + Gaussian module).
     TrainExpert(TrainExpertArgs),
     /// Label every instance's training frames with its expert's boxes.
-    Label(DomainArgs),
+    Label(LabelArgs),
     /// Train the domain's detector from scratch on the union of the experts' labels.
     TrainDetector(TrainDetectorArgs),
     /// Fit the k-means object types (k = the domain's number of types) on the labelled objects.
@@ -106,6 +106,21 @@ pub struct TrainExpertArgs {
     seed: u64,
 }
 
+/// Frames labelled per instance by default: the first of its training split. The experts' forward
+/// pass is the pipeline's slowest stage after training (~20 ms a frame on 2 cores), and the
+/// detector's 90-second budget sees ~8,000 frames per instance a few times over at most.
+pub const LABEL_FRAMES: usize = 8_000;
+
+/// `orla extractor label`.
+#[derive(Args)]
+pub struct LabelArgs {
+    #[command(flatten)]
+    domain: DomainArgs,
+    /// Label at most this many frames of each instance (the first of its training split).
+    #[arg(long, default_value_t = LABEL_FRAMES)]
+    max_frames: usize,
+}
+
 /// `orla extractor train-detector`.
 #[derive(Args)]
 pub struct TrainDetectorArgs {
@@ -147,6 +162,9 @@ pub struct PipelineArgs {
     /// Time budget of the detector, in seconds.
     #[arg(long, default_value_t = 90.0)]
     detector_seconds: f64,
+    /// Step budget of the detector (whichever budget ends first).
+    #[arg(long)]
+    detector_steps: Option<usize>,
     /// Channels of the experts' four down blocks.
     #[arg(long, default_value = "32,64,128,256", value_parser = parse_channels)]
     channels: [usize; 4],
@@ -232,7 +250,7 @@ pub fn run(command: ExtractorCommand) -> Result<()> {
     match command {
         ExtractorCommand::Collect(a) => collect(&a),
         ExtractorCommand::TrainExpert(a) => train_expert(&a),
-        ExtractorCommand::Label(a) => label(&a),
+        ExtractorCommand::Label(a) => label(&a.domain, a.max_frames),
         ExtractorCommand::TrainDetector(a) => train_detector(&a.domain, a.seconds, a.steps, a.seed),
         ExtractorCommand::FitTypes(a) => fit_types(&a.domain, a.seed),
         ExtractorCommand::Pipeline(a) => pipeline(&a),
@@ -349,12 +367,17 @@ fn pipeline(a: &PipelineArgs) -> Result<()> {
         }
     }
     if meta.instances.iter().any(|i| !layout.labels(&i.slug).exists()) {
-        label(&a.domain)?;
+        label(&a.domain, LABEL_FRAMES)?;
     } else {
         eprintln!("label: every instance's labels exist, skipped");
     }
     if !skip("train-detector", &layout.model().join("detector.json")) {
-        train_detector(&a.domain, a.detector_seconds, usize::MAX, a.seed)?;
+        train_detector(
+            &a.domain,
+            a.detector_seconds,
+            a.detector_steps.unwrap_or(usize::MAX),
+            a.seed,
+        )?;
     }
     if !skip("fit-types", &layout.model().join("types.json")) {
         fit_types(&a.domain, a.seed)?;
@@ -454,7 +477,10 @@ fn train_expert(a: &TrainExpertArgs) -> Result<()> {
     Ok(())
 }
 
-fn label(a: &DomainArgs) -> Result<()> {
+fn label(a: &DomainArgs, max_frames: usize) -> Result<()> {
+    if max_frames == 0 {
+        bail!("--max-frames must be at least 1");
+    }
     let (_, layout) = a.resolve()?;
     let data = layout.data();
     let meta = DatasetMeta::load(&data).context("run `orla extractor collect` first")?;
@@ -467,6 +493,7 @@ fn label(a: &DomainArgs) -> Result<()> {
             )
         })?;
         let train = FrameSet::load(&DatasetMeta::instance_dir(&data, &instance.slug), "train")?;
+        let train = train.slice(0..train.len().min(max_frames));
         let centres = expert.centres(&train)?;
         let threshold = expert.config().fg_threshold;
         let labels: Vec<Vec<Detection>> = centres
