@@ -141,6 +141,23 @@ fn the_pipeline_runs_every_stage_then_skips_them_and_an_orla_policy_trains_on_it
     }
     ok(&orla(&args));
     assert!(runs.join("orla/eval.jsonl").is_file());
+    // `orla eval` reads the checkpoint through the extractor its run read (the policy learnt the
+    // extractor's type ids), or through --extractor.
+    let checkpoint = runs.join("orla");
+    let eval = [
+        "eval",
+        "--checkpoint",
+        checkpoint.to_str().unwrap(),
+        "--env",
+        "column-balls:balls=2",
+        "--episodes",
+        "1",
+    ];
+    let json = ok(&orla(&[&eval[..], &["--json"]].concat()));
+    assert!(json.contains("\"normalised\""), "{json}");
+    let bad = orla(&[&eval[..], &["--extractor", "/nonexistent/model"]].concat());
+    let err = String::from_utf8_lossy(&bad.stderr);
+    assert!(!bad.status.success() && err.contains("/nonexistent/model"), "{err}");
     // The same in `orla train`: the actors query the extractor service it starts in-process, and
     // they act (and the eval actor evaluates) only once the service answers.
     let mut args = vec!["train", "--quiet", "--config", "configs/column-balls/orla-dqn.toml"];

@@ -164,6 +164,39 @@ pub fn load_extractor(resolved: &Resolved) -> Result<Option<ExtractorHandle>> {
     Ok(Some(ExtractorHandle::Local(Arc::new(model))))
 }
 
+/// The extractor a method-`orla` checkpoint's policy reads (None for other methods): `dir` if
+/// given, else the one its run's `config.toml` (two folders above the checkpoint) names. The
+/// policy learnt the extractor's type ids, so it must be evaluated through the same extractor,
+/// never through gold objects.
+pub fn checkpoint_extractor(
+    checkpoint: &std::path::Path,
+    meta: &crate::rundir::CheckpointMeta,
+    dir: Option<&std::path::Path>,
+) -> Result<Option<ExtractorHandle>> {
+    if meta.method != "orla" {
+        return Ok(None);
+    }
+    if let Some(dir) = dir {
+        let model = orla_extractor::model::Model::load(dir)
+            .map_err(|e| LearnerError::Unsupported(format!("--extractor {}: {e}", dir.display())))?;
+        return Ok(Some(ExtractorHandle::Local(Arc::new(model))));
+    }
+    let found = crate::rundir::find_checkpoint(checkpoint)?;
+    let config = found
+        .parent()
+        .and_then(|c| c.parent())
+        .map(|run| run.join("config.toml"))
+        .filter(|c| c.is_file())
+        .ok_or_else(|| {
+            LearnerError::Unsupported(format!(
+                "{} is a method-`orla` checkpoint without its run's config.toml two folders up: pass --extractor DIR",
+                found.display()
+            ))
+        })?;
+    let resolved = crate::config::TrainConfig::load(&config, &[])?;
+    load_extractor(&resolved)
+}
+
 /// [`source_for`], except that graphs come from `extractor` when one is given (method `orla`).
 pub fn source_with(spec: &NetSpec, env: &dyn Env, extractor: Option<&ExtractorHandle>) -> Result<Box<dyn StateSource>> {
     let source = source_for(spec, env)?;

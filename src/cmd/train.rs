@@ -9,7 +9,7 @@ use orla_envs::baseline::Stats;
 use orla_envs::{Domain, EnvSpec, Frame, FrameSize, Rgb, Shape, Sprite};
 use orla_learner::eval::{ends, episode_returns, EvalRecord, EVAL_SEED_BASE};
 use orla_learner::net::QNetwork;
-use orla_learner::serial::{self, source_for, Progress};
+use orla_learner::serial::{self, source_with, Progress};
 
 use super::images;
 
@@ -161,6 +161,10 @@ pub struct EvalArgs {
     /// One JSON object per instance.
     #[arg(long)]
     json: bool,
+    /// Method `orla`: the extractor to read frames through (default: the one the checkpoint's run
+    /// read, from its config.toml).
+    #[arg(long)]
+    extractor: Option<PathBuf>,
 }
 
 /// Run `orla eval`.
@@ -175,10 +179,11 @@ pub fn eval(a: EvalArgs) -> Result<()> {
     } else {
         a.env.iter().map(|s| EnvSpec::parse(s)).collect::<Result<_, _>>()?
     };
+    let extractor = serial::checkpoint_extractor(&a.checkpoint, &meta, a.extractor.as_deref())?;
     let mut records = Vec::new();
     for spec in &specs {
         let mut env = orla_envs::make(spec)?;
-        let mut source = source_for(net.spec(), env.as_ref())?;
+        let mut source = source_with(net.spec(), env.as_ref(), extractor.as_ref())?;
         let mut policy = |o: &orla_learner::state::Obs| net.greedy(o);
         let r = episode_returns(env.as_mut(), source.as_mut(), &mut policy, a.episodes, EVAL_SEED_BASE)?;
         records.push(EvalRecord::new(meta.frames, spec, "eval", &r, ends(spec, a.episodes)?));
@@ -205,12 +210,17 @@ pub struct CoverageArgs {
     /// Base spec; the goal is set on every other cell in turn.
     #[arg(long, default_value = "navigation")]
     env: String,
+    /// Method `orla`: the extractor to read frames through (default: the one the checkpoint's run
+    /// read, from its config.toml).
+    #[arg(long)]
+    extractor: Option<PathBuf>,
 }
 
 /// Run `orla coverage`: the goal-coverage map of the paper's Figure 4.
 pub fn coverage(a: CoverageArgs) -> Result<()> {
     set_threads(1);
-    let (net, _meta) = QNetwork::load_checkpoint(&a.checkpoint)?;
+    let (net, meta) = QNetwork::load_checkpoint(&a.checkpoint)?;
+    let extractor = serial::checkpoint_extractor(&a.checkpoint, &meta, a.extractor.as_deref())?;
     let base = EnvSpec::parse(&a.env)?;
     let cells = orla_envs::navigation::coverage_specs(&base)?;
     let grid = orla_envs::navigation::Navigation::new(&base)?.grid();
@@ -218,7 +228,7 @@ pub fn coverage(a: CoverageArgs) -> Result<()> {
     let mut lengths = Vec::new();
     for ((x, y), spec) in &cells {
         let mut env = orla_envs::make(spec)?;
-        let mut source = source_for(net.spec(), env.as_ref())?;
+        let mut source = source_with(net.spec(), env.as_ref(), extractor.as_ref())?;
         env.reset(EVAL_SEED_BASE);
         let (ok, steps) = reached_goal(env.as_mut(), source.as_mut(), &net)?;
         if ok {
