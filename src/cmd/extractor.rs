@@ -455,7 +455,9 @@ fn train_expert(a: &TrainExpertArgs) -> Result<()> {
     bar.finish_and_clear();
     let out = layout.expert(&instance.slug);
     expert.save(&out)?;
-    // Measured against gold on the validation frames (gold is read here and nowhere in training).
+    // Measured against gold on (at most 2,000 of) the validation frames; gold is read here and
+    // nowhere in training.
+    let val = val.slice(0..val.len().min(2_000));
     let pred = Model::Expert(expert).detect(&val)?;
     let binding = metrics::evaluate(&pred, &val.gold, 2.0)?;
     let report_json = serde_json::json!({
