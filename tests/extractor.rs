@@ -177,36 +177,25 @@ fn the_pipeline_runs_every_stage_then_skips_them_and_an_orla_policy_trains_on_it
         .filter(|r| r["frames"].as_u64() >= Some(400))
         .count();
     assert_eq!(finals, 5, "the final evaluation of every instance: {evals}");
-    // Without an extractor the error says how to make one.
-    let missing = orla(&[
-        "train",
-        "--serial",
-        "--quiet",
-        "--config",
-        "configs/column-balls/orla-dqn.toml",
-        "--set",
-        "method.extractor=/nonexistent/model",
-        "--set",
-        "train.frames=100",
-    ]);
-    let err = String::from_utf8_lossy(&missing.stderr);
-    assert!(
-        !missing.status.success() && err.contains("orla extractor pipeline"),
-        "{err}"
-    );
-    let missing = orla(&[
-        "train",
-        "--quiet",
-        "--config",
-        "configs/column-balls/orla-dqn.toml",
-        "--set",
-        "method.extractor=/nonexistent/model",
-    ]);
-    let err = String::from_utf8_lossy(&missing.stderr);
-    assert!(
-        !missing.status.success() && err.contains("orla extractor pipeline"),
-        "orla train names the missing extractor: {err}"
-    );
+    // Without an extractor the error says how to make one, in serial mode and in `orla train`.
+    for serial in [true, false] {
+        let mut args = vec!["train", "--quiet", "--config", "configs/column-balls/orla-dqn.toml"];
+        args.extend([
+            "--set",
+            "method.extractor=/nonexistent/model",
+            "--set",
+            "train.frames=100",
+        ]);
+        if serial {
+            args.push("--serial");
+        }
+        let missing = orla(&args);
+        let err = String::from_utf8_lossy(&missing.stderr);
+        assert!(
+            !missing.status.success() && err.contains("orla extractor pipeline"),
+            "serial {serial}: {err}"
+        );
+    }
     let _ = std::fs::remove_dir_all(&root);
 }
 

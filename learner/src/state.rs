@@ -149,9 +149,8 @@ impl ExtractorGraphSource {
         }
     }
 
-    /// Detect the objects of `env`'s current frame (an error is the finder's: a shape the model
-    /// does not read, or a service that did not answer).
-    pub fn detect(&mut self, env: &dyn Env) -> Result<&[ObjectObs], ExtractorError> {
+    /// Detect the objects of `env`'s current frame into `self.objects`.
+    fn detect(&mut self, env: &dyn Env) -> Result<(), ExtractorError> {
         env.render(&mut self.frame);
         self.set.pixels.copy_from_slice(self.frame.data());
         self.objects.clear();
@@ -162,18 +161,14 @@ impl ExtractorGraphSource {
                 center: d.center,
             }));
         }
-        Ok(&self.objects)
-    }
-
-    /// Frames on which the finder failed (each then showed no objects).
-    pub fn failures(&self) -> u64 {
-        self.failures
+        Ok(())
     }
 
     fn graph(&mut self, env: &dyn Env) -> Obs {
-        // The frame size was checked when the source was made, so a failure is a service that did
-        // not answer in time; the frame then shows no objects (logged, counted) rather than
-        // stopping the actor.
+        // Frame sizes are checked before acting (a local model when the source is made, the
+        // service by the actor's first query), so a failure is a service that did not answer in
+        // time; the frame then shows no objects (logged, throttled by count) rather than stopping
+        // the actor.
         if let Err(e) = self.detect(env) {
             self.failures += 1;
             self.objects.clear();
