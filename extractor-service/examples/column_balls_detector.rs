@@ -80,14 +80,24 @@ fn main() -> Res<()> {
     let max_train = train.labels.iter().map(Vec::len).max().unwrap_or(0);
     println!("train: {} frames, at most {max_train} objects a frame", train.len());
 
-    let mut cfg = DetectorConfig::default();
+    let mut cfg = DetectorConfig {
+        grid_stride: grid_stride_from_env(),
+        ..DetectorConfig::default()
+    };
     if let Some(ch) = std::env::args().nth(2) {
         cfg.channels = ch.split(',').map(|c| c.parse()).collect::<Result<_, _>>()?;
     }
     println!("detector config: {cfg:?}");
     let mut det = Detector::new(cfg, 0)?;
     let opts = TrainOptions {
-        max_steps: usize::MAX,
+        max_steps: std::env::var("STEPS")
+            .ok()
+            .and_then(|v| v.parse().ok())
+            .unwrap_or(usize::MAX),
+        paste: std::env::var("PASTE")
+            .ok()
+            .and_then(|v| v.parse().ok())
+            .unwrap_or(TrainOptions::default().paste),
         max_seconds: seconds,
         ..TrainOptions::default()
     };
@@ -185,4 +195,11 @@ fn main() -> Res<()> {
         );
     }
     Ok(())
+}
+
+/// `GRID=2` puts the heatmap on the stride-2 grid; unset, the default (1).
+fn grid_stride_from_env() -> usize {
+    std::env::var("GRID").map_or(DetectorConfig::default().grid_stride, |s| {
+        s.parse().expect("GRID: 1 or 2")
+    })
 }

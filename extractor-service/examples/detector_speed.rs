@@ -24,6 +24,7 @@ fn main() -> Res<()> {
     };
     let cfg = DetectorConfig {
         channels: channels.clone(),
+        grid_stride: grid_stride_from_env(),
         ..DetectorConfig::default()
     };
     let mut det = Detector::new(cfg.clone(), 0)?;
@@ -97,4 +98,11 @@ fn main() -> Res<()> {
         1e3 * r.seconds / r.steps as f64
     );
     Ok(())
+}
+
+/// `GRID=2` puts the heatmap on the stride-2 grid; unset, the default (1).
+fn grid_stride_from_env() -> usize {
+    std::env::var("GRID").map_or(DetectorConfig::default().grid_stride, |s| {
+        s.parse().expect("GRID: 1 or 2")
+    })
 }

@@ -18,7 +18,36 @@
 //! |---|---|---|
 //! | `conv0` | 3×3 conv, stride 2, padding 1, ReLU | (B, channels\[0\], 24, 24) |
 //! | `conv{i}`, i ≥ 1 | 3×3 conv, stride 1, padding 1, ReLU | (B, channels\[i\], 24, 24) |
-//! | `head` | 1×1 conv, 5 outputs | (B, 5, 24, 24) |
+//! | `head` | 1×1 conv, 5·4 outputs | (B, 20, 24, 24) |
+//! | depth to space | each coarse cell's 4 groups of 5 → its 2×2 pixels | (B, 5, 48, 48) |
+//!
+//! The heatmap is on a stride-1 grid (`grid_stride` 1), but every layer still runs at stride 2:
+//! the head predicts, for each coarse cell, the five outputs of each of its 2×2 pixels (ESPCN's
+//! "pixel shuffle", Shi et al. 2016), which a cell's features can tell apart because the stride-2
+//! stem read every pixel. It exists for sprites drawn over one another: on the stride-2 grid, with
+//! a 3×3 peak suppression and a 3-px separation, two balls closer than ~4 px were one detection,
+//! and on Column-Balls 5 with random columns 17% of the balls have another within 4 px (11% within
+//! 3, 5% within 2; `examples/overlap_bound.rs`). Detectors saved before (`detector.json` without
+//! `grid_stride`) keep the stride-2 grid.
+//!
+//! The stride-1 grid alone is not enough, because the training suites rarely draw sprites over one
+//! another; copy-paste augmentation ([`paste_objects`]) shows the detector such frames. Measured
+//! with gold labels (`examples/column_balls_detector.rs`, 4,500 Column-Balls 1-3 frames, 2,800
+//! steps at batch 16, 2 cores), recall within 2 px on Column-Balls 5 with random columns (3,000
+//! balls and paddles; 1.000 on fixed columns in every variant):
+//!
+//! | variant | recall | batch-16 frames/s (same sitting) |
+//! |---|---|---|
+//! | stride-2 grid, 3-px separation (before) | 0.936 | 9,341 |
+//! | stride-1 grid (pixel shuffle), 1.5-px separation | 0.951 | 7,070 |
+//! | + a full-resolution branch (3→8 conv at 48×48, its own 1×1 head) | 0.962 | (2.2-4.8k) |
+//! | stride-1 grid + copy-paste, up to 2 objects | 0.965 | |
+//! | **stride-1 grid + copy-paste, up to 4 objects (the default)** | **0.974** | |
+//! | full-resolution branch + copy-paste, up to 2 | 0.980 | |
+//!
+//! The full-resolution branch is the most accurate but runs at about half the speed, under the
+//! PyTorch peer's small detector; the default keeps every layer at stride 2. The remaining misses
+//! are mostly balls within 1 px of another (1.1% of the balls), which no heatmap separates.
 //!
 //! The first layer already has stride 2 (every pixel is still read: a 3×3 window at stride 2
 //! overlaps its neighbours), so all later layers run on the 24×24 grid. The receptive field of a
@@ -62,7 +91,7 @@
 //! `max_objects` best.
 //!
 //! Weight names (the tensors in `detector.safetensors`): `conv{i}.weight`, `conv{i}.bias`,
-//! `head.weight` (5, C, 1, 1), `head.bias`. Initial weights are drawn by
+//! `head.weight` (5·r², C, 1, 1) with r = 2 / `grid_stride`, `head.bias`. Initial weights are drawn by
 //! [`orla_models::init::reseed`] from the seed (PyTorch defaults), then the objectness bias is set
 //! to −2.19 (a prior of 0.1, as in CenterNet) so that the focal loss starts stable.
 
@@ -85,7 +114,7 @@ use crate::types::{dominant_color, Detection};
 /// Result of this module.
 pub type Result<T> = std::result::Result<T, ExtractorError>;
 
-/// Grid stride in pixels: the first convolution halves the frame.
+/// Stride in pixels of the coarse features: the first convolution halves the frame.
 pub const STRIDE: usize = 2;
 
 /// Outputs per grid cell: objectness logit, offset (dx, dy), size (w, h) / [`SIZE_SCALE`].
@@ -96,6 +125,11 @@ pub const SIZE_SCALE: f32 = 8.0;
 
 /// Standard deviation, in grid cells, of each object's Gaussian in the target heatmap.
 pub const HEATMAP_SIGMA_CELLS: f32 = 1.0;
+
+/// `grid_stride` of a `detector.json` written before the field existed.
+fn coarse_grid_stride() -> usize {
+    STRIDE
+}
 
 /// Initial bias of the objectness logit: `logit(0.1)`, CenterNet's prior.
 const OBJECTNESS_PRIOR_LOGIT: f32 = -2.19;
@@ -128,6 +162,11 @@ pub struct DetectorConfig {
     pub height: u32,
     /// Output channels of the 3×3 convolutions; the first has stride 2, the others stride 1.
     pub channels: Vec<usize>,
+    /// Pixels per heatmap cell: 1 (the default: the head predicts each 2×2 block's four pixels
+    /// from its coarse cell, see the module doc) or 2 (one cell per coarse cell; detectors saved
+    /// before the choice existed read as 2).
+    #[serde(default = "coarse_grid_stride")]
+    pub grid_stride: usize,
     /// Minimum heatmap score (`sigmoid` of the objectness logit) of a detection.
     pub score_threshold: f32,
     /// A detection whose centre lies closer than this (px) to a higher-scoring one is dropped.
@@ -141,8 +180,9 @@ impl Default for DetectorConfig {
             width: 48,
             height: 48,
             channels: vec![12, 12, 12],
+            grid_stride: 1,
             score_threshold: 0.3,
-            min_separation_px: 3.0,
+            min_separation_px: 1.5,
         }
     }
 }
@@ -157,6 +197,12 @@ impl DetectorConfig {
                     format!("{v}: must be even and in 2..=4096"),
                 ));
             }
+        }
+        if !matches!(self.grid_stride, 1 | STRIDE) {
+            return Err(ExtractorError::invalid(
+                "grid_stride",
+                format!("{}: must be 1 or {STRIDE}", self.grid_stride),
+            ));
         }
         if self.channels.is_empty() || self.channels.iter().any(|&c| c == 0 || c > 1024) {
             return Err(ExtractorError::invalid(
@@ -182,9 +228,17 @@ impl DetectorConfig {
         Ok(())
     }
 
+    /// Heatmap cells per coarse cell along each side: `STRIDE / grid_stride`.
+    fn cells_per_coarse_cell(&self) -> usize {
+        STRIDE / self.grid_stride
+    }
+
     /// The detection grid `(width, height)` in cells.
     pub fn grid(&self) -> (usize, usize) {
-        (self.width as usize / STRIDE, self.height as usize / STRIDE)
+        (
+            self.width as usize / self.grid_stride,
+            self.height as usize / self.grid_stride,
+        )
     }
 
     /// Bytes of one RGB u8 frame.
@@ -238,10 +292,15 @@ pub struct TrainOptions {
     pub augment: bool,
     /// Largest translation, in pixels, on each axis when `augment` is on.
     pub shift_px: u32,
+    /// Copy-paste augmentation (with `augment` on): half the frames get 1..=`paste` labelled
+    /// objects cut from other training frames pasted over them, half of those next to an object
+    /// already there (see [`paste_objects`]). 0 turns it off.
+    pub paste: usize,
 }
 
 impl Default for TrainOptions {
-    /// Batch 16, lr 1e-3, 2000 steps or 60 s, seed 0, augmentation on with shifts up to 6 px.
+    /// Batch 16, lr 1e-3, 2000 steps or 60 s, seed 0, augmentation on with shifts up to 6 px and up
+    /// to 4 pasted objects.
     fn default() -> Self {
         Self {
             batch: 16,
@@ -251,6 +310,7 @@ impl Default for TrainOptions {
             seed: 0,
             augment: true,
             shift_px: 6,
+            paste: 4,
         }
     }
 }
@@ -326,7 +386,8 @@ impl Detector {
             );
             cin = cout;
         }
-        let head = Conv2d::new(cin, HEAD_OUTPUTS, 1, 1, 0, vb.pp("head"))?;
+        let r = cfg.cells_per_coarse_cell();
+        let head = Conv2d::new(cin, HEAD_OUTPUTS * r * r, 1, 1, 0, vb.pp("head"))?;
         orla_models::reseed(&varmap, seed)?;
         // Objectness prior: set the first head bias, keep the seeded others.
         {
@@ -336,8 +397,10 @@ impl Detector {
                 .map_err(|_| ExtractorError::invalid("varmap", "mutex poisoned"))?;
             if let Some(bias) = data.get("head.bias") {
                 let mut b = bias.as_tensor().to_vec1::<f32>()?;
-                b[0] = OBJECTNESS_PRIOR_LOGIT;
-                bias.set(&Tensor::from_vec(b, HEAD_OUTPUTS, &Device::Cpu)?)?;
+                // Head channel `o·r² + j` is output o at sub-cell j (see `forward`).
+                let n = b.len();
+                b[..n / HEAD_OUTPUTS].fill(OBJECTNESS_PRIOR_LOGIT);
+                bias.set(&Tensor::from_vec(b, n, &Device::Cpu)?)?;
             }
         }
         Ok(Self {
@@ -370,13 +433,27 @@ impl Detector {
         &self.varmap
     }
 
-    /// Head maps (B, 5, H/2, W/2) of normalised frames (B, 3, H, W).
+    /// Head maps (B, 5, gh, gw) of normalised frames (B, 3, H, W), on the grid of
+    /// [`DetectorConfig::grid`].
+    ///
+    /// With `r = STRIDE / grid_stride` sub-cells a side, the head's `5·r²` channels at coarse cell
+    /// `(cy, cx)` are rearranged ("depth to space", as in ESPCN's pixel shuffle) so that channel
+    /// `o·r² + sy·r + sx` becomes output `o` at grid cell `(cy·r + sy, cx·r + sx)`.
     pub fn forward(&self, x: &Tensor) -> Result<Tensor> {
         let mut h = x.clone();
         for conv in &self.convs {
             h = conv.forward(&h)?; // conv + bias + ReLU, one op
         }
-        Ok(self.head.forward(&h)?)
+        let maps = self.head.forward(&h)?; // (B, 5·r², H/2, W/2)
+        let r = self.cfg.cells_per_coarse_cell();
+        if r == 1 {
+            return Ok(maps);
+        }
+        let (b, _, ch, cw) = maps.dims4()?;
+        Ok(maps
+            .reshape((b, HEAD_OUTPUTS, r, r, ch, cw))?
+            .permute((0, 1, 4, 2, 5, 3))?
+            .reshape((b, HEAD_OUTPUTS, ch * r, cw * r))?)
     }
 
     /// Checks `pixels` holds `count` frames of this detector's size.
@@ -434,6 +511,7 @@ impl Detector {
                 out.push(decode(
                     m,
                     (gw, gh),
+                    self.cfg.grid_stride,
                     (self.cfg.width as f32, self.cfg.height as f32),
                     self.cfg.score_threshold,
                     self.cfg.min_separation_px,
@@ -478,7 +556,20 @@ impl Detector {
                     let flip = rng.random_bool(0.5);
                     let s = opts.shift_px as i32;
                     let (dx, dy) = (rng.random_range(-s..=s), rng.random_range(-s..=s));
-                    augment(src, &data.labels[i], (w, h), backgrounds[i], flip, (dx, dy), dst)
+                    let mut labels = augment(src, &data.labels[i], (w, h), backgrounds[i], flip, (dx, dy), dst);
+                    if opts.paste > 0 && rng.random_bool(0.5) {
+                        let count = rng.random_range(1..=opts.paste);
+                        paste_objects(
+                            dst,
+                            &mut labels,
+                            (data, &backgrounds),
+                            (w, h),
+                            backgrounds[i],
+                            count,
+                            &mut rng,
+                        );
+                    }
+                    labels
                 } else {
                     dst.copy_from_slice(src);
                     data.labels[i].clone()
@@ -686,6 +777,103 @@ fn augment(
         .collect()
 }
 
+/// Copy-paste augmentation (after Ghiasi et al. 2021, and YOLOv5's): pastes `count` objects, each
+/// a random label of a random training frame cut out as the pixels of its box that differ from
+/// that frame's background colour, onto `dst` (background `background`), and adds their labels.
+///
+/// Why: the training suites rarely draw sprites over one another (Column-Balls 1-3 in fixed
+/// columns: 0.3% of balls have another within 4 px) while the test suites often do (Column-Balls
+/// 5 with random columns: 17%), so without it the detector never learns to split two overlapping
+/// sprites. Half the pastes therefore land next to an object already in the frame (centre offset
+/// up to one object size on each axis, at least 1.5 px away), the others anywhere. A label whose
+/// box no longer shows a pixel of its own (covered, or background) is removed: it could not be
+/// found. Pastes closer than 1.5 px to a label already there are skipped.
+fn paste_objects(
+    dst: &mut [u8],
+    labels: &mut Vec<Detection>,
+    (data, backgrounds): (&TrainSet, &[[u8; 3]]),
+    (w, h): (usize, usize),
+    background: [u8; 3],
+    count: usize,
+    rng: &mut StdRng,
+) {
+    let frame_len = w * h * 3;
+    let mut covered = vec![false; w * h];
+    for _ in 0..count {
+        let j = rng.random_range(0..data.len());
+        let Some(d) = (!data.labels[j].is_empty()).then(|| data.labels[j][rng.random_range(0..data.labels[j].len())])
+        else {
+            continue;
+        };
+        let (x0, y0) = (d.bbox.x0.floor().max(0.0) as usize, d.bbox.y0.floor().max(0.0) as usize);
+        let (x1, y1) = (
+            d.bbox.x1.ceil().min(w as f32) as usize,
+            d.bbox.y1.ceil().min(h as f32) as usize,
+        );
+        let (bw, bh) = (x1.saturating_sub(x0), y1.saturating_sub(y0));
+        if bw == 0 || bh == 0 || bw >= w || bh >= h {
+            continue;
+        }
+        // Where the box's top-left corner goes.
+        let (tx, ty) = if !labels.is_empty() && rng.random_bool(0.5) {
+            let e = labels[rng.random_range(0..labels.len())];
+            let ox = rng.random_range(-(bw as f32)..=bw as f32);
+            let oy = rng.random_range(-(bh as f32)..=bh as f32);
+            let (cx, cy) = (e.center[0] + ox, e.center[1] + oy);
+            let (tx, ty) = (
+                (cx - (d.center[0] - x0 as f32)).round(),
+                (cy - (d.center[1] - y0 as f32)).round(),
+            );
+            (
+                tx.clamp(0.0, (w - bw) as f32) as usize,
+                ty.clamp(0.0, (h - bh) as f32) as usize,
+            )
+        } else {
+            (rng.random_range(0..=w - bw), rng.random_range(0..=h - bh))
+        };
+        let (sx, sy) = (tx as f32 - x0 as f32, ty as f32 - y0 as f32);
+        let center = [d.center[0] + sx, d.center[1] + sy];
+        if labels
+            .iter()
+            .any(|e| (e.center[0] - center[0]).hypot(e.center[1] - center[1]) < 1.5)
+        {
+            continue;
+        }
+        let src = &data.frames[j * frame_len..(j + 1) * frame_len];
+        let bg = backgrounds[j];
+        for y in 0..bh {
+            for x in 0..bw {
+                let s = ((y0 + y) * w + x0 + x) * 3;
+                if src[s..s + 3] == bg {
+                    continue;
+                }
+                let t = (ty + y) * w + tx + x;
+                dst[t * 3..t * 3 + 3].copy_from_slice(&src[s..s + 3]);
+                covered[t] = true;
+            }
+        }
+        labels.retain(|e| {
+            let (ex0, ey0) = (e.bbox.x0.floor().max(0.0) as usize, e.bbox.y0.floor().max(0.0) as usize);
+            let (ex1, ey1) = (
+                e.bbox.x1.ceil().min(w as f32) as usize,
+                e.bbox.y1.ceil().min(h as f32) as usize,
+            );
+            (ey0..ey1).any(|y| (ex0..ex1).any(|x| !covered[y * w + x] && dst[(y * w + x) * 3..][..3] != background))
+        });
+        covered.fill(false);
+        labels.push(Detection {
+            center,
+            bbox: BBox {
+                x0: d.bbox.x0 + sx,
+                y0: d.bbox.y0 + sy,
+                x1: d.bbox.x1 + sx,
+                y1: d.bbox.y1 + sy,
+            },
+            ..d
+        });
+    }
+}
+
 /// `sigmoid(x)`.
 fn sigmoid(x: f32) -> f32 {
     1.0 / (1.0 + (-x).exp())
@@ -702,6 +890,7 @@ fn softplus(z: f32) -> f32 {
 pub fn decode(
     maps: &[f32],
     (gw, gh): (usize, usize),
+    stride: usize,
     frame: (f32, f32),
     score_threshold: f32,
     min_separation_px: f32,
@@ -747,7 +936,7 @@ pub fn decode(
         }
     }
     peaks.sort_by(|a, b| b.0.total_cmp(&a.0).then(a.1.cmp(&b.1)));
-    let s = STRIDE as f32;
+    let s = stride as f32;
     let sep2 = min_separation_px * min_separation_px;
     let mut out: Vec<Detection> = Vec::new();
     for (score, c) in peaks {
@@ -810,7 +999,7 @@ impl CenterLoss {
         let (gw, gh) = cfg.grid();
         let mut heat = vec![0f32; labels.len() * gw * gh];
         let mut centres = Vec::new();
-        let s = STRIDE as f32;
+        let s = cfg.grid_stride as f32;
         let radius = (3.0 * HEATMAP_SIGMA_CELLS).ceil() as i64;
         let inv2s2 = 1.0 / (2.0 * HEATMAP_SIGMA_CELLS * HEATMAP_SIGMA_CELLS);
         for (b, objs) in labels.iter().enumerate() {
@@ -1013,7 +1202,17 @@ pub(crate) mod tests {
     #[test]
     fn config_validation_and_defaults() {
         DetectorConfig::default().validate().unwrap();
-        assert_eq!(DetectorConfig::default().grid(), (24, 24));
+        assert_eq!(DetectorConfig::default().grid(), (48, 48));
+        let coarse = DetectorConfig {
+            grid_stride: 2,
+            ..DetectorConfig::default()
+        };
+        assert_eq!(coarse.grid(), (24, 24));
+        let bad = DetectorConfig {
+            grid_stride: 3,
+            ..DetectorConfig::default()
+        };
+        assert!(bad.validate().unwrap_err().to_string().contains("grid_stride"));
         let bad = [
             DetectorConfig {
                 width: 47,
@@ -1067,7 +1266,7 @@ pub(crate) mod tests {
         put(7, 4, 0.75, [0.5, 0.5], [0.5, 0.5]); // neighbour of C, higher: C is suppressed
         put(3, 5, 0.2, [0.5, 0.5], [0.5, 0.5]); // peak below threshold
         put(1, 3, 0.5, [0.5, 0.5], [0.5, 0.5]); // peak D at (3, 7): 4.5 px from A
-        let dets = decode(&maps, (gw, gh), (16.0, 12.0), 0.3, 3.0, 10).unwrap();
+        let dets = decode(&maps, (gw, gh), 2, (16.0, 12.0), 0.3, 3.0, 10).unwrap();
         let centres: Vec<[f32; 2]> = dets.iter().map(|d| d.center).collect();
         assert_eq!(centres, vec![[3.0, 2.5], [10.0, 2.0], [15.0, 9.0], [3.0, 7.0]]);
         assert!((dets[0].score - 0.9).abs() < 1e-5);
@@ -1083,9 +1282,9 @@ pub(crate) mod tests {
         assert!(dets.iter().all(|d| d.type_id.is_none()));
         assert!(dets.windows(2).all(|w| w[0].score >= w[1].score));
         // A wider separation drops D (4.5 px from A); the budget keeps the best.
-        let dets = decode(&maps, (gw, gh), (16.0, 12.0), 0.3, 5.0, 10).unwrap();
+        let dets = decode(&maps, (gw, gh), 2, (16.0, 12.0), 0.3, 5.0, 10).unwrap();
         assert_eq!(dets.len(), 3);
-        let dets = decode(&maps, (gw, gh), (16.0, 12.0), 0.3, 3.0, 2).unwrap();
+        let dets = decode(&maps, (gw, gh), 2, (16.0, 12.0), 0.3, 3.0, 2).unwrap();
         assert_eq!(
             dets.iter().map(|d| d.center).collect::<Vec<_>>(),
             vec![[3.0, 2.5], [10.0, 2.0]]
@@ -1095,17 +1294,72 @@ pub(crate) mod tests {
         flat[cells..].fill(0.5);
         flat[2 * gw + 2] = logit(0.9);
         flat[2 * gw + 3] = logit(0.9);
-        assert_eq!(decode(&flat, (gw, gh), (16.0, 12.0), 0.3, 3.0, 10).unwrap().len(), 1);
-        assert!(decode(&flat[1..], (gw, gh), (16.0, 12.0), 0.3, 3.0, 10).is_err());
-        assert!(decode(&flat, (gw, gh), (0.5, f32::NAN), 0.3, 3.0, 10).is_err());
-        assert!(decode(&[], (0, 0), (16.0, 12.0), 0.3, 3.0, 10).unwrap().is_empty());
+        assert_eq!(decode(&flat, (gw, gh), 2, (16.0, 12.0), 0.3, 3.0, 10).unwrap().len(), 1);
+        assert!(decode(&flat[1..], (gw, gh), 2, (16.0, 12.0), 0.3, 3.0, 10).is_err());
+        assert!(decode(&flat, (gw, gh), 2, (0.5, f32::NAN), 0.3, 3.0, 10).is_err());
+        assert!(decode(&[], (0, 0), 2, (16.0, 12.0), 0.3, 3.0, 10).unwrap().is_empty());
+        // On the stride-1 grid of the full-resolution head, cells are pixels: two peaks two cells
+        // apart are two objects 2 px apart (stride 2 would put them 4 px apart).
+        let (gw, gh) = (16, 12);
+        let cells = gw * gh;
+        let mut fine = vec![logit(0.01); HEAD_OUTPUTS * cells];
+        fine[cells..].fill(0.5);
+        fine[5 * gw + 4] = logit(0.9);
+        fine[5 * gw + 6] = logit(0.8);
+        let dets = decode(&fine, (gw, gh), 1, (16.0, 12.0), 0.3, 1.5, 10).unwrap();
+        let centres: Vec<[f32; 2]> = dets.iter().map(|d| d.center).collect();
+        assert_eq!(centres, vec![[4.5, 5.5], [6.5, 5.5]]);
+    }
+
+    #[test]
+    fn a_detector_saved_before_the_stride_1_grid_loads_on_the_stride_2_grid() {
+        let json = r#"{"width":48,"height":48,"channels":[12,12,12],"score_threshold":0.3,"min_separation_px":3.0}"#;
+        let cfg: DetectorConfig = serde_json::from_str(json).unwrap();
+        assert_eq!((cfg.grid_stride, cfg.grid()), (2, (24, 24)));
+        let det = Detector::new(cfg, 0).unwrap();
+        let x = to_input(&vec![0u8; 48 * 48 * 3], 1, det.config()).unwrap();
+        assert_eq!(det.forward(&x).unwrap().dims(), [1, HEAD_OUTPUTS, 24, 24]);
+    }
+
+    #[test]
+    fn the_stride_1_head_rearranges_each_coarse_cell_into_its_pixels() {
+        let det = Detector::new(DetectorConfig::default(), 0).unwrap();
+        let x = to_input(&vec![7u8; 48 * 48 * 3], 2, det.config()).unwrap();
+        let maps = det.forward(&x).unwrap();
+        assert_eq!(maps.dims(), [2, HEAD_OUTPUTS, 48, 48]);
+        // A uniform frame: every coarse cell away from the border has the same head outputs, so
+        // pixel (y, x) of output o equals the raw head channel o·4 + (y % 2)·2 + x % 2.
+        let mut h = x.clone();
+        for conv in &det.convs {
+            h = conv.forward(&h).unwrap();
+        }
+        let raw = det
+            .head
+            .forward(&h)
+            .unwrap()
+            .flatten_all()
+            .unwrap()
+            .to_vec1::<f32>()
+            .unwrap();
+        let maps = maps.flatten_all().unwrap().to_vec1::<f32>().unwrap();
+        // Frame 1 of 2: (B, 20, 24, 24) raw, (B, 5, 48, 48) rearranged.
+        let raw_at = |c: usize, y: usize, x: usize| raw[((HEAD_OUTPUTS * 4 + c) * 24 + y) * 24 + x];
+        let map_at = |o: usize, y: usize, x: usize| maps[((HEAD_OUTPUTS + o) * 48 + y) * 48 + x];
+        for o in 0..HEAD_OUTPUTS {
+            for (y, x) in [(20, 20), (21, 20), (20, 21), (21, 21), (30, 17)] {
+                let c = o * 4 + (y % 2) * 2 + x % 2;
+                assert_eq!(map_at(o, y, x), raw_at(c, y / 2, x / 2), "output {o} at ({y}, {x})");
+            }
+        }
     }
 
     #[test]
     fn loss_gradient_matches_finite_differences() {
+        // The stride-2 grid: offsets are then fractions of a 2-px cell.
         let cfg = DetectorConfig {
             width: 16,
             height: 12,
+            grid_stride: 2,
             ..Default::default()
         };
         let labels = vec![

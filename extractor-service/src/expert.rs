@@ -102,7 +102,8 @@ pub struct ExpertConfig {
     pub objects: usize,
     /// Channels of the four down blocks (the up blocks mirror the first three).
     pub channels: [usize; 4],
-    /// The Gaussian's σ in pixels once annealed: the paper's 2.5 px at 50 px, scaled to the frame.
+    /// The Gaussian's σ in pixels once annealed: the paper's 2.5 px at 50 px, scaled to the frame (raised to
+    /// the objects' radius by [`ExpertConfig::with_object_radius`] when that is larger).
     pub sigma_px: f32,
     /// σ at the start of training.
     pub sigma_start_px: f32,
@@ -124,6 +125,12 @@ pub struct ExpertConfig {
     /// module); files written before it existed read as 0.
     #[serde(default)]
     pub scope_sharpness: f32,
+    /// Half the typical object side in pixels, estimated from the training frames without gold
+    /// ([`crate::label::typical_object_radius`]; 0 when unknown, as in files written before it
+    /// existed). [`ExpertConfig::with_object_radius`] raises σ to it, and labelling uses it to
+    /// tell two touching objects from two masks on one ([`crate::label::min_separation`]).
+    #[serde(default)]
+    pub object_radius_px: f32,
 }
 
 impl ExpertConfig {
@@ -142,7 +149,23 @@ impl ExpertConfig {
             fg_threshold: 0.1,
             softmax_scale: 1.0,
             scope_sharpness: 4.0,
+            object_radius_px: 0.0,
         }
+    }
+
+    /// The same config for objects of `radius` px: σ becomes `max(σ, radius)` (and σ's starting
+    /// value at least that). The paper's fixed σ (2.4 px at 48 px) covers only the middle of a
+    /// larger sprite, so `x̂` cannot recompose it and the scope leaves its rim uncovered for the
+    /// next mask. On Pizza 1 (8-px discs, radius 4 px; K = 3, batch 8, 2 cores, ~600 steps in 6
+    /// minutes, `examples/expert_probe.rs`) the expert with σ = 2.4 px had a validation
+    /// reconstruction error of 0.086 and put a centre within 2 px of 0.68 of the gold objects,
+    /// never on the goal; with σ = 4 px, 0.0084 and 1.000 (median 0.09 px). Balls and Navigation's cells
+    /// (radius ≤ 2 px) keep the paper's σ.
+    pub fn with_object_radius(mut self, radius: f32) -> Self {
+        self.object_radius_px = radius;
+        self.sigma_px = self.sigma_px.max(radius);
+        self.sigma_start_px = self.sigma_start_px.max(self.sigma_px);
+        self
     }
 
     fn validate(&self) -> Result<(), ExtractorError> {
@@ -186,6 +209,14 @@ impl ExpertConfig {
             return Err(ExtractorError::invalid(
                 "scope_sharpness",
                 format!("{} must be 0 (off) or positive", self.scope_sharpness),
+            ));
+        }
+        if !(self.object_radius_px.is_finite()
+            && (0.0..=self.width.max(self.height) as f32).contains(&self.object_radius_px))
+        {
+            return Err(ExtractorError::invalid(
+                "object_radius_px",
+                format!("{} must be 0 (σ) or a radius inside the frame", self.object_radius_px),
             ));
         }
         if !(0.0..=1.0).contains(&self.anneal_fraction) {

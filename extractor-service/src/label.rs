@@ -6,9 +6,12 @@
 //! gold): a pixel is foreground when its colour is farther than `fg_threshold` from the
 //! background's; each centre snaps to the foreground component it lies on (searched within
 //! [`SNAP_RADIUS_PX`]); the component's extent is the box and its box centre the label's centre.
-//! A centre with no foreground near it is dropped, as is a second centre on the same component.
-//! When a component is too large to be one object (two touching objects), each centre on it keeps
-//! its own position and a box of the frame's median object size.
+//! A centre with no foreground near it is dropped, as is a second centre on the same component
+//! closer than [`min_separation`] to one already kept (two masks on one object). A component is
+//! taken as several touching objects when it is too large to be one ([`MAX_OBJECT_SIDE_PX`]) or
+//! when centres farther apart than that separation landed on it (two 8-px Pizza discs side by side
+//! make one 16×8 component); each of its centres then keeps its own position and a box of the
+//! frame's median object size.
 
 use std::io::{BufRead, BufWriter, Write};
 use std::path::Path;
@@ -21,6 +24,36 @@ use crate::{Detection, ExtractorError};
 pub const SNAP_RADIUS_PX: i32 = 3;
 /// Components wider or taller than this (px) are taken as several touching objects.
 pub const MAX_OBJECT_SIDE_PX: f32 = 16.0;
+
+/// How far apart (px) two centres on one component must be to count as two objects: 1.5 object
+/// radii (two touching objects' centres are 2 radii apart; a second mask on the same object sits
+/// within one radius, on its rim), and at least 2 px.
+pub fn min_separation(object_radius_px: f32) -> f32 {
+    (1.5 * object_radius_px).max(2.0)
+}
+
+/// Half the typical object side (px): the median, over the foreground components of up to 500
+/// frames, of half the larger side of the component's box. No gold: components come from the
+/// frame and the background alone. `None` when the frames show no foreground.
+pub fn typical_object_radius(
+    frames: impl Iterator<Item = impl AsRef<[u8]>>,
+    size: FrameSize,
+    background: &[u8],
+    threshold: f32,
+) -> Option<f32> {
+    let mut halves: Vec<f32> = frames
+        .take(500)
+        .flat_map(|f| {
+            let (_, boxes) = components(&foreground(f.as_ref(), background, threshold), size);
+            boxes.into_iter().map(|b| (b.x1 - b.x0).max(b.y1 - b.y0) / 2.0)
+        })
+        .collect();
+    if halves.is_empty() {
+        return None;
+    }
+    halves.sort_by(f32::total_cmp);
+    Some(halves[halves.len() / 2])
+}
 
 /// Which pixels differ from the background by more than `threshold` (Euclidean RGB in 0..1).
 pub fn foreground(frame: &[u8], background: &[u8], threshold: f32) -> Vec<bool> {
@@ -92,6 +125,7 @@ pub fn label_frame(
     background: &[u8],
     centres: &[[f32; 2]],
     fg_threshold: f32,
+    object_radius_px: f32,
 ) -> Vec<Detection> {
     let fg = foreground(frame, background, fg_threshold);
     let (id, boxes) = components(&fg, size);
@@ -121,34 +155,40 @@ pub fn label_frame(
             best.map(|(_, comp)| comp)
         })
         .collect();
-    let single = |b: &BBox| b.x1 - b.x0 <= MAX_OBJECT_SIDE_PX && b.y1 - b.y0 <= MAX_OBJECT_SIDE_PX;
+    let small = |b: &BBox| b.x1 - b.x0 <= MAX_OBJECT_SIDE_PX && b.y1 - b.y0 <= MAX_OBJECT_SIDE_PX;
+    let sep = min_separation(object_radius_px);
+    // Per component, its centres with duplicates (closer than `sep` to a kept one) dropped.
+    let mut kept: Vec<Vec<[f32; 2]>> = vec![Vec::new(); boxes.len()];
+    for (c, comp) in centres.iter().zip(&snapped) {
+        let Some(comp) = *comp else { continue };
+        let on = &mut kept[comp as usize];
+        if on.iter().all(|k| (k[0] - c[0]).hypot(k[1] - c[1]) >= sep) {
+            on.push(*c);
+        }
+    }
+    let single = |i: usize| small(&boxes[i]) && kept[i].len() <= 1;
     // The median size of this frame's single-object components, for merged ones.
-    let mut sides: Vec<(f32, f32)> = boxes
-        .iter()
-        .filter(|b| single(b))
-        .map(|b| (b.x1 - b.x0, b.y1 - b.y0))
+    let mut sides: Vec<(f32, f32)> = (0..boxes.len())
+        .filter(|&i| single(i))
+        .map(|i| (boxes[i].x1 - boxes[i].x0, boxes[i].y1 - boxes[i].y0))
         .collect();
     sides.sort_by(|a, b| (a.0 * a.1).total_cmp(&(b.0 * b.1)));
     let (mw, mh) = sides.get(sides.len() / 2).copied().unwrap_or((4.0, 4.0));
     let mut out: Vec<Detection> = Vec::new();
-    let mut taken = vec![false; boxes.len()];
-    for (c, comp) in centres.iter().zip(&snapped) {
-        let Some(comp) = *comp else { continue };
-        let b = boxes[comp as usize];
-        if single(&b) {
-            if std::mem::replace(&mut taken[comp as usize], true) {
-                continue;
-            }
+    for (i, on) in kept.iter().enumerate() {
+        if on.is_empty() {
+            continue;
+        }
+        if single(i) {
             out.push(Detection {
-                center: b.center(),
-                bbox: b,
+                center: boxes[i].center(),
+                bbox: boxes[i],
                 type_id: None,
                 score: 1.0,
             });
-        } else {
-            if out.iter().any(|d| (d.center[0] - c[0]).hypot(d.center[1] - c[1]) < 2.0) {
-                continue;
-            }
+            continue;
+        }
+        for c in on {
             out.push(Detection {
                 center: *c,
                 bbox: BBox {
@@ -255,7 +295,7 @@ mod tests {
         let (f, bg) = frame(&[bbox(10.0, 10.0, 4.0), bbox(30.0, 20.0, 4.0)]);
         // Two centres near ball 1 (a duplicate), one 1.5 px off ball 2, one on the background.
         let centres = [[12.3, 11.6], [11.5, 12.5], [33.0, 22.5], [40.0, 40.0]];
-        let labels = label_frame(f.data(), SIZE, &bg, &centres, 0.1);
+        let labels = label_frame(f.data(), SIZE, &bg, &centres, 0.1, 0.0);
         assert_eq!(labels.len(), 2, "{labels:?}");
         assert_eq!(labels[0].center, [12.0, 12.0]);
         assert_eq!(labels[1].center, [32.0, 22.0]);
@@ -276,8 +316,31 @@ mod tests {
         let row: Vec<BBox> = (0..5).map(|i| bbox(4.0 + 4.0 * i as f32, 30.0, 4.0)).collect();
         let (f, bg) = frame(&row);
         let centres = [[6.0, 32.0], [14.0, 32.0], [14.5, 32.0]];
-        let labels = label_frame(f.data(), SIZE, &bg, &centres, 0.1);
+        let labels = label_frame(f.data(), SIZE, &bg, &centres, 0.1, 0.0);
         assert_eq!(labels.len(), 2, "{labels:?}");
         assert_eq!(labels[0].center, [6.0, 32.0]);
+    }
+
+    #[test]
+    fn side_by_side_discs_are_two_objects_and_a_rim_duplicate_is_dropped() {
+        // Two 8-px discs in neighbouring cells touch: one 16x8 component, small enough for one
+        // object, but the expert put centres 8 px apart on it (and a third on the left disc's rim).
+        let (f, bg) = frame(&[bbox(8.0, 8.0, 8.0), bbox(16.0, 8.0, 8.0)]);
+        let radius = typical_object_radius(std::iter::once(f.data()), SIZE, &bg, 0.1);
+        assert_eq!(radius, Some(8.0), "one 16-px component: half its larger side");
+        let centres = [[12.0, 12.0], [20.0, 12.0], [9.5, 12.0]];
+        let labels = label_frame(f.data(), SIZE, &bg, &centres, 0.1, 4.0);
+        let found: Vec<[f32; 2]> = labels.iter().map(|d| d.center).collect();
+        assert_eq!(found, vec![[12.0, 12.0], [20.0, 12.0]]);
+        // With ball-sized objects the same two centres on an isolated disc are one object.
+        let (f, bg) = frame(&[bbox(8.0, 8.0, 8.0)]);
+        let labels = label_frame(f.data(), SIZE, &bg, &[[11.5, 12.0], [12.5, 12.0]], 0.1, 1.0);
+        assert_eq!(labels.len(), 1, "{labels:?}");
+        assert_eq!(labels[0].bbox, bbox(8.0, 8.0, 8.0));
+        let empty = frame(&[]);
+        assert_eq!(
+            typical_object_radius(std::iter::once(empty.0.data()), SIZE, &empty.1, 0.1),
+            None
+        );
     }
 }

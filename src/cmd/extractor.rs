@@ -11,7 +11,7 @@ use indicatif::{ProgressBar, ProgressDrawTarget, ProgressStyle};
 use orla_envs::{Domain, EnvSpec, Frame, Rgb};
 use orla_extractor::dataset::{collect_domain, collect_frames, CollectOptions, DatasetMeta, FrameSet};
 use orla_extractor::expert::{estimate_background, Expert, ExpertConfig, TrainOptions};
-use orla_extractor::label::{label_frame, save_labels};
+use orla_extractor::label::{label_frame, save_labels, typical_object_radius};
 use orla_extractor::layout::Layout;
 use orla_extractor::metrics;
 use orla_extractor::model::Model;
@@ -403,18 +403,22 @@ fn train_expert(a: &TrainExpertArgs) -> Result<()> {
     let train = FrameSet::load(&dir, "train")?;
     let val = FrameSet::load(&dir, "val")?;
     let background = estimate_background(&train)?;
+    let base = ExpertConfig::new(meta.width, meta.height, instance.max_objects.max(1));
+    let frames = (0..train.len()).map(|i| train.frame(i));
+    let object_radius_px = typical_object_radius(frames, train.size, &background, base.fg_threshold).unwrap_or(0.0);
     let cfg = ExpertConfig {
         channels: a.channels,
-        ..ExpertConfig::new(meta.width, meta.height, instance.max_objects.max(1))
+        ..base.with_object_radius(object_radius_px)
     };
     let mut expert = Expert::new(cfg, background, a.seed)?;
     eprintln!(
-        "expert for {} ({}): {} train / {} val frames, K = {}, {} parameters, budget {} s",
+        "expert for {} ({}): {} train / {} val frames, K = {}, object radius {:.1} px, {} parameters, budget {} s",
         instance.slug,
         instance.spec,
         train.len(),
         val.len(),
         expert.config().objects,
+        expert.config().object_radius_px,
         expert.parameter_count(),
         a.seconds
     );
@@ -497,11 +501,11 @@ fn label(a: &DomainArgs, max_frames: usize) -> Result<()> {
         let train = FrameSet::load(&DatasetMeta::instance_dir(&data, &instance.slug), "train")?;
         let train = train.slice(0..train.len().min(max_frames));
         let centres = expert.centres(&train)?;
-        let threshold = expert.config().fg_threshold;
+        let (threshold, radius) = (expert.config().fg_threshold, expert.config().object_radius_px);
         let labels: Vec<Vec<Detection>> = centres
             .iter()
             .enumerate()
-            .map(|(i, c)| label_frame(train.frame(i), train.size, expert.background(), c, threshold))
+            .map(|(i, c)| label_frame(train.frame(i), train.size, expert.background(), c, threshold, radius))
             .collect();
         let path = layout.labels(&instance.slug);
         save_labels(&path, &labels)?;
