@@ -196,10 +196,7 @@ fn weights_source(
 fn wait_for_extractor(session: &Session, run: &RunId, env: &dyn Env, shutdown: &Shutdown) -> Result<bool, ActorError> {
     use orla_extractor::ExtractorError;
     let mut client = orla_extractor::service::RemoteExtractor::new(session.clone(), run, Duration::from_secs(1));
-    let frame = env.render_new();
-    let mut set = orla_extractor::dataset::FrameSet::new(frame.size());
-    set.pixels.extend_from_slice(frame.data());
-    set.gold.push(Vec::new());
+    let set = orla_extractor::dataset::FrameSet::single(&env.render_new());
     let t0 = Instant::now();
     let mut warned = false;
     while !shutdown.is_triggered() {

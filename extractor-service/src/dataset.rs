@@ -75,6 +75,13 @@ impl FrameSet {
         &self.pixels[i * n..(i + 1) * n]
     }
 
+    /// A set of one frame with no gold: what an actor sends the extractor for each frame it sees.
+    pub fn single(frame: &Frame) -> Self {
+        let mut set = Self::new(frame.size());
+        set.push(frame, Vec::new());
+        set
+    }
+
     /// Append one frame and its gold objects.
     pub fn push(&mut self, frame: &Frame, gold: Vec<GoldObject>) {
         debug_assert_eq!(frame.size(), self.size);

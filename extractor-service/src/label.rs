@@ -8,10 +8,12 @@
 //! [`SNAP_RADIUS_PX`]); the component's extent is the box and its box centre the label's centre.
 //! A centre with no foreground near it is dropped, as is a second centre on the same component
 //! closer than [`min_separation`] to one already kept (two masks on one object). A component is
-//! taken as several touching objects when it is too large to be one ([`MAX_OBJECT_SIDE_PX`]) or
-//! when centres farther apart than that separation landed on it (two 8-px Pizza discs side by side
-//! make one 16×8 component); each of its centres then keeps its own position and a box of the
-//! frame's median object size.
+//! taken as several touching objects when it is too large to be one ([`MAX_OBJECT_SIDE_PX`]), when
+//! centres farther apart than that separation landed on it (two 8-px Pizza discs side by side make
+//! one 16×8 component), or when its one centre is more than 0.75 object radii (at least 1.5 px)
+//! from the component's middle (the expert found one of two touching objects; the middle is where
+//! they touch, and labelling it taught the Pizza detector to fire there: precision 0.919 on Pizza
+//! 5). Each of its centres then keeps its own position and a box of the frame's median object size.
 
 use std::io::{BufRead, BufWriter, Write};
 use std::path::Path;
@@ -166,7 +168,14 @@ pub fn label_frame(
             on.push(*c);
         }
     }
-    let single = |i: usize| small(&boxes[i]) && kept[i].len() <= 1;
+    // One object per component, unless the component is too large, holds two separated centres,
+    // or its one centre is off the component's middle (it found one of two touching objects: the
+    // middle would be the point where they touch).
+    let off_middle = (0.75 * object_radius_px).max(1.5);
+    let single = |i: usize| {
+        let c = boxes[i].center();
+        small(&boxes[i]) && kept[i].len() <= 1 && kept[i].iter().all(|k| (k[0] - c[0]).hypot(k[1] - c[1]) <= off_middle)
+    };
     // The median size of this frame's single-object components, for merged ones.
     let mut sides: Vec<(f32, f32)> = (0..boxes.len())
         .filter(|&i| single(i))
@@ -332,6 +341,9 @@ mod tests {
         let labels = label_frame(f.data(), SIZE, &bg, &centres, 0.1, 4.0);
         let found: Vec<[f32; 2]> = labels.iter().map(|d| d.center).collect();
         assert_eq!(found, vec![[12.0, 12.0], [20.0, 12.0]]);
+        // One centre on the pair: it keeps its own position rather than the pair's middle.
+        let labels = label_frame(f.data(), SIZE, &bg, &[[20.0, 12.5]], 0.1, 4.0);
+        assert_eq!(labels.iter().map(|d| d.center).collect::<Vec<_>>(), vec![[20.0, 12.5]]);
         // With ball-sized objects the same two centres on an isolated disc are one object.
         let (f, bg) = frame(&[bbox(8.0, 8.0, 8.0)]);
         let labels = label_frame(f.data(), SIZE, &bg, &[[11.5, 12.0], [12.5, 12.0]], 0.1, 1.0);

@@ -136,14 +136,12 @@ impl ExtractorGraphSource {
     pub fn new(finder: Box<dyn ObjectFinder>, num_types: usize, size: FrameSize, velocity_scale: f32) -> Self {
         let mut cfg = GraphConfig::new(num_types);
         cfg.velocity_scale = velocity_scale;
-        let mut set = FrameSet::new(size);
-        set.pixels = vec![0; size.rgb_len()];
-        set.gold = vec![Vec::new()];
+        let frame = Frame::new(size);
         Self {
             finder,
             builder: GraphBuilder::new(cfg, size),
-            frame: Frame::new(size),
-            set,
+            set: FrameSet::single(&frame),
+            frame,
             objects: Vec::new(),
             failures: 0,
         }
