@@ -64,15 +64,16 @@
 //! Column-Balls, Navigation and Pizza the 12- and 16-channel stacks are equally accurate after 40-60 s
 //! of training (precision 1.000; recall 0.984-0.997 where the misses are sprites drawn over one
 //! another; centre error 0.02-0.12 px; `examples/column_balls_detector.rs`). Wider stacks are
-//! one config field away (`channels`). The grid stays at stride 2 rather than the stride 4 of many
+//! one config field away (`channels`). The layers stay at stride 2 rather than the stride 4 of many
 //! small CenterNets: on Navigation's 11×11 grid, adjacent objects are 4.4 px apart, which a 4-px grid
-//! would merge under the 3×3 peak suppression.
+//! would merge under the 3×3 peak suppression. (These figures are for the stride-2 heatmap; the
+//! table above has the stride-1 one beside it.)
 //!
 //! [`Detector::detect`] splits a batch into slices of 4-8 frames run on the rayon threads in parallel
 //! (data parallelism): for small layers that is about twice as fast as one batch-wide forward whose
 //! every GEMM is split across threads, and small slices keep the activations in cache.
 //!
-//! The five head outputs per grid cell (stride `s = 2` px) are:
+//! The five head outputs per grid cell (`s = grid_stride` px, 1 by default) are:
 //!
 //! 0. the objectness logit: `sigmoid` of it is the heatmap;
 //! 1. 2. the centre's offset `(dx, dy)` inside the cell, in cells: centre = `(cell + offset) · s`;
@@ -174,7 +175,8 @@ pub struct DetectorConfig {
 }
 
 impl Default for DetectorConfig {
-    /// 48×48 frames, three 12-channel convolutions, threshold 0.3, separation 3 px.
+    /// 48×48 frames, three 12-channel convolutions, a stride-1 heatmap, threshold 0.3, separation
+    /// 1.5 px (two peaks of the stride-1 grid are at least 2 px apart).
     fn default() -> Self {
         Self {
             width: 48,

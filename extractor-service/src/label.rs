@@ -6,14 +6,16 @@
 //! gold): a pixel is foreground when its colour is farther than `fg_threshold` from the
 //! background's; each centre snaps to the foreground component it lies on (searched within
 //! [`SNAP_RADIUS_PX`]); the component's extent is the box and its box centre the label's centre.
-//! A centre with no foreground near it is dropped, as is a second centre on the same component
-//! closer than [`min_separation`] to one already kept (two masks on one object). A component is
-//! taken as several touching objects when it is too large to be one ([`MAX_OBJECT_SIDE_PX`]), when
-//! centres farther apart than that separation landed on it (two 8-px Pizza discs side by side make
-//! one 16×8 component), or when its one centre is more than 0.75 object radii (at least 1.5 px)
-//! from the component's middle (the expert found one of two touching objects; the middle is where
-//! they touch, and labelling it taught the Pizza detector to fire there: precision 0.919 on Pizza
-//! 5). Each of its centres then keeps its own position and a box of the frame's median object size.
+//! A centre with no foreground near it is dropped. A component is one object, labelled at its
+//! middle whatever number of centres landed on it (extra ones are masks sharing the object, such as
+//! two masks on the two ends of a paddle), unless it is too large to be one
+//! ([`MAX_OBJECT_SIDE_PX`]) or it has the area of two objects (1.3 · (2r)² pixels, r the typical
+//! object radius) and either holds centres at least [`min_separation`] apart or its one centre is
+//! more than 0.75 r from its middle. Two 8-px Pizza discs side by side make one 16×8 component;
+//! labelled at its middle, the point where they touch, they taught the Pizza detector to fire there
+//! (precision 0.919 on Pizza 5). The centres of such a component, less those closer than the
+//! separation to one already kept, each keep their own position and a box of the frame's median
+//! object size.
 
 use std::io::{BufRead, BufWriter, Write};
 use std::path::Path;
@@ -168,14 +170,23 @@ pub fn label_frame(
             on.push(*c);
         }
     }
-    // One object per component, unless the component is too large, holds two separated centres,
-    // or its one centre is off the component's middle (it found one of two touching objects: the
-    // middle would be the point where they touch).
-    let off_middle = (0.75 * object_radius_px).max(1.5);
-    let single = |i: usize| {
+    // One object per component (extra centres on it are masks sharing the object), unless the
+    // component is too large for one, or it has the area of two objects and the expert put
+    // separated centres on it or its one centre off the middle (it found one of two touching
+    // objects: the middle is where they touch).
+    let mut area = vec![0f32; boxes.len()];
+    for &c in id.iter().filter(|&&c| c != u32::MAX) {
+        area[c as usize] += 1.0;
+    }
+    let two_objects_area = 1.3 * (2.0 * object_radius_px).powi(2);
+    let off_middle = 0.75 * object_radius_px;
+    let touching = |i: usize| {
         let c = boxes[i].center();
-        small(&boxes[i]) && kept[i].len() <= 1 && kept[i].iter().all(|k| (k[0] - c[0]).hypot(k[1] - c[1]) <= off_middle)
+        object_radius_px > 0.0
+            && area[i] >= two_objects_area
+            && (kept[i].len() >= 2 || kept[i].iter().any(|k| (k[0] - c[0]).hypot(k[1] - c[1]) > off_middle))
     };
+    let single = |i: usize| small(&boxes[i]) && !touching(i);
     // The median size of this frame's single-object components, for merged ones.
     let mut sides: Vec<(f32, f32)> = (0..boxes.len())
         .filter(|&i| single(i))
@@ -344,6 +355,23 @@ mod tests {
         // One centre on the pair: it keeps its own position rather than the pair's middle.
         let labels = label_frame(f.data(), SIZE, &bg, &[[20.0, 12.5]], 0.1, 4.0);
         assert_eq!(labels.iter().map(|d| d.center).collect::<Vec<_>>(), vec![[20.0, 12.5]]);
+        // A paddle (8x2) with a mask on each end is one object, labelled at its middle.
+        let paddle = BBox {
+            x0: 20.0,
+            y0: 40.0,
+            x1: 28.0,
+            y1: 42.0,
+        };
+        let (mut f, bg) = frame(&[]);
+        f.draw(
+            &paddle,
+            Sprite {
+                color: Rgb([250, 250, 250]),
+                shape: Shape::Rect,
+            },
+        );
+        let labels = label_frame(f.data(), SIZE, &bg, &[[21.0, 41.0], [27.0, 41.0]], 0.1, 2.0);
+        assert_eq!(labels.iter().map(|d| d.center).collect::<Vec<_>>(), vec![[24.0, 41.0]]);
         // With ball-sized objects the same two centres on an isolated disc are one object.
         let (f, bg) = frame(&[bbox(8.0, 8.0, 8.0)]);
         let labels = label_frame(f.data(), SIZE, &bg, &[[11.5, 12.0], [12.5, 12.0]], 0.1, 1.0);
