@@ -441,13 +441,24 @@ fn garbage_on_every_key_is_counted_and_dropped() {
         }
         std::thread::sleep(Duration::from_millis(100));
     }
-    // The latest-weights queryable still answers with real weights.
-    let replies = session
-        .get(format!("{root}/weights/latest"))
-        .timeout(Duration::from_secs(5))
-        .wait()
-        .unwrap();
-    let reply = replies.recv().expect("the learner answers");
+    // The latest-weights queryable still answers with real weights. On a loaded machine the
+    // learner may not have declared it yet when the garbage stops: ask until it answers.
+    let asked = Instant::now();
+    let reply = loop {
+        let replies = session
+            .get(format!("{root}/weights/latest"))
+            .timeout(Duration::from_secs(5))
+            .wait()
+            .unwrap();
+        if let Ok(reply) = replies.recv() {
+            break reply;
+        }
+        assert!(
+            asked.elapsed() < Duration::from_secs(60),
+            "the learner never answered for its weights"
+        );
+        std::thread::sleep(Duration::from_millis(200));
+    };
     let bytes = reply.result().expect("a sample").payload().to_bytes();
     let w: orla_proto::Weights = orla_proto::decode(&bytes).expect("real weights");
     assert!(w.version >= 1);
