@@ -72,6 +72,10 @@ impl Proc {
         }
     }
 
+    fn is_running(&mut self) -> bool {
+        self.child.try_wait().unwrap().is_none()
+    }
+
     fn sigterm(&self) {
         let _ = Command::new("kill")
             .args(["-TERM", &self.child.id().to_string()])
@@ -430,35 +434,40 @@ fn garbage_on_every_key_is_counted_and_dropped() {
         [header_ok, vec![9, 0], vec![7; 64]].concat(),              // credit with a random body
         vec![0xAB; 70_000],
     ];
+    // Garbage for at least 3 s; between rounds, ask the latest-weights queryable until it answers
+    // with real weights after garbage has been sent. Asking during the stream (not after it)
+    // matters: a 4,000-frame run can finish, and its queryable go, soon after the garbage stops.
     let t0 = Instant::now();
     let mut sent = 0;
-    while t0.elapsed() < Duration::from_secs(3) {
+    let mut reply = None;
+    while reply.is_none() || t0.elapsed() < Duration::from_secs(3) {
         for k in &keys {
             for p in &payloads {
                 session.put(format!("{root}/{k}"), p.clone()).wait().unwrap();
                 sent += 1;
             }
         }
-        std::thread::sleep(Duration::from_millis(100));
-    }
-    // The latest-weights queryable still answers with real weights. On a loaded machine the
-    // learner may not have declared it yet when the garbage stops: ask until it answers.
-    let asked = Instant::now();
-    let reply = loop {
-        let replies = session
-            .get(format!("{root}/weights/latest"))
-            .timeout(Duration::from_secs(5))
-            .wait()
-            .unwrap();
-        if let Ok(reply) = replies.recv() {
-            break reply;
+        if reply.is_none() {
+            let replies = session
+                .get(format!("{root}/weights/latest"))
+                .timeout(Duration::from_secs(1))
+                .wait()
+                .unwrap();
+            reply = replies.recv().ok();
         }
         assert!(
-            asked.elapsed() < Duration::from_secs(60),
-            "the learner never answered for its weights"
+            reply.is_some() || learner.is_running(),
+            "the learner exited without answering for its weights:\n{}",
+            learner.log_text()
         );
-        std::thread::sleep(Duration::from_millis(200));
-    };
+        assert!(
+            t0.elapsed() < Duration::from_secs(120),
+            "the learner never answered for its weights:\n{}",
+            learner.log_text()
+        );
+        std::thread::sleep(Duration::from_millis(100));
+    }
+    let reply = reply.expect("answered");
     let bytes = reply.result().expect("a sample").payload().to_bytes();
     let w: orla_proto::Weights = orla_proto::decode(&bytes).expect("real weights");
     assert!(w.version >= 1);
