@@ -77,7 +77,8 @@
 use std::path::Path;
 use std::time::Instant;
 
-use candle_core::{DType, Device, Module, Tensor, D};
+use candle_core::backprop::GradStore;
+use candle_core::{DType, Device, Module, Tensor, Var, D};
 use candle_nn::{VarBuilder, VarMap};
 use orla_models::ops::{max_pool2x2, upsample_nearest2x, Activation, Conv2d};
 use orla_models::{Adam, AdamConfig};
@@ -464,6 +465,22 @@ struct Batch {
     foreground: Tensor,
     /// Number of foreground pixels in the batch (at least 1).
     foreground_count: f32,
+    /// Frames the loss is normalised by: this batch's, or the whole batch's for a shard of it.
+    frames: usize,
+}
+
+impl Batch {
+    /// Frames `r` of this batch, normalised as a share of the whole (see `orla_models::shards`).
+    fn shard(&self, r: std::ops::Range<usize>) -> candle_core::Result<Batch> {
+        let part = |t: &Tensor| t.narrow(0, r.start, r.len())?.contiguous();
+        Ok(Batch {
+            input: part(&self.input)?,
+            residual: part(&self.residual)?,
+            foreground: part(&self.foreground)?,
+            foreground_count: self.foreground_count,
+            frames: self.frames,
+        })
+    }
 }
 
 /// One trained (or training) expert.
@@ -550,14 +567,14 @@ pub struct TrainReport {
 /// Where one training step's time goes (seconds).
 #[derive(Debug, Clone, Copy, PartialEq, Serialize)]
 pub struct StepTimes {
-    /// Forward pass and loss.
-    pub forward: f64,
-    /// Backward pass.
-    pub backward: f64,
+    /// Forward pass, loss and backward pass, of all shards (they overlap on their threads).
+    pub gradients: f64,
     /// Adam.
     pub optimiser: f64,
-    /// All three.
+    /// Both.
     pub total: f64,
+    /// Shards the batch was split into (one per thread).
+    pub shards: usize,
 }
 
 /// The per-pixel median of up to 2,000 frames of `set` (frames evenly spaced): the background of an
@@ -686,6 +703,7 @@ impl Expert {
             residual: Tensor::from_vec(residual, (b, 3, hw), &device)?,
             foreground: Tensor::from_vec(foreground, (b, 1, hw), &device)?,
             foreground_count,
+            frames: b,
         })
     }
 
@@ -702,10 +720,10 @@ impl Expert {
         let rec = ((r2 * cover)?.sum_all()? / (3.0 * batch.foreground_count as f64))?;
         // Masks look like their Gaussians.
         let masks = candle_nn::ops::sigmoid(&logits.reshape((b, k, h * w))?)?;
-        let mask = ((masks - &g)?.sqr()?.sum_all()? / (b * h * w) as f64)?;
+        let mask = ((masks - &g)?.sqr()?.sum_all()? / (batch.frames * h * w) as f64)?;
         // Softmax mass on the background.
         let background = (1.0 - &batch.foreground)?; // (B, 1, HW)
-        let fg = (p.broadcast_mul(&background)?.sum_all()? / (b * k) as f64)?;
+        let fg = (p.broadcast_mul(&background)?.sum_all()? / (batch.frames * k) as f64)?;
         let total = ((&rec + (&mask * self.cfg.mask_weight as f64)?)? + (&fg * self.cfg.fg_weight as f64)?)?;
         let parts = LossParts {
             reconstruction: rec.to_scalar::<f32>()?,
@@ -713,6 +731,45 @@ impl Expert {
             foreground: fg.to_scalar::<f32>()?,
         };
         Ok((total, parts))
+    }
+
+    /// The gradients of the loss of `batch` and its parts, the batch split into one shard per
+    /// thread (`orla_models::shards`): the same gradient as one backward pass over the whole batch.
+    fn gradients(
+        &self,
+        batch: &Batch,
+        sigma: f32,
+        prior_weight: f32,
+    ) -> Result<(GradStore, LossParts), ExtractorError> {
+        let shards = orla_models::shards::default_shards(batch.frames);
+        self.sharded_gradients(batch, sigma, prior_weight, &shards)
+    }
+
+    /// [`Expert::gradients`] over the given shards of the batch.
+    fn sharded_gradients(
+        &self,
+        batch: &Batch,
+        sigma: f32,
+        prior_weight: f32,
+        shards: &[std::ops::Range<usize>],
+    ) -> Result<(GradStore, LossParts), ExtractorError> {
+        let vars: Vec<Var> = orla_models::sorted_vars(&self.varmap)
+            .into_iter()
+            .map(|(_, v)| v)
+            .collect();
+        let (grads, parts) = orla_models::shards::sharded_gradients(&vars, shards, |r| {
+            let (loss, parts) = self
+                .loss(&batch.shard(r)?, sigma, prior_weight)
+                .map_err(|e| candle_core::Error::Msg(e.to_string()))?;
+            Ok((loss, parts))
+        })?;
+        let mut sum = LossParts::default();
+        for p in parts {
+            sum.reconstruction += p.reconstruction;
+            sum.mask += p.mask;
+            sum.foreground += p.foreground;
+        }
+        Ok((grads, sum))
     }
 
     /// σ and the prior weight at `fraction` of the budget.
@@ -806,8 +863,7 @@ impl Expert {
             let (sigma, prior) = self.schedule(f);
             let idx: Vec<usize> = (0..opts.batch).map(|_| rng.random_range(0..train.len())).collect();
             let batch = self.batch(train, &idx)?;
-            let (loss, parts) = self.loss(&batch, sigma, prior)?;
-            let grads = loss.backward()?;
+            let (grads, parts) = self.gradients(&batch, sigma, prior)?;
             adam.step(&grads)?;
             last_loss = parts;
             step += 1;
@@ -905,22 +961,20 @@ impl Expert {
     }
 
     /// One forward+backward+Adam step on `batch` frames of `set` (for benchmarks): the seconds of
-    /// the forward pass with the loss, of the backward pass and of the optimiser step.
+    /// the (sharded) gradient computation and of the optimiser step.
     pub fn timed_step(&self, set: &FrameSet, batch: usize, adam: &mut Adam) -> Result<StepTimes, ExtractorError> {
         let idx: Vec<usize> = (0..batch).map(|i| i % set.len()).collect();
         let b = self.batch(set, &idx)?;
         let t = Instant::now();
-        let (loss, _) = self.loss(&b, self.cfg.sigma_px, 0.0)?;
-        let forward = t.elapsed().as_secs_f64();
-        let grads = loss.backward()?;
-        let backward = t.elapsed().as_secs_f64() - forward;
+        let (grads, _) = self.gradients(&b, self.cfg.sigma_px, 0.0)?;
+        let gradients = t.elapsed().as_secs_f64();
         adam.step(&grads)?;
         let total = t.elapsed().as_secs_f64();
         Ok(StepTimes {
-            forward,
-            backward,
-            optimiser: total - forward - backward,
+            gradients,
+            optimiser: total - gradients,
             total,
+            shards: orla_models::shards::default_shards(batch).len(),
         })
     }
 
@@ -1075,6 +1129,34 @@ mod tests {
             grad[1].abs() < 1e-4 * grad[0].abs().max(1.0),
             "no vertical pull: {grad:?}"
         );
+    }
+
+    #[test]
+    fn sharded_gradients_and_loss_equal_the_whole_batch_ones() {
+        let set = frames("column-balls:balls=2", 20);
+        let expert = Expert::new(small(3), estimate_background(&set).unwrap(), 1).unwrap();
+        let batch = expert.batch(&set, &[0, 5, 10, 15, 19]).unwrap();
+        let (whole, whole_parts) = expert
+            .sharded_gradients(&batch, 4.0, 0.5, &orla_models::shards::shard_ranges(5, 1))
+            .unwrap();
+        let (split, split_parts) = expert.sharded_gradients(&batch, 4.0, 0.5, &[0..2, 2..5]).unwrap();
+        let close = |a: f32, b: f32| (a - b).abs() <= 1e-4 * a.abs().max(b.abs()).max(1e-3);
+        assert!(close(whole_parts.reconstruction, split_parts.reconstruction));
+        assert!(close(whole_parts.mask, split_parts.mask));
+        assert!(close(whole_parts.foreground, split_parts.foreground));
+        let vars = orla_models::sorted_vars(&expert.varmap);
+        let mut nonzero = 0;
+        for (name, v) in &vars {
+            let grad =
+                |g: &GradStore| -> Vec<f32> { g.get(v.as_tensor()).unwrap().flatten_all().unwrap().to_vec1().unwrap() };
+            let (a, b) = (grad(&whole), grad(&split));
+            let largest = a.iter().fold(0f32, |m, x| m.max(x.abs()));
+            for (x, y) in a.iter().zip(&b) {
+                assert!((x - y).abs() <= 1e-3 * largest.max(1e-12), "{name}: {x} vs {y}");
+            }
+            nonzero += usize::from(largest > 0.0);
+        }
+        assert_eq!(nonzero, vars.len(), "every variable has a gradient");
     }
 
     #[test]

@@ -14,6 +14,7 @@ pub mod init;
 pub mod io;
 pub mod ops;
 pub mod optim;
+pub mod shards;
 
 pub use error::ModelError;
 pub use gat::{GatConfig, GatEncoder, GatLayer};

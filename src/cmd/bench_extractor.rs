@@ -39,15 +39,11 @@ pub fn run(report: &Report, json: bool, steps: usize, seconds: f64, peer: Option
     let ours_step = median(times.iter().map(|t| t.total).collect());
     report.figure("extractor/expert-step/batch=16", ours_step, "s");
     report.figure(
-        "extractor/expert-step/forward",
-        median(times.iter().map(|t| t.forward).collect()),
+        "extractor/expert-step/gradients",
+        median(times.iter().map(|t| t.gradients).collect()),
         "s",
     );
-    report.figure(
-        "extractor/expert-step/backward",
-        median(times.iter().map(|t| t.backward).collect()),
-        "s",
-    );
+    report.figure("extractor/expert-step/shards", times[0].shards as f64, "threads");
     report.figure(
         "extractor/expert-step/adam",
         median(times.iter().map(|t| t.optimiser).collect()),
