@@ -758,10 +758,7 @@ impl Expert {
             .map(|(_, v)| v)
             .collect();
         let (grads, parts) = orla_models::shards::sharded_gradients(&vars, shards, |r| {
-            let (loss, parts) = self
-                .loss(&batch.shard(r)?, sigma, prior_weight)
-                .map_err(|e| candle_core::Error::Msg(e.to_string()))?;
-            Ok((loss, parts))
+            self.loss(&batch.shard(r)?, sigma, prior_weight)
         })?;
         let mut sum = LossParts::default();
         for p in parts {

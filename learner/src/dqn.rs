@@ -14,13 +14,13 @@
 //! Exploration is ε-greedy with ε starting at `eps_start` and falling by `eps_decay` after every
 //! episode down to `eps_min` (paper appendix A.1: from 1, by 0.01 per episode).
 
-use candle_core::{DType, Device, Tensor, D};
+use candle_core::{DType, Device, Tensor, Var, D};
 use orla_models::optim::{Adam, AdamConfig};
 use rand::Rng;
 
 use crate::config::DqnConfig;
 use crate::error::{LearnerError, Result};
-use crate::net::{batch, NetSpec, QNetwork};
+use crate::net::{batch, NetInput, NetSpec, QNetwork};
 use crate::replay::Transition;
 use crate::rundir::{read_file, write_checkpoint, CheckpointFiles, CheckpointMeta};
 use crate::state::Obs;
@@ -160,8 +160,10 @@ impl Dqn {
         }
     }
 
-    /// One Double-DQN update on `transitions` (see the module doc).
-    pub fn update(&mut self, transitions: &[&Transition]) -> Result<UpdateStats> {
+    /// Steps 1-4 of an update for `transitions`, a shard of a batch of `total`: the shard's share
+    /// of the batch's mean Huber loss (its sum over `total`, to backpropagate), that share's value
+    /// and the shard's Σ Q(s, a).
+    fn shard_loss(&self, transitions: &[&Transition], total: usize) -> Result<(Tensor, (f32, f32))> {
         let dev = &self.device;
         let b = transitions.len();
         let num_actions = self.online.spec().num_actions;
@@ -188,11 +190,37 @@ impl Dqn {
         let q_next = (self.target.forward(&s_next)?.detach() * a_star_one_hot)?.sum(D::Minus1)?;
         let y = (reward + (discount * q_next)?)?.detach();
 
-        // 4. Huber loss.
-        let loss = huber(&(q_sa.clone() - y)?, self.cfg.huber_delta)?.mean_all()?;
+        // 4. Huber loss, this shard's share of the batch mean.
+        let loss = (huber(&(q_sa.clone() - y)?, self.cfg.huber_delta)?.sum_all()? / total as f64)?;
+        let stats = (loss.to_scalar::<f32>()?, q_sa.sum_all()?.to_scalar::<f32>()?);
+        Ok((loss, stats))
+    }
 
-        // 5. Backward, clip, Adam.
-        let grads = loss.backward()?;
+    /// One Double-DQN update on `transitions` (see the module doc).
+    ///
+    /// A pixel network's batch is split into one shard per thread (`orla_models::shards`: steps
+    /// 1-4 and the backward pass of each shard on a thread of its own, the gradients summed), the
+    /// same gradient as one pass over the whole batch. A graph network's update is too small to
+    /// gain from threads and runs as one shard.
+    pub fn update(&mut self, transitions: &[&Transition]) -> Result<UpdateStats> {
+        let b = transitions.len();
+        let shards = match self.online.spec().input {
+            NetInput::Pixels { .. } => orla_models::shards::default_shards(b),
+            NetInput::Graph { .. } => orla_models::shards::shard_ranges(b, 1),
+        };
+        let vars: Vec<Var> = orla_models::init::sorted_vars(self.online.varmap())
+            .into_iter()
+            .map(|(_, v)| v)
+            .collect();
+        let (grads, parts) =
+            orla_models::shards::sharded_gradients(&vars, &shards, |r| self.shard_loss(&transitions[r], b))?;
+        let (mut loss, mut q_sum) = (0f32, 0f32);
+        for (l, q) in parts {
+            loss += l;
+            q_sum += q;
+        }
+
+        // 5. (The backward pass ran in the shards.) Clip, Adam.
         let grad_norm = if self.cfg.grad_clip > 0.0 {
             // One pass over the gradients: global-norm clip and Adam together.
             self.adam.step_clipped(&grads, self.cfg.grad_clip)?
@@ -207,8 +235,8 @@ impl Dqn {
             self.target.copy_from(&self.online)?;
         }
         Ok(UpdateStats {
-            loss: loss.to_scalar::<f32>()?,
-            mean_q: q_sa.mean_all()?.to_scalar::<f32>()?,
+            loss,
+            mean_q: q_sum / b.max(1) as f32,
             grad_norm: grad_norm as f32,
         })
     }
@@ -251,6 +279,58 @@ mod tests {
         let d = Tensor::new(&[-3.0f32, -0.5, 0.0, 0.5, 2.0], &Device::Cpu).unwrap();
         let h: Vec<f32> = huber(&d, 1.0).unwrap().to_vec1().unwrap();
         assert_eq!(h, [2.5, 0.125, 0.0, 0.125, 1.5]);
+    }
+
+    #[test]
+    fn a_pixel_update_on_two_shards_equals_one_on_a_single_shard() {
+        use crate::state::{PixelSource, StateSource};
+        let mut env = orla_envs::make_str("column-balls:balls=2").unwrap();
+        let mut src = PixelSource::new(2);
+        env.reset(3);
+        let mut obs = src.reset(env.as_ref());
+        let mut transitions = Vec::new();
+        for i in 0..6 {
+            let action = i % 3;
+            env.step(action).unwrap();
+            let next_obs = src.observe(env.as_ref());
+            transitions.push(Transition {
+                obs: obs.clone(),
+                action,
+                reward: i as f32 * 0.1 - 0.2,
+                discount: 0.99,
+                next_obs: next_obs.clone(),
+            });
+            obs = next_obs;
+        }
+        let batch: Vec<&Transition> = transitions.iter().collect();
+        let spec = NetSpec {
+            input: NetInput::Pixels {
+                channels: 6,
+                height: 48,
+                width: 48,
+            },
+            num_actions: 3,
+        };
+        // The shards are one per thread of the pool the update runs in.
+        let update_on = |threads: usize| {
+            let pool = rayon::ThreadPoolBuilder::new().num_threads(threads).build().unwrap();
+            pool.install(|| {
+                let mut dqn = Dqn::new(spec, DqnConfig::default(), 7).unwrap();
+                let stats = dqn.update(&batch).unwrap();
+                (stats, dqn.online.q_values(&transitions[0].obs).unwrap())
+            })
+        };
+        let ((one, q_one), (two, q_two)) = (update_on(1), update_on(2));
+        let close = |a: f32, b: f32| (a - b).abs() <= 1e-4 * a.abs().max(b.abs()).max(1e-2);
+        assert!(
+            close(one.loss, two.loss) && close(one.mean_q, two.mean_q),
+            "{one:?} vs {two:?}"
+        );
+        assert!(close(one.grad_norm, two.grad_norm), "{one:?} vs {two:?}");
+        assert!(one.grad_norm > 0.0);
+        for (a, b) in q_one.iter().zip(&q_two) {
+            assert!(close(*a, *b), "Q after the update: {q_one:?} vs {q_two:?}");
+        }
     }
 
     #[test]

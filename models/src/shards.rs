@@ -50,24 +50,27 @@ pub fn default_shards(len: usize) -> Vec<std::ops::Range<usize>> {
 /// (a variable with no gradient in any shard has none) together with each shard's extra output.
 ///
 /// With a single shard everything runs on the calling thread, with its usual thread pool.
-pub fn sharded_gradients<T: Send>(
+pub fn sharded_gradients<T: Send, E: From<candle_core::Error> + Send>(
     vars: &[Var],
     shards: &[std::ops::Range<usize>],
-    loss: impl Fn(std::ops::Range<usize>) -> Result<(Tensor, T)> + Sync,
-) -> Result<(GradStore, Vec<T>)> {
-    let run = |r: std::ops::Range<usize>| -> Result<(GradStore, T)> {
+    loss: impl Fn(std::ops::Range<usize>) -> std::result::Result<(Tensor, T), E> + Sync,
+) -> std::result::Result<(GradStore, Vec<T>), E> {
+    let run = |r: std::ops::Range<usize>| -> std::result::Result<(GradStore, T), E> {
         let (l, extra) = loss(r)?;
         Ok((l.backward()?, extra))
     };
     let parts: Vec<(GradStore, T)> = if shards.len() <= 1 {
-        shards.iter().map(|r| run(r.clone())).collect::<Result<_>>()?
+        shards
+            .iter()
+            .map(|r| run(r.clone()))
+            .collect::<std::result::Result<_, E>>()?
     } else {
         std::thread::scope(|s| {
             let handles: Vec<_> = shards
                 .iter()
                 .map(|r| {
                     let run = &run;
-                    s.spawn(move || -> Result<(GradStore, T)> {
+                    s.spawn(move || -> std::result::Result<(GradStore, T), E> {
                         let pool = rayon::ThreadPoolBuilder::new()
                             .num_threads(1)
                             .build()
@@ -82,19 +85,19 @@ pub fn sharded_gradients<T: Send>(
                     Ok(r) => r,
                     Err(p) => std::panic::resume_unwind(p),
                 })
-                .collect::<Result<_>>()
+                .collect::<std::result::Result<_, E>>()
         })?
     };
+    let (stores, extras): (Vec<GradStore>, Vec<T>) = parts.into_iter().unzip();
+    Ok((sum_gradients(vars, &stores)?, extras))
+}
+
+/// Sums the gradients of `vars` over `stores`, in order.
+fn sum_gradients(vars: &[Var], stores: &[GradStore]) -> Result<GradStore> {
     let mut summed = GradStore::default();
-    let mut extras = Vec::with_capacity(parts.len());
-    let mut stores = Vec::with_capacity(parts.len());
-    for (g, e) in parts {
-        stores.push(g);
-        extras.push(e);
-    }
     for v in vars {
         let mut total: Option<Tensor> = None;
-        for g in &stores {
+        for g in stores {
             if let Some(x) = g.get(v.as_tensor()) {
                 total = Some(match total {
                     None => x.clone(),
@@ -106,7 +109,7 @@ pub fn sharded_gradients<T: Send>(
             summed.insert(v.as_tensor(), t);
         }
     }
-    Ok((summed, extras))
+    Ok(summed)
 }
 
 #[cfg(test)]

@@ -124,12 +124,19 @@ pub fn measure_here(report: &Report, threads: usize, seconds: f64) -> Result<()>
     }
     let onehot = Tensor::from_vec(onehot, (32, 3), &dev)?;
     let r = Tensor::rand(-1f32, 1.0, 32, &dev)?;
+    // Sharded over the threads as `Dqn::update` shards a pixel network's batch.
+    let vars: Vec<candle_core::Var> = sorted_vars(&vm).into_iter().map(|(_, v)| v).collect();
+    let shards = orla_models::shards::default_shards(32);
     let mut cnn_step = || -> Result<()> {
-        let q = (cnn.forward(&x)? * &onehot)?.sum(D::Minus1)?;
-        let q2 = target.forward(&x2)?.detach().max(D::Minus1)?;
-        let y = (&r + q2.affine(0.99, 0.0)?)?;
-        let loss = orla_learner::dqn::huber(&(q - y)?, 1.0)?.mean_all()?;
-        adam.step(&loss.backward()?)?;
+        let (grads, _) = orla_models::shards::sharded_gradients(&vars, &shards, |sh| {
+            let part = |t: &Tensor| t.narrow(0, sh.start, sh.len());
+            let q = (cnn.forward(&part(&x)?)? * part(&onehot)?)?.sum(D::Minus1)?;
+            let q2 = target.forward(&part(&x2)?)?.detach().max(D::Minus1)?;
+            let y = (part(&r)? + q2.affine(0.99, 0.0)?)?;
+            let loss = (orla_learner::dqn::huber(&(q - y)?, 1.0)?.sum_all()? / 32.0)?;
+            Ok::<_, orla_learner::LearnerError>((loss, ()))
+        })?;
+        adam.step(&grads)?;
         Ok(())
     };
     let cnn_rate = rate(&mut cnn_step, seconds.max(3.0), 3)?;
