@@ -13,7 +13,7 @@
 //! whole batch's counts, not the shard's), so that the shard losses add up to the batch loss and
 //! their gradients to its gradient. Shards are contiguous runs of the batch and the sum runs in
 //! shard order, so the result does not depend on thread timing.
-
+//!
 //! candle's elementwise ops run on a thread pool of candle's own (`CANDLE_NUM_THREADS` workers,
 //! spinning between calls), separate from rayon's. With one shard per core those workers only
 //! compete with the shards: [`configure_candle_threads`] turns that pool off (expert step 0.52 s
@@ -40,7 +40,8 @@ pub fn shard_ranges(len: usize, threads: usize) -> Vec<std::ops::Range<usize>> {
         .collect()
 }
 
-/// The shards a batch of `len` is split into here: one per thread of rayon's global pool.
+/// The shards a batch of `len` is split into here: one per thread of the current rayon pool (the
+/// global one, sized by `RAYON_NUM_THREADS` or the core count, unless called inside another).
 pub fn default_shards(len: usize) -> Vec<std::ops::Range<usize>> {
     shard_ranges(len, rayon::current_num_threads())
 }
