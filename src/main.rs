@@ -56,7 +56,7 @@ const ZENOH_RUNTIME_DEFAULT: &str = "(rx: (worker_threads: 16))";
 
 fn main() -> std::process::ExitCode {
     let cli = Cli::parse();
-    orla_models::shards::configure_candle_threads();
+    orla_models::shards::configure_threads();
     // Only the one-process cluster needs it (separate processes have a router of their own); set
     // before any thread exists and before Zenoh reads it (at its first use).
     if matches!(cli.command, Command::Train(_)) && std::env::var_os("ZENOH_RUNTIME").is_none() {

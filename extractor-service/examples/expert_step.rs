@@ -5,7 +5,7 @@ use orla_extractor::expert::{estimate_background, Expert, ExpertConfig};
 use std::time::Instant;
 
 fn main() {
-    orla_models::shards::configure_candle_threads();
+    orla_models::shards::configure_threads();
     let spec = EnvSpec::parse("column-balls:balls=3").unwrap();
     let set = collect_frames(&spec, 2, 64, 4).unwrap();
     let bg = estimate_background(&set).unwrap();

@@ -442,11 +442,7 @@ impl Detector {
     /// `(cy, cx)` are rearranged ("depth to space", as in ESPCN's pixel shuffle) so that channel
     /// `o·r² + sy·r + sx` becomes output `o` at grid cell `(cy·r + sy, cx·r + sx)`.
     pub fn forward(&self, x: &Tensor) -> Result<Tensor> {
-        let mut h = x.clone();
-        for conv in &self.convs {
-            h = conv.forward(&h)?; // conv + bias + ReLU, one op
-        }
-        let maps = self.head.forward(&h)?; // (B, 5·r², H/2, W/2)
+        let maps = self.forward_coarse(x)?;
         let r = self.cfg.cells_per_coarse_cell();
         if r == 1 {
             return Ok(maps);
@@ -456,6 +452,16 @@ impl Detector {
             .reshape((b, HEAD_OUTPUTS, r, r, ch, cw))?
             .permute((0, 1, 4, 2, 5, 3))?
             .reshape((b, HEAD_OUTPUTS, ch * r, cw * r))?)
+    }
+
+    /// The head's output before the depth-to-space rearrangement: `(B, 5·r², H/2, W/2)`, channel
+    /// `(k·r + i)·r + j` holding output `k` of sub-cell `(i, j)` (row, column) of each coarse cell.
+    fn forward_coarse(&self, x: &Tensor) -> Result<Tensor> {
+        let mut h = x.clone();
+        for conv in &self.convs {
+            h = conv.forward(&h)?; // conv + bias + ReLU, one op
+        }
+        Ok(self.head.forward(&h)?)
     }
 
     /// Checks `pixels` holds `count` frames of this detector's size.
@@ -508,10 +514,14 @@ impl Detector {
         for chunk in pixels.chunks(DETECT_CHUNK * self.cfg.frame_len()) {
             let n = chunk.len() / self.cfg.frame_len();
             let x = to_input(chunk, n, &self.cfg)?;
-            let maps = self.forward(&x)?.flatten_all()?.to_vec1::<f32>()?;
-            for m in maps.chunks(per) {
+            // The rearrangement `forward` does with tensor ops, done here on the frame's values.
+            let coarse = self.forward_coarse(&x)?.flatten_all()?.to_vec1::<f32>()?;
+            let r = self.cfg.cells_per_coarse_cell();
+            let mut m = vec![0f32; per];
+            for c in coarse.chunks(per) {
+                depth_to_space(c, r, (gw / r, gh / r), &mut m);
                 out.push(decode(
-                    m,
+                    &m,
                     (gw, gh),
                     self.cfg.grid_stride,
                     (self.cfg.width as f32, self.cfg.height as f32),
@@ -886,6 +896,25 @@ fn softplus(z: f32) -> f32 {
     z.max(0.0) + (-z.abs()).exp().ln_1p()
 }
 
+/// One frame's coarse head output (`5·r²` planes of `cw × ch`, see `Detector::forward_coarse`)
+/// rearranged into the `5` planes of `(cw·r) × (ch·r)` that [`decode`] reads.
+fn depth_to_space(coarse: &[f32], r: usize, (cw, ch): (usize, usize), out: &mut [f32]) {
+    let (w, plane) = (cw * r, cw * ch);
+    for k in 0..HEAD_OUTPUTS {
+        for i in 0..r {
+            for j in 0..r {
+                let src = &coarse[((k * r + i) * r + j) * plane..][..plane];
+                for (y, row) in src.chunks(cw).enumerate() {
+                    let dst = &mut out[k * plane * r * r + (y * r + i) * w..][..w];
+                    for (x, v) in row.iter().enumerate() {
+                        dst[x * r + j] = *v;
+                    }
+                }
+            }
+        }
+    }
+}
+
 /// Decodes one frame's head maps (5, gh, gw), channel-major as the network emits them, into at
 /// most `max_objects` detections, best first (see the module doc). `frame` is the frame's
 /// `(width, height)` in pixels; centres and boxes are clipped to it.
@@ -917,10 +946,21 @@ pub fn decode(
         ));
     }
     let heat = &maps[..cells];
+    // Most cells are background: a logit below the threshold's (less a margin for rounding, the
+    // exact test on the score follows) cannot score, so its neighbourhood is not read.
+    let min_logit = if score_threshold > 0.0 {
+        let t = score_threshold.min(1.0 - 1e-6);
+        (t / (1.0 - t)).ln() - 1e-3
+    } else {
+        f32::NEG_INFINITY
+    };
     let mut peaks: Vec<(f32, usize)> = Vec::new();
     for gy in 0..gh {
         for gx in 0..gw {
             let v = heat[gy * gw + gx];
+            if v.is_nan() || v < min_logit {
+                continue;
+            }
             let mut is_peak = v.is_finite();
             for ny in gy.saturating_sub(1)..(gy + 2).min(gh) {
                 for nx in gx.saturating_sub(1)..(gx + 2).min(gw) {
@@ -1248,6 +1288,26 @@ pub(crate) mod tests {
     }
 
     #[test]
+    fn depth_to_space_matches_the_tensor_rearrangement() {
+        let (r, cw, ch) = (2, 3, 2);
+        let n = HEAD_OUTPUTS * r * r * cw * ch;
+        let coarse: Vec<f32> = (0..n).map(|i| i as f32).collect();
+        let t = Tensor::from_vec(coarse.clone(), (1, HEAD_OUTPUTS * r * r, ch, cw), &Device::Cpu).unwrap();
+        let expected: Vec<f32> = t
+            .reshape((1, HEAD_OUTPUTS, r, r, ch, cw))
+            .unwrap()
+            .permute((0, 1, 4, 2, 5, 3))
+            .unwrap()
+            .flatten_all()
+            .unwrap()
+            .to_vec1()
+            .unwrap();
+        let mut out = vec![0f32; n];
+        depth_to_space(&coarse, r, (cw, ch), &mut out);
+        assert_eq!(out, expected);
+    }
+
+    #[test]
     fn decoder_picks_local_maxima_with_separation_and_budget() {
         let (gw, gh) = (8, 6);
         let cells = gw * gh;
@@ -1297,6 +1357,16 @@ pub(crate) mod tests {
         flat[2 * gw + 2] = logit(0.9);
         flat[2 * gw + 3] = logit(0.9);
         assert_eq!(decode(&flat, (gw, gh), 2, (16.0, 12.0), 0.3, 3.0, 10).unwrap().len(), 1);
+        // The threshold holds at its edges: a score equal to it counts; at 0 every peak does, even
+        // the faint background ones the logit pre-filter would otherwise skip.
+        let at = |thr: f32, m: &[f32]| decode(m, (gw, gh), 2, (16.0, 12.0), thr, 3.0, 100).unwrap().len();
+        assert_eq!(at(0.2, &maps), 5, "the 0.2 peak counts at threshold 0.2");
+        assert_eq!(at(0.21, &maps), 4);
+        let mut faint = vec![-30f32; HEAD_OUTPUTS * cells];
+        faint[gw + 1] = -20.0;
+        assert_eq!(at(0.0, &faint), 1);
+        assert_eq!(at(1e-9, &faint), 1, "σ(−20) = 2.1e-9");
+        assert_eq!(at(1e-8, &faint), 0);
         assert!(decode(&flat[1..], (gw, gh), 2, (16.0, 12.0), 0.3, 3.0, 10).is_err());
         assert!(decode(&flat, (gw, gh), 2, (0.5, f32::NAN), 0.3, 3.0, 10).is_err());
         assert!(decode(&[], (0, 0), 2, (16.0, 12.0), 0.3, 3.0, 10).unwrap().is_empty());

@@ -14,20 +14,33 @@
 //! their gradients to its gradient. Shards are contiguous runs of the batch and the sum runs in
 //! shard order, so the result does not depend on thread timing.
 //!
-//! candle's elementwise ops run on a thread pool of candle's own (`CANDLE_NUM_THREADS` workers,
-//! spinning between calls), separate from rayon's. With one shard per core those workers only
-//! compete with the shards: [`configure_candle_threads`] turns that pool off (expert step 0.52 s
-//! with it, 0.44 s without, back to back; no change measured on the learner benches).
+//! [`configure_threads`] sets two of candle's thread settings at start-up:
+//!
+//! - candle's elementwise ops run on a thread pool of candle's own (`CANDLE_NUM_THREADS` workers,
+//!   spinning between calls), separate from rayon's. With one shard per core those workers only
+//!   compete with the shards: it turns that pool off (expert step 0.52 s with it, 0.44 s without,
+//!   back to back; no change measured on the learner benches).
+//! - Unless `RAYON_NUM_THREADS` is set, candle counts the physical cores (reading `/proc/cpuinfo`)
+//!   at every matrix product to choose the GEMM's threads. Setting the variable once to that count
+//!   keeps the choice and drops the cost: detector frames/s at batch 1 went from 1,384-1,607 to
+//!   1,874-2,210 (three sittings each, alternating). Rayon's global pool then has one thread per
+//!   physical core too (rather than per logical one).
 
 use candle_core::backprop::GradStore;
 use candle_core::{Result, Tensor, Var};
 
-/// Sets `CANDLE_NUM_THREADS=1` unless it is set: candle's elementwise ops then run on the
-/// calling thread, and the cores are rayon's and the shards'. Call at the start of `main`, before
-/// any thread exists (candle reads the variable when it first needs its pool).
-pub fn configure_candle_threads() {
+/// Sets `CANDLE_NUM_THREADS=1` and `RAYON_NUM_THREADS` = candle's count of physical cores, each
+/// unless already set (see the module doc): candle's elementwise ops then run on the calling thread,
+/// the cores are rayon's and the shards', and no matrix product reads `/proc/cpuinfo`. Call at the
+/// start of `main`, before any thread exists (candle and rayon read the variables when they first
+/// need their pools).
+pub fn configure_threads() {
     if std::env::var_os("CANDLE_NUM_THREADS").is_none() {
         std::env::set_var("CANDLE_NUM_THREADS", "1");
+    }
+    if std::env::var_os("RAYON_NUM_THREADS").is_none() {
+        let cores = candle_core::utils::get_num_threads();
+        std::env::set_var("RAYON_NUM_THREADS", cores.to_string());
     }
 }
 
