@@ -20,7 +20,7 @@ use rand::Rng;
 
 use crate::config::DqnConfig;
 use crate::error::{LearnerError, Result};
-use crate::net::{batch, NetInput, NetSpec, QNetwork};
+use crate::net::{batch, NetSpec, QNetwork};
 use crate::replay::Transition;
 use crate::rundir::{read_file, write_checkpoint, CheckpointFiles, CheckpointMeta};
 use crate::state::Obs;
@@ -198,16 +198,14 @@ impl Dqn {
 
     /// One Double-DQN update on `transitions` (see the module doc).
     ///
-    /// A pixel network's batch is split into one shard per thread (`orla_models::shards`: steps
-    /// 1-4 and the backward pass of each shard on a thread of its own, the gradients summed), the
-    /// same gradient as one pass over the whole batch. A graph network's update is too small to
-    /// gain from threads and runs as one shard.
+    /// The batch is split into one shard per thread (`orla_models::shards`: steps 1-4 and the
+    /// backward pass of each shard on a thread of its own, the gradients summed), the same gradient
+    /// as one pass over the whole batch. Measured on 2 threads, against letting each op fork: the
+    /// Nature-CNN update 14.9 vs 11.4 updates/s, the GAT update (batch 32, 6 nodes) 509-592 vs
+    /// 375-435.
     pub fn update(&mut self, transitions: &[&Transition]) -> Result<UpdateStats> {
         let b = transitions.len();
-        let shards = match self.online.spec().input {
-            NetInput::Pixels { .. } => orla_models::shards::default_shards(b),
-            NetInput::Graph { .. } => orla_models::shards::shard_ranges(b, 1),
-        };
+        let shards = orla_models::shards::default_shards(b);
         let vars: Vec<Var> = orla_models::init::sorted_vars(self.online.varmap())
             .into_iter()
             .map(|(_, v)| v)
@@ -273,6 +271,7 @@ pub fn argmax(v: &[f32]) -> usize {
 #[cfg(test)]
 mod tests {
     use super::*;
+    use crate::net::NetInput;
 
     #[test]
     fn huber_matches_its_definition() {
@@ -281,43 +280,45 @@ mod tests {
         assert_eq!(h, [2.5, 0.125, 0.0, 0.125, 1.5]);
     }
 
-    #[test]
-    fn a_pixel_update_on_two_shards_equals_one_on_a_single_shard() {
-        use crate::state::{PixelSource, StateSource};
-        let mut env = orla_envs::make_str("column-balls:balls=2").unwrap();
-        let mut src = PixelSource::new(2);
-        env.reset(3);
-        let mut obs = src.reset(env.as_ref());
-        let mut transitions = Vec::new();
-        for i in 0..6 {
-            let action = i % 3;
-            env.step(action).unwrap();
-            let next_obs = src.observe(env.as_ref());
-            transitions.push(Transition {
-                obs: obs.clone(),
-                action,
-                reward: i as f32 * 0.1 - 0.2,
-                discount: 0.99,
-                next_obs: next_obs.clone(),
-            });
-            obs = next_obs;
+    /// Six transitions, the first three from `specs[0]` and the rest from `specs[1]`.
+    fn transitions(specs: [&str; 2], mut src: impl crate::state::StateSource) -> Vec<Transition> {
+        let mut out = Vec::new();
+        for (half, spec) in specs.iter().enumerate() {
+            let mut env = orla_envs::make_str(spec).unwrap();
+            env.reset(3);
+            let mut obs = src.reset(env.as_ref());
+            for i in 0..3 {
+                let action = (i + half) % 3;
+                env.step(action).unwrap();
+                let next_obs = src.observe(env.as_ref());
+                out.push(Transition {
+                    obs: obs.clone(),
+                    action,
+                    reward: i as f32 * 0.1 - 0.2,
+                    discount: 0.99,
+                    next_obs: next_obs.clone(),
+                });
+                obs = next_obs;
+            }
         }
+        out
+    }
+
+    /// The same update from the same weights with one shard and with two: equal statistics and Q
+    /// values after it.
+    fn assert_sharding_is_exact(spec: NetSpec, transitions: &[Transition]) {
         let batch: Vec<&Transition> = transitions.iter().collect();
-        let spec = NetSpec {
-            input: NetInput::Pixels {
-                channels: 6,
-                height: 48,
-                width: 48,
-            },
-            num_actions: 3,
-        };
         // The shards are one per thread of the pool the update runs in.
         let update_on = |threads: usize| {
             let pool = rayon::ThreadPoolBuilder::new().num_threads(threads).build().unwrap();
             pool.install(|| {
                 let mut dqn = Dqn::new(spec, DqnConfig::default(), 7).unwrap();
                 let stats = dqn.update(&batch).unwrap();
-                (stats, dqn.online.q_values(&transitions[0].obs).unwrap())
+                let q: Vec<Vec<f32>> = transitions
+                    .iter()
+                    .map(|t| dqn.online.q_values(&t.obs).unwrap())
+                    .collect();
+                (stats, q)
             })
         };
         let ((one, q_one), (two, q_two)) = (update_on(1), update_on(2));
@@ -328,9 +329,42 @@ mod tests {
         );
         assert!(close(one.grad_norm, two.grad_norm), "{one:?} vs {two:?}");
         assert!(one.grad_norm > 0.0);
-        for (a, b) in q_one.iter().zip(&q_two) {
+        for (a, b) in q_one.iter().flatten().zip(q_two.iter().flatten()) {
             assert!(close(*a, *b), "Q after the update: {q_one:?} vs {q_two:?}");
         }
+    }
+
+    #[test]
+    fn a_pixel_update_on_two_shards_equals_one_on_a_single_shard() {
+        let ts = transitions(
+            ["column-balls:balls=2", "column-balls:balls=3"],
+            crate::state::PixelSource::new(2),
+        );
+        let input = NetInput::Pixels {
+            channels: 6,
+            height: 48,
+            width: 48,
+        };
+        assert_sharding_is_exact(NetSpec { input, num_actions: 3 }, &ts);
+    }
+
+    #[test]
+    fn a_graph_update_on_two_shards_equals_one_on_a_single_shard() {
+        // 2 nodes in the first shard's graphs, 4 in the second's: each shard pads to its own.
+        let size = orla_envs::make_str("column-balls:balls=1").unwrap().frame_size();
+        let ts = transitions(
+            ["column-balls:balls=1", "column-balls:balls=3"],
+            crate::state::GoldGraphSource::new(2, size, 10.0),
+        );
+        let input = NetInput::Graph {
+            feature_dim: 7,
+            num_types: 2,
+            hidden: 32,
+            heads: 2,
+            layers: 2,
+            velocity_scale: 10.0,
+        };
+        assert_sharding_is_exact(NetSpec { input, num_actions: 3 }, &ts);
     }
 
     #[test]
