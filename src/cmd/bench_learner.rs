@@ -124,7 +124,7 @@ pub fn measure_here(report: &Report, threads: usize, seconds: f64) -> Result<()>
     }
     let onehot = Tensor::from_vec(onehot, (32, 3), &dev)?;
     let r = Tensor::rand(-1f32, 1.0, 32, &dev)?;
-    // Sharded over the threads as `Dqn::update` shards a pixel network's batch.
+    // Sharded over the threads as `Dqn::update` shards its batch.
     let vars: Vec<candle_core::Var> = sorted_vars(&vm).into_iter().map(|(_, v)| v).collect();
     let shards = orla_models::shards::default_shards(32);
     let mut cnn_step = || -> Result<()> {
