@@ -18,7 +18,7 @@
 //!
 //! - candle's elementwise ops run on a thread pool of candle's own (`CANDLE_NUM_THREADS` workers,
 //!   spinning between calls), separate from rayon's. With one shard per core those workers only
-//!   compete with the shards: it turns that pool off (expert step 0.52 s with it, 0.44 s without,
+//!   compete with the shards: it turns that pool off (expert step 0.51 s with it, 0.44 s without,
 //!   back to back; no change measured on the learner benches).
 //! - Unless `RAYON_NUM_THREADS` is set, candle counts the physical cores (reading `/proc/cpuinfo`)
 //!   at every matrix product to choose the GEMM's threads. Setting the variable once to that count
