@@ -487,6 +487,8 @@ impl Batch {
 pub struct Expert {
     cfg: ExpertConfig,
     varmap: VarMap,
+    /// The variables of `varmap`, in `sorted_vars` order (the ones the gradients are for).
+    vars: Vec<Var>,
     net: AttentionUNet,
     grid: Grid,
     /// The instance's background, `H·W·3` bytes (per-pixel median of its training frames).
@@ -638,9 +640,11 @@ impl Expert {
         let net = AttentionUNet::new(&cfg, vb)?;
         orla_models::reseed(&varmap, seed)?;
         let grid = Grid::new(&cfg, &device)?;
+        let vars = orla_models::sorted_vars(&varmap).into_iter().map(|(_, v)| v).collect();
         Ok(Self {
             cfg,
             varmap,
+            vars,
             net,
             grid,
             background,
@@ -753,11 +757,7 @@ impl Expert {
         prior_weight: f32,
         shards: &[std::ops::Range<usize>],
     ) -> Result<(GradStore, LossParts), ExtractorError> {
-        let vars: Vec<Var> = orla_models::sorted_vars(&self.varmap)
-            .into_iter()
-            .map(|(_, v)| v)
-            .collect();
-        let (grads, parts) = orla_models::shards::sharded_gradients(&vars, shards, |r| {
+        let (grads, parts) = orla_models::shards::sharded_gradients(&self.vars, shards, |r| {
             self.loss(&batch.shard(r)?, sigma, prior_weight)
         })?;
         let mut sum = LossParts::default();

@@ -40,6 +40,8 @@ pub struct UpdateStats {
 pub struct Dqn {
     cfg: DqnConfig,
     online: QNetwork,
+    /// The online network's variables, in `sorted_vars` order (the ones the gradients are for).
+    online_vars: Vec<Var>,
     target: QNetwork,
     adam: Adam,
     updates: u64,
@@ -60,9 +62,14 @@ impl Dqn {
                 ..AdamConfig::default()
             },
         );
+        let online_vars = orla_models::init::sorted_vars(online.varmap())
+            .into_iter()
+            .map(|(_, v)| v)
+            .collect();
         Ok(Self {
             cfg,
             online,
+            online_vars,
             target,
             adam,
             updates: 0,
@@ -206,12 +213,9 @@ impl Dqn {
     pub fn update(&mut self, transitions: &[&Transition]) -> Result<UpdateStats> {
         let b = transitions.len();
         let shards = orla_models::shards::default_shards(b);
-        let vars: Vec<Var> = orla_models::init::sorted_vars(self.online.varmap())
-            .into_iter()
-            .map(|(_, v)| v)
-            .collect();
-        let (grads, parts) =
-            orla_models::shards::sharded_gradients(&vars, &shards, |r| self.shard_loss(&transitions[r], b))?;
+        let (grads, parts) = orla_models::shards::sharded_gradients(&self.online_vars, &shards, |r| {
+            self.shard_loss(&transitions[r], b)
+        })?;
         let (mut loss, mut q_sum) = (0f32, 0f32);
         for (l, q) in parts {
             loss += l;
