@@ -54,6 +54,11 @@ enum Command {
 /// garbage test left a latest-weights query unanswered (not yet understood).
 const ZENOH_RUNTIME_DEFAULT: &str = "(rx: (worker_threads: 16))";
 
+/// Every buffer of a training step (im2col columns, activations, gradients) is freshly allocated;
+/// mimalloc keeps and reuses those pages where glibc unmaps large blocks and faults them in again.
+#[global_allocator]
+static ALLOCATOR: mimalloc::MiMalloc = mimalloc::MiMalloc;
+
 fn main() -> std::process::ExitCode {
     let cli = Cli::parse();
     orla_models::shards::configure_threads();

@@ -27,12 +27,18 @@ use rayon::prelude::*;
 /// few microseconds, more than a pass over a small image.
 const PAR_MIN_ELEMS: usize = 1 << 15;
 
-/// Runs `f(chunk_index, chunk)` over the `len`-sized chunks of `out`, on rayon when large.
+/// Runs `f(chunk_index, chunk)` over the `len`-sized chunks of `out`, on rayon when large and
+/// rayon has more than one thread here.
+///
+/// With one thread (a shard's pool, or `RAYON_NUM_THREADS=1`) the loop stays on the calling thread:
+/// called from outside the pool, `par_chunks_mut` would hand every loop to the pool's one worker and
+/// wait for it, a wake-up and a context switch per call (13% and 8% of a 1-thread Nature-CNN conv1
+/// forward in perf, kernel side).
 fn for_chunks(out: &mut [f32], len: usize, f: impl Fn(usize, &mut [f32]) + Sync + Send) {
     if len == 0 {
         return;
     }
-    if out.len() >= PAR_MIN_ELEMS {
+    if out.len() >= PAR_MIN_ELEMS && rayon::current_num_threads() > 1 {
         out.par_chunks_mut(len).enumerate().for_each(|(p, o)| f(p, o));
     } else {
         out.chunks_mut(len).enumerate().for_each(|(p, o)| f(p, o));
