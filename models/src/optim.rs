@@ -3,9 +3,11 @@
 //! Why not `candle_nn::AdamW`: on the CPU backend every tensor op costs an allocation and a
 //! dispatch, and `AdamW::step` spends about ten ops per variable; a small model (the GAT Dueling
 //! DQN has 16 variables) is dominated by that overhead, a large one by the extra passes over
-//! memory. Here the moments `m` and `v` are plain `Vec<f32>` per variable; each step reads the
-//! gradient and the parameter once into host memory (`to_vec1`), updates both in one loop, and
-//! writes the parameter back with one `Var::set`. The update is PyTorch's `torch.optim.Adam`
+//! memory. Here the moments `m` and `v` are plain `Vec<f32>` per variable; each step updates the
+//! parameter's storage in place (a candle in-place op reading the gradient's storage), in one loop
+//! over parameter, gradient and moments, parallel in chunks for large variables. Copying both into
+//! host vectors and back (`to_vec1`, `Var::set`) had cost three extra passes over memory: for the
+//! Nature CNN's 1.7M parameters, most of a 4.3 ms step. The update is PyTorch's `torch.optim.Adam`
 //! (no weight decay, no amsgrad), including where `eps` sits:
 //!
 //! ```text
@@ -22,8 +24,11 @@
 
 use std::collections::HashMap;
 
+use std::cell::RefCell;
+
 use candle_core::backprop::GradStore;
-use candle_core::{DType, Tensor, Var};
+use candle_core::{CpuStorage, DType, Layout, Storage, Tensor, Var};
+use rayon::prelude::*;
 
 use crate::error::ModelError;
 
@@ -96,6 +101,119 @@ fn host_f32(name: &str, t: &Tensor) -> Result<Vec<f32>, ModelError> {
     Ok(t.flatten_all()?.to_vec1::<f32>()?)
 }
 
+/// Fails unless `t` is f32.
+fn check_f32(name: &str, t: &Tensor) -> Result<(), ModelError> {
+    if t.dtype() == DType::F32 {
+        Ok(())
+    } else {
+        Err(ModelError::DTypeMismatch {
+            name: name.to_string(),
+            expected: "F32".into(),
+            found: format!("{:?}", t.dtype()),
+        })
+    }
+}
+
+/// Runs `f` on the values of an f32 tensor: in place for a contiguous CPU tensor, on a host copy
+/// otherwise.
+fn with_host_f32<R>(name: &str, t: &Tensor, f: impl FnOnce(&[f32]) -> R) -> Result<R, ModelError> {
+    check_f32(name, t)?;
+    {
+        let (storage, layout) = t.storage_and_layout();
+        if let (Storage::Cpu(CpuStorage::F32(v)), Some((a, b))) = (&*storage, layout.contiguous_offsets()) {
+            return Ok(f(&v[a..b]));
+        }
+    }
+    Ok(f(&host_f32(name, t)?))
+}
+
+/// One step's constants of the update in the module doc.
+#[derive(Debug, Clone, Copy)]
+struct AdamUpdate {
+    /// Factor on the gradient (clipping), 1 otherwise.
+    scale: f32,
+    /// `lr / (1 − β1ᵗ)`.
+    step_size: f32,
+    /// `sqrt(1 − β2ᵗ)`.
+    bc2_sqrt: f32,
+    b1: f32,
+    b2: f32,
+    eps: f32,
+}
+
+impl AdamUpdate {
+    /// Updates `p`, `m` and `v` (equal lengths) element by element with the gradient `g`.
+    fn apply(&self, p: &mut [f32], g: &[f32], m: &mut [f32], v: &mut [f32]) {
+        let k = p.len();
+        let (g, m, v) = (&g[..k], &mut m[..k], &mut v[..k]);
+        let AdamUpdate {
+            scale,
+            step_size,
+            bc2_sqrt,
+            b1,
+            b2,
+            eps,
+        } = *self;
+        // Index loop over equal-length slices: no bounds checks, vectorised.
+        for j in 0..k {
+            let g = g[j] * scale;
+            m[j] = b1 * m[j] + (1.0 - b1) * g;
+            v[j] = b2 * v[j] + (1.0 - b2) * g * g;
+            p[j] -= step_size * m[j] / (v[j].sqrt() / bc2_sqrt + eps);
+        }
+    }
+}
+
+/// Elements per parallel chunk of the update: below two of them a variable updates on one thread.
+const UPDATE_CHUNK: usize = 1 << 14;
+
+/// The update of one variable, applied to its storage in place (`Tensor::inplace_op2` with the
+/// gradient as the second argument): no host copy of the parameter or of the gradient, no new
+/// parameter tensor. Large variables update in parallel chunks on rayon; every element's
+/// arithmetic is the same either way, so the result does not depend on the thread count.
+struct InPlace<'a> {
+    update: AdamUpdate,
+    m: RefCell<&'a mut [f32]>,
+    v: RefCell<&'a mut [f32]>,
+}
+
+impl InPlace<'_> {
+    /// The update on host values `p` with gradient `g`.
+    fn apply(&self, p: &mut [f32], g: &[f32]) {
+        let (mut m, mut v) = (self.m.borrow_mut(), self.v.borrow_mut());
+        let u = self.update;
+        if p.len() >= 2 * UPDATE_CHUNK && rayon::current_num_threads() > 1 {
+            p.par_chunks_mut(UPDATE_CHUNK)
+                .zip(g.par_chunks(UPDATE_CHUNK))
+                .zip(m.par_chunks_mut(UPDATE_CHUNK))
+                .zip(v.par_chunks_mut(UPDATE_CHUNK))
+                .for_each(|(((p, g), m), v)| u.apply(p, g, m, v));
+        } else {
+            u.apply(p, g, &mut m, &mut v);
+        }
+    }
+}
+
+impl candle_core::InplaceOp2 for InPlace<'_> {
+    fn name(&self) -> &'static str {
+        "orla-adam"
+    }
+
+    fn cpu_fwd(&self, s1: &mut CpuStorage, l1: &Layout, s2: &CpuStorage, l2: &Layout) -> candle_core::Result<()> {
+        let (CpuStorage::F32(p), CpuStorage::F32(g)) = (s1, s2) else {
+            candle_core::bail!("orla-adam: parameter and gradient must be f32")
+        };
+        let (Some((pa, pb)), Some((ga, gb))) = (l1.contiguous_offsets(), l2.contiguous_offsets()) else {
+            candle_core::bail!("orla-adam: parameter and gradient must be contiguous")
+        };
+        if pb - pa != gb - ga || pb - pa != self.m.borrow().len() {
+            candle_core::bail!("orla-adam: parameter, gradient and moments differ in length")
+        }
+        self.apply(&mut p[pa..pb], &g[ga..gb]);
+        Ok(())
+    }
+}
+
 impl Adam {
     /// An optimiser for `vars` (e.g. [`crate::sorted_vars`] of the online network's `VarMap`),
     /// with zero moments and step 0. Every variable must be `f32` (checked at each step).
@@ -146,7 +264,7 @@ impl Adam {
     pub fn step_clipped(&mut self, grads: &GradStore, max_norm: f64) -> Result<f64, ModelError> {
         let mut norm = 0.0;
         self.step_scaled(grads, |gs| {
-            norm = global_norm(gs);
+            norm = global_norm(gs)?;
             Ok(clip_coef(norm, max_norm))
         })?;
         Ok(norm)
@@ -156,36 +274,45 @@ impl Adam {
     fn step_scaled(
         &mut self,
         grads: &GradStore,
-        scale: impl FnOnce(&[Option<Vec<f32>>]) -> Result<f64, ModelError>,
+        scale: impl FnOnce(&[Option<&Tensor>]) -> Result<f64, ModelError>,
     ) -> Result<(), ModelError> {
-        let gs = self
-            .vars
-            .iter()
-            .map(|(name, var)| grads.get(var.as_tensor()).map(|g| host_f32(name, g)).transpose())
-            .collect::<Result<Vec<_>, _>>()?;
+        let gs: Vec<Option<&Tensor>> = self.vars.iter().map(|(_, var)| grads.get(var.as_tensor())).collect();
         let s = scale(&gs)? as f32;
         self.step += 1;
         let AdamConfig { lr, beta1, beta2, eps } = self.cfg;
         let t = self.step as i32;
-        let step_size = (lr / (1.0 - beta1.powi(t))) as f32;
-        let bc2_sqrt = (1.0 - beta2.powi(t)).sqrt() as f32;
-        let (b1, b2, eps) = (beta1 as f32, beta2 as f32, eps as f32);
+        let update = AdamUpdate {
+            scale: s,
+            step_size: (lr / (1.0 - beta1.powi(t))) as f32,
+            bc2_sqrt: (1.0 - beta2.powi(t)).sqrt() as f32,
+            b1: beta1 as f32,
+            b2: beta2 as f32,
+            eps: eps as f32,
+        };
         for (i, g) in gs.into_iter().enumerate() {
             let Some(g) = g else { continue };
             let (name, var) = &self.vars[i];
-            let mut p = host_f32(name, var.as_tensor())?;
-            let (m, v) = (&mut self.m[i][..], &mut self.v[i][..]);
-            let k = p.len();
-            let (p_, g) = (&mut p[..k], &g[..k]);
-            let (m, v) = (&mut m[..k], &mut v[..k]);
-            // Index loop over equal-length slices: no bounds checks, vectorised.
-            for j in 0..k {
-                let g = g[j] * s;
-                m[j] = b1 * m[j] + (1.0 - b1) * g;
-                v[j] = b2 * v[j] + (1.0 - b2) * g * g;
-                p_[j] -= step_size * m[j] / (v[j].sqrt() / bc2_sqrt + eps);
+            check_f32(name, g)?;
+            check_f32(name, var.as_tensor())?;
+            if g.elem_count() != var.elem_count() {
+                return Err(ModelError::ShapeMismatch {
+                    name: name.clone(),
+                    expected: var.dims().to_vec(),
+                    found: g.dims().to_vec(),
+                });
             }
-            var.set(&Tensor::from_vec(p, var.shape(), var.device())?)?;
+            let moments = InPlace {
+                update,
+                m: RefCell::new(&mut self.m[i]),
+                v: RefCell::new(&mut self.v[i]),
+            };
+            if var.device().is_cpu() {
+                var.as_tensor().inplace_op2(g, &moments)?;
+            } else {
+                let mut p = host_f32(name, var.as_tensor())?;
+                moments.apply(&mut p, &host_f32(name, g)?);
+                var.set(&Tensor::from_vec(p, var.shape(), var.device())?)?;
+            }
         }
         Ok(())
     }
@@ -325,14 +452,24 @@ impl Adam {
     }
 }
 
-/// Global L2 norm of host gradients, accumulated in f64.
-fn global_norm(gs: &[Option<Vec<f32>>]) -> f64 {
-    gs.iter()
-        .flatten()
-        .flat_map(|g| g.iter())
-        .map(|&x| (x as f64) * (x as f64))
-        .sum::<f64>()
-        .sqrt()
+/// Global L2 norm of the gradients, accumulated in f64 (eight partial sums per tensor, in a fixed
+/// order).
+fn global_norm(gs: &[Option<&Tensor>]) -> Result<f64, ModelError> {
+    let mut total = 0.0;
+    for g in gs.iter().flatten() {
+        total += with_host_f32("gradient", g, |x| {
+            let mut acc = [0f64; 8];
+            let chunks = x.chunks_exact(8);
+            let tail: f64 = chunks.remainder().iter().map(|&v| (v as f64) * (v as f64)).sum();
+            for c in chunks {
+                for k in 0..8 {
+                    acc[k] += (c[k] as f64) * (c[k] as f64);
+                }
+            }
+            acc.iter().sum::<f64>() + tail
+        })?;
+    }
+    Ok(total.sqrt())
 }
 
 /// PyTorch's `clip_grad_norm_` factor: `max_norm / (norm + 1e-6)`, at most 1.
@@ -345,11 +482,8 @@ fn clip_coef(norm: f64, max_norm: f64) -> f64 {
 /// `max_norm / (norm + 1e-6)`. Returns the norm before clipping. Variables without a gradient
 /// are ignored.
 pub fn clip_grad_norm(grads: &mut GradStore, vars: &[Var], max_norm: f64) -> Result<f64, ModelError> {
-    let gs = vars
-        .iter()
-        .map(|var| grads.get(var.as_tensor()).map(|g| host_f32("gradient", g)).transpose())
-        .collect::<Result<Vec<_>, _>>()?;
-    let norm = global_norm(&gs);
+    let gs: Vec<Option<&Tensor>> = vars.iter().map(|var| grads.get(var.as_tensor())).collect();
+    let norm = global_norm(&gs)?;
     let coef = clip_coef(norm, max_norm);
     if coef < 1.0 {
         for var in vars {
@@ -413,6 +547,54 @@ mod tests {
             }
         }
         assert_eq!(opt.step_count(), 3);
+    }
+
+    /// A variable large enough for the parallel update: the same values on one thread and on two,
+    /// and as the recurrence on the host (with clipping, so the gradient scale enters as well).
+    #[test]
+    fn a_large_variable_updates_alike_on_one_and_on_two_threads() {
+        let n = 5 * UPDATE_CHUNK + 7;
+        let init: Vec<f32> = (0..n).map(|i| ((i * 37 % 101) as f32 - 50.0) * 0.01).collect();
+        let run = |threads: usize| -> (Vec<f32>, f64) {
+            let pool = rayon::ThreadPoolBuilder::new().num_threads(threads).build().unwrap();
+            pool.install(|| {
+                let p = Var::from_vec(init.clone(), n, &Device::Cpu).unwrap();
+                let mut opt = Adam::new(vec![("p".into(), p.clone())], AdamConfig::default());
+                let mut norm = 0.0;
+                for _ in 0..2 {
+                    // loss = sum(p²)/2 ⇒ g = p.
+                    let g = (p.as_tensor().sqr().unwrap().sum_all().unwrap() * 0.5)
+                        .unwrap()
+                        .backward()
+                        .unwrap();
+                    norm = opt.step_clipped(&g, 1.0).unwrap();
+                }
+                (values(&p), norm)
+            })
+        };
+        let (one, norm1) = run(1);
+        let (two, norm2) = run(2);
+        assert_eq!(one, two, "one thread and two disagree");
+        assert_eq!(norm1, norm2);
+        let (mut rp, mut rm, mut rv): (Vec<f64>, _, _) =
+            (init.iter().map(|&x| x as f64).collect(), vec![0f64; n], vec![0f64; n]);
+        for t in 1..=2 {
+            let norm = rp.iter().map(|x| x * x).sum::<f64>().sqrt();
+            let coef = (1.0 / (norm + 1e-6)).min(1.0);
+            if t == 2 {
+                assert!((norm - norm2).abs() < 1e-6 * norm, "norm {norm2} vs {norm}");
+            }
+            for i in 0..n {
+                let g = rp[i] * coef;
+                rm[i] = 0.9 * rm[i] + 0.1 * g;
+                rv[i] = 0.999 * rv[i] + 0.001 * g * g;
+                let denom = rv[i].sqrt() / (1.0 - 0.999f64.powi(t)).sqrt() + 1e-8;
+                rp[i] -= 2.5e-4 / (1.0 - 0.9f64.powi(t)) * rm[i] / denom;
+            }
+        }
+        for (i, (a, b)) in one.iter().zip(&rp).enumerate() {
+            assert!((*a as f64 - b).abs() < 1e-6, "element {i}: {a} vs {b}");
+        }
     }
 
     #[test]

@@ -59,7 +59,7 @@ pub fn default_shards(len: usize) -> Vec<std::ops::Range<usize>> {
     shard_ranges(len, rayon::current_num_threads())
 }
 
-/// Runs `loss(shard)` for each shard, each on its own thread with a one-thread rayon pool, calls
+/// Runs `loss(shard)` for each shard, each on a one-thread rayon pool of its own ([`shard_pool`]), calls
 /// `backward` on each returned loss, and returns the gradients of `vars` summed over the shards
 /// (a variable with no gradient in any shard has none) together with each shard's extra output.
 ///
@@ -82,14 +82,11 @@ pub fn sharded_gradients<T: Send, E: From<candle_core::Error> + Send>(
         std::thread::scope(|s| {
             let handles: Vec<_> = shards
                 .iter()
-                .map(|r| {
+                .enumerate()
+                .map(|(i, r)| {
                     let run = &run;
                     s.spawn(move || -> std::result::Result<(GradStore, T), E> {
-                        let pool = rayon::ThreadPoolBuilder::new()
-                            .num_threads(1)
-                            .build()
-                            .map_err(|e| candle_core::Error::Msg(format!("a shard's thread pool: {e}")))?;
-                        pool.install(|| run(r.clone()))
+                        shard_pool(i)?.install(|| run(r.clone()))
                     })
                 })
                 .collect();
@@ -106,17 +103,41 @@ pub fn sharded_gradients<T: Send, E: From<candle_core::Error> + Send>(
     Ok((sum_gradients(vars, &stores)?, extras))
 }
 
-/// Sums the gradients of `vars` over `stores`, in order.
+/// The one-thread rayon pool that shard `i` runs on, built at its first use and kept for the
+/// process.
+///
+/// Kept rather than built per step: a fresh worker thread per shard and step started each step on
+/// a fresh allocator heap, whose pages the kernel then faulted in and cleared (`clear_page` was ~6%
+/// of a 2-thread Nature-CNN update in perf), and found every cache cold.
+fn shard_pool(i: usize) -> Result<&'static rayon::ThreadPool> {
+    static POOLS: std::sync::Mutex<Vec<&'static rayon::ThreadPool>> = std::sync::Mutex::new(Vec::new());
+    let mut pools = POOLS.lock().unwrap_or_else(std::sync::PoisonError::into_inner);
+    while pools.len() <= i {
+        let pool = rayon::ThreadPoolBuilder::new()
+            .num_threads(1)
+            .thread_name(|_| "orla-shard".into())
+            .build()
+            .map_err(|e| candle_core::Error::Msg(format!("a shard's thread pool: {e}")))?;
+        pools.push(Box::leak(Box::new(pool)));
+    }
+    Ok(pools[i])
+}
+
+/// Sums the gradients of `vars` over `stores`, in order, adding each later shard's gradient into
+/// the first shard's in place (the stores are the caller's to drop: their first gradients change).
 fn sum_gradients(vars: &[Var], stores: &[GradStore]) -> Result<GradStore> {
     let mut summed = GradStore::default();
     for v in vars {
         let mut total: Option<Tensor> = None;
         for g in stores {
             if let Some(x) = g.get(v.as_tensor()) {
-                total = Some(match total {
-                    None => x.clone(),
-                    Some(t) => (t + x)?,
-                });
+                match &total {
+                    None => total = Some(x.clone()),
+                    Some(t) if t.device().is_cpu() && t.is_contiguous() && x.is_contiguous() => {
+                        t.inplace_op2(x, &AddAssign)?
+                    }
+                    Some(t) => total = Some((t + x)?),
+                }
             }
         }
         if let Some(t) = total {
@@ -124,6 +145,48 @@ fn sum_gradients(vars: &[Var], stores: &[GradStore]) -> Result<GradStore> {
         }
     }
     Ok(summed)
+}
+
+/// Elements per parallel chunk of [`AddAssign`].
+const ADD_CHUNK: usize = 1 << 14;
+
+/// `dst += src` on contiguous f32 CPU storages, in parallel chunks for large tensors (the same sum
+/// per element on any number of threads). A new tensor per sum (`t + x`) had cost an allocation and
+/// a pass more, on the one thread that waits for all the shards.
+struct AddAssign;
+
+impl candle_core::InplaceOp2 for AddAssign {
+    fn name(&self) -> &'static str {
+        "orla-add-assign"
+    }
+
+    fn cpu_fwd(
+        &self,
+        s1: &mut candle_core::CpuStorage,
+        l1: &candle_core::Layout,
+        s2: &candle_core::CpuStorage,
+        l2: &candle_core::Layout,
+    ) -> Result<()> {
+        use candle_core::CpuStorage::F32;
+        use rayon::prelude::*;
+        let (F32(d), F32(x)) = (s1, s2) else {
+            candle_core::bail!("orla-add-assign: gradients must be f32")
+        };
+        let (Some((da, db)), Some((xa, xb))) = (l1.contiguous_offsets(), l2.contiguous_offsets()) else {
+            candle_core::bail!("orla-add-assign: gradients must be contiguous")
+        };
+        if db - da != xb - xa {
+            candle_core::bail!("orla-add-assign: gradients differ in length")
+        }
+        let (d, x) = (&mut d[da..db], &x[xa..xb]);
+        let add = |(d, x): (&mut [f32], &[f32])| d.iter_mut().zip(x).for_each(|(d, x)| *d += x);
+        if d.len() >= 2 * ADD_CHUNK && rayon::current_num_threads() > 1 {
+            d.par_chunks_mut(ADD_CHUNK).zip(x.par_chunks(ADD_CHUNK)).for_each(add);
+        } else {
+            add((d, x));
+        }
+        Ok(())
+    }
 }
 
 #[cfg(test)]
@@ -172,6 +235,33 @@ mod tests {
                 "no gradient for an unused variable"
             );
         }
+    }
+
+    /// Large gradients take the parallel in-place sum; it must equal the plain sum, shard by shard.
+    #[test]
+    fn large_gradients_sum_in_place_like_new_tensors() {
+        let n = 3 * ADD_CHUNK + 5;
+        let dev = Device::Cpu;
+        let w = Var::from_vec((0..n).map(|i| (i % 13) as f32 * 0.1).collect::<Vec<_>>(), n, &dev).unwrap();
+        // Shard i's loss: sum((i+1)·w²)/2, so its gradient is (i+1)·w and the sum 6·w over three.
+        let (g, _) = sharded_gradients(
+            std::slice::from_ref(&w),
+            &shard_ranges(3, 3),
+            |r| -> Result<(Tensor, ())> {
+                let k = (r.start + 1) as f64;
+                Ok(((w.as_tensor().sqr()?.sum_all()? * (k * 0.5))?, ()))
+            },
+        )
+        .unwrap();
+        let got: Vec<f32> = g.get(w.as_tensor()).unwrap().to_vec1().unwrap();
+        let expected: Vec<f32> = w
+            .as_tensor()
+            .to_vec1::<f32>()
+            .unwrap()
+            .iter()
+            .map(|x| x + 2.0 * x + 3.0 * x)
+            .collect();
+        assert_eq!(got, expected);
     }
 
     #[test]
