@@ -29,6 +29,7 @@ use std::cell::Cell;
 use candle_core::{bail, CpuStorage, CustomOp1, CustomOp2, CustomOp3, Layout, Result, Shape, Tensor, D};
 
 use crate::gat::PAD_NEG;
+use crate::simd::{vectorized, Kernel};
 
 thread_local! {
     /// Tests switch the fused kernels off to compare against the plain candle composition.
@@ -66,6 +67,7 @@ fn f32s<'a>(s: &'a CpuStorage, l: &Layout, op: &str) -> Result<&'a [f32]> {
 
 /// Dot product with eight independent accumulators, so the compiler can vectorise it (a plain
 /// `.sum()` over f32 must keep the sequential order and runs at one add per cycle).
+#[inline(always)]
 fn dot(a: &[f32], b: &[f32]) -> f32 {
     let mut acc = [0f32; 8];
     let (ca, cb) = (a.chunks_exact(8), b.chunks_exact(8));
@@ -123,17 +125,17 @@ pub(crate) enum Act {
 }
 
 /// `f(x_rc + b_c)` over rows of `b.len()`, monomorphised per `f` so each loop vectorises.
+#[inline(always)]
 fn map_bias(x: &[f32], b: &[f32], f: impl Fn(f32) -> f32) -> Vec<f32> {
-    let mut y = vec![0f32; x.len()];
-    for (yr, xr) in y.chunks_exact_mut(b.len()).zip(x.chunks_exact(b.len())) {
-        for ((y, &x), &bb) in yr.iter_mut().zip(xr).zip(b) {
-            *y = f(x + bb);
-        }
+    let mut y = Vec::with_capacity(x.len());
+    for xr in x.chunks_exact(b.len()) {
+        y.extend(xr.iter().zip(b).map(|(&x, &bb)| f(x + bb)));
     }
     y
 }
 
 /// `g_i · d(y_i)` in place, monomorphised per `d`.
+#[inline(always)]
 fn scale_by(g: &mut [f32], y: &[f32], d: impl Fn(f32) -> f32) {
     for (g, &y) in g.iter_mut().zip(y) {
         *g *= d(y);
@@ -142,6 +144,7 @@ fn scale_by(g: &mut [f32], y: &[f32], d: impl Fn(f32) -> f32) {
 
 impl Act {
     /// `act(x + b)`. Branch-free forms (both sides computed, then a select) so LLVM vectorises.
+    #[inline(always)]
     fn apply(self, x: &[f32], b: &[f32]) -> Vec<f32> {
         match self {
             Act::Identity => map_bias(x, b, |z| z),
@@ -160,6 +163,7 @@ impl Act {
 
     /// `g ← g · act'(z)`, with the derivative written in terms of the output `y = act(z)`: for
     /// these functions `z > 0 ⇔ y > 0`, ELU's derivative is `y + 1` below 0, tanh's `1 − y²`.
+    #[inline(always)]
     fn backward(self, g: &mut [f32], y: &[f32]) {
         match self {
             Act::Identity => {}
@@ -183,6 +187,49 @@ impl Act {
 /// `act(x (..., C) + b (C))`.
 struct BiasAct(Act);
 
+/// [`BiasAct`]'s forward loop.
+struct BiasActForward<'a> {
+    act: Act,
+    x: &'a [f32],
+    b: &'a [f32],
+}
+
+impl Kernel for BiasActForward<'_> {
+    type Output = Vec<f32>;
+
+    #[inline(always)]
+    fn run(self) -> Vec<f32> {
+        self.act.apply(self.x, self.b)
+    }
+}
+
+/// [`BiasAct`]'s backward loops: `dz ← dz · act'` in place (given the output `y`), and the bias
+/// gradient, the sum of `dz` over rows of `c`.
+struct BiasActBackward<'a> {
+    act: Act,
+    dz: &'a mut [f32],
+    y: &'a [f32],
+    c: usize,
+}
+
+impl Kernel for BiasActBackward<'_> {
+    type Output = Vec<f32>;
+
+    #[inline(always)]
+    fn run(self) -> Vec<f32> {
+        if self.act != Act::Identity {
+            self.act.backward(self.dz, self.y);
+        }
+        let mut db = vec![0f32; self.c];
+        for row in self.dz.chunks_exact(self.c) {
+            for (d, &v) in db.iter_mut().zip(row) {
+                *d += v;
+            }
+        }
+        db
+    }
+}
+
 impl CustomOp2 for BiasAct {
     fn name(&self) -> &'static str {
         "orla-bias-act"
@@ -190,21 +237,24 @@ impl CustomOp2 for BiasAct {
 
     fn cpu_fwd(&self, s1: &CpuStorage, l1: &Layout, s2: &CpuStorage, l2: &Layout) -> Result<(CpuStorage, Shape)> {
         let (x, b) = (f32s(s1, l1, self.name())?, f32s(s2, l2, self.name())?);
-        Ok((CpuStorage::F32(self.0.apply(x, b)), l1.shape().clone()))
+        let y = vectorized(BiasActForward { act: self.0, x, b });
+        Ok((CpuStorage::F32(y), l1.shape().clone()))
     }
 
     fn bwd(&self, x: &Tensor, b: &Tensor, res: &Tensor, grad: &Tensor) -> Result<(Option<Tensor>, Option<Tensor>)> {
         let c = b.elem_count();
         let mut dz = host(grad)?;
-        if self.0 != Act::Identity {
-            self.0.backward(&mut dz, &host(res)?);
-        }
-        let mut db = vec![0f32; c];
-        for row in dz.chunks_exact(c) {
-            for (d, &v) in db.iter_mut().zip(row) {
-                *d += v;
-            }
-        }
+        let y = if self.0 != Act::Identity {
+            host(res)?
+        } else {
+            Vec::new()
+        };
+        let db = vectorized(BiasActBackward {
+            act: self.0,
+            dz: &mut dz,
+            y: &y,
+            c,
+        });
         Ok((
             Some(Tensor::from_vec(dz, x.shape(), x.device())?),
             Some(Tensor::from_vec(db, b.shape(), b.device())?),
@@ -289,6 +339,7 @@ struct MaskedMaxPool {
 
 impl MaskedMaxPool {
     /// For each `(b, c)`, the index of the first real node holding the maximum, or `None`.
+    #[inline(always)]
     fn argmax(&self, h: &[f32]) -> Vec<Option<usize>> {
         let (n, c) = (self.n, self.c);
         let mut out = Vec::with_capacity(self.b * c);
@@ -315,6 +366,21 @@ impl MaskedMaxPool {
     }
 }
 
+/// [`MaskedMaxPool::argmax`] as a [`Kernel`].
+struct ArgMax<'a> {
+    pool: &'a MaskedMaxPool,
+    h: &'a [f32],
+}
+
+impl Kernel for ArgMax<'_> {
+    type Output = Vec<Option<usize>>;
+
+    #[inline(always)]
+    fn run(self) -> Vec<Option<usize>> {
+        self.pool.argmax(self.h)
+    }
+}
+
 impl CustomOp1 for MaskedMaxPool {
     fn name(&self) -> &'static str {
         "orla-masked-max-pool"
@@ -323,8 +389,7 @@ impl CustomOp1 for MaskedMaxPool {
     fn cpu_fwd(&self, s: &CpuStorage, l: &Layout) -> Result<(CpuStorage, Shape)> {
         let h = f32s(s, l, self.name())?;
         let c = self.c;
-        let y = self
-            .argmax(h)
+        let y = vectorized(ArgMax { pool: self, h })
             .iter()
             .enumerate()
             .map(|(bk, i)| i.map_or(0.0, |i| h[((bk / c) * self.n + i) * c + bk % c]))
@@ -336,7 +401,7 @@ impl CustomOp1 for MaskedMaxPool {
         let (h, g) = (host(arg)?, host(grad)?);
         let c = self.c;
         let mut dh = vec![0f32; h.len()];
-        for (bk, i) in self.argmax(&h).into_iter().enumerate() {
+        for (bk, i) in vectorized(ArgMax { pool: self, h: &h }).into_iter().enumerate() {
             if let Some(i) = i {
                 dh[((bk / c) * self.n + i) * c + bk % c] = g[bk];
             }
@@ -386,16 +451,24 @@ struct HeadAttention {
 
 impl GatAttention {
     /// Index of `wh[b, i, h, 0]`.
+    #[inline(always)]
     fn at(&self, b: usize, i: usize, h: usize) -> usize {
         let [_, n, hh, o] = self.dims;
         ((b * n + i) * hh + h) * o
     }
 
+    #[inline(always)]
     fn head(&self, wh: &[f32], a_src: &[f32], a_dst: &[f32], b: usize, h: usize) -> HeadAttention {
         let [_, n, _, o] = self.dims;
-        let score = |i: usize, a: &[f32]| dot(&wh[self.at(b, i, h)..self.at(b, i, h) + o], &a[h * o..(h + 1) * o]);
-        let s_src: Vec<f32> = (0..n).map(|j| score(j, a_src)).collect();
-        let s_dst: Vec<f32> = (0..n).map(|i| score(i, a_dst)).collect();
+        // Plain loops, not an iterator closure: a closure would be compiled apart, without the
+        // kernel's SIMD target (see `simd.rs`).
+        let (mut s_src, mut s_dst) = (Vec::with_capacity(n), Vec::with_capacity(n));
+        let (a_src, a_dst) = (&a_src[h * o..(h + 1) * o], &a_dst[h * o..(h + 1) * o]);
+        for i in 0..n {
+            let row = &wh[self.at(b, i, h)..self.at(b, i, h) + o];
+            s_src.push(dot(row, a_src));
+            s_dst.push(dot(row, a_dst));
+        }
         let real = &self.mask[b * n..(b + 1) * n];
         let mut alpha = vec![0f32; n * n];
         let mut z = vec![0f32; n * n];
@@ -428,39 +501,13 @@ impl GatAttention {
         HeadAttention { alpha, z }
     }
 
-    fn out_dim(&self) -> usize {
-        let [_, _, h, o] = self.dims;
-        if self.concat {
-            h * o
-        } else {
-            o
-        }
-    }
-}
-
-impl CustomOp3 for GatAttention {
-    fn name(&self) -> &'static str {
-        "orla-gat-attention"
-    }
-
-    fn cpu_fwd(
-        &self,
-        s1: &CpuStorage,
-        l1: &Layout,
-        s2: &CpuStorage,
-        l2: &Layout,
-        s3: &CpuStorage,
-        l3: &Layout,
-    ) -> Result<(CpuStorage, Shape)> {
-        let (wh, a_src, a_dst) = (
-            f32s(s1, l1, self.name())?,
-            f32s(s2, l2, self.name())?,
-            f32s(s3, l3, self.name())?,
-        );
+    /// The forward output `(B, N, out_dim)`: each node's attention-weighted sum of its
+    /// neighbours' `wh`, times `scale` (1, or 1/H when heads are averaged).
+    #[inline(always)]
+    fn aggregate(&self, wh: &[f32], a_src: &[f32], a_dst: &[f32], scale: f32) -> Vec<f32> {
         let [bb, n, hh, o] = self.dims;
         let od = self.out_dim();
         let mut out = vec![0f32; bb * n * od];
-        let scale = if self.concat { 1.0 } else { 1.0 / hh as f32 };
         for b in 0..bb {
             for h in 0..hh {
                 let att = self.head(wh, a_src, a_dst, b, h);
@@ -479,30 +526,57 @@ impl CustomOp3 for GatAttention {
                 }
             }
         }
-        Ok((CpuStorage::F32(out), Shape::from((bb, n, od))))
+        out
     }
 
-    fn bwd(
-        &self,
-        wh_t: &Tensor,
-        a_src_t: &Tensor,
-        a_dst_t: &Tensor,
-        _res: &Tensor,
-        grad: &Tensor,
-    ) -> Result<(Option<Tensor>, Option<Tensor>, Option<Tensor>)> {
-        let (wh, a_src, a_dst, g) = (host(wh_t)?, host(a_src_t)?, host(a_dst_t)?, host(grad)?);
-        let [bb, n, hh, o] = self.dims;
-        let od = self.out_dim();
-        let scale = if self.concat { 1.0 } else { 1.0 / hh as f32 };
-        let mut dwh = vec![0f32; wh.len()];
-        let mut da_src = vec![0f32; a_src.len()];
-        let mut da_dst = vec![0f32; a_dst.len()];
+    fn out_dim(&self) -> usize {
+        let [_, _, h, o] = self.dims;
+        if self.concat {
+            h * o
+        } else {
+            o
+        }
+    }
+}
+
+/// [`GatAttention`]'s backward loops as a [`Kernel`]: given the host values of `wh`, both
+/// attention vectors and the output gradient `g`, adds the gradients into `dwh`, `da_src` and
+/// `da_dst` (zeroed by the caller).
+struct AttentionBackward<'a> {
+    op: &'a GatAttention,
+    wh: &'a [f32],
+    a_src: &'a [f32],
+    a_dst: &'a [f32],
+    g: &'a [f32],
+    dwh: &'a mut [f32],
+    da_src: &'a mut [f32],
+    da_dst: &'a mut [f32],
+}
+
+impl Kernel for AttentionBackward<'_> {
+    type Output = ();
+
+    #[inline(always)]
+    fn run(self) {
+        let AttentionBackward {
+            op,
+            wh,
+            a_src,
+            a_dst,
+            g,
+            dwh,
+            da_src,
+            da_dst,
+        } = self;
+        let [bb, n, hh, o] = op.dims;
+        let od = op.out_dim();
+        let scale = if op.concat { 1.0 } else { 1.0 / hh as f32 };
         let mut dalpha = vec![0f32; n * n];
         let (mut ds_src, mut ds_dst) = (vec![0f32; n], vec![0f32; n]);
         for b in 0..bb {
             for h in 0..hh {
-                let att = self.head(&wh, &a_src, &a_dst, b, h);
-                let col = if self.concat { h * o } else { 0 };
+                let att = op.head(wh, a_src, a_dst, b, h);
+                let col = if op.concat { h * o } else { 0 };
                 // out_i = scale · Σ_j α_ij Wh_j  ⇒  dα_ij = scale · G_i·Wh_j,  dWh_j += scale · α_ij G_i.
                 for i in 0..n {
                     let gi = &g[(b * n + i) * od + col..(b * n + i) * od + col + o];
@@ -512,7 +586,7 @@ impl CustomOp3 for GatAttention {
                             dalpha[i * n + j] = 0.0;
                             continue;
                         }
-                        let jo = self.at(b, j, h);
+                        let jo = op.at(b, j, h);
                         dalpha[i * n + j] = scale * dot(gi, &wh[jo..jo + o]);
                         for (d, &gv) in dwh[jo..jo + o].iter_mut().zip(gi) {
                             *d += scale * w * gv;
@@ -535,7 +609,7 @@ impl CustomOp3 for GatAttention {
                             continue;
                         }
                         let de = a * (dalpha[i * n + j] - s);
-                        let dz = if att.z[i * n + j] > 0.0 { de } else { de * self.slope };
+                        let dz = if att.z[i * n + j] > 0.0 { de } else { de * op.slope };
                         ds_dst[i] += dz;
                         ds_src[j] += dz;
                     }
@@ -543,7 +617,7 @@ impl CustomOp3 for GatAttention {
                 // s_src_j = a_src·Wh_j, s_dst_i = a_dst·Wh_i.
                 let (asrc, adst) = (&a_src[h * o..(h + 1) * o], &a_dst[h * o..(h + 1) * o]);
                 for k in 0..n {
-                    let ko = self.at(b, k, h);
+                    let ko = op.at(b, k, h);
                     let (gs, gd) = (ds_src[k], ds_dst[k]);
                     if gs == 0.0 && gd == 0.0 {
                         continue;
@@ -557,6 +631,81 @@ impl CustomOp3 for GatAttention {
                 }
             }
         }
+    }
+}
+
+/// [`GatAttention::aggregate`] as a [`Kernel`].
+struct Aggregate<'a> {
+    op: &'a GatAttention,
+    wh: &'a [f32],
+    a_src: &'a [f32],
+    a_dst: &'a [f32],
+    scale: f32,
+}
+
+impl Kernel for Aggregate<'_> {
+    type Output = Vec<f32>;
+
+    #[inline(always)]
+    fn run(self) -> Vec<f32> {
+        self.op.aggregate(self.wh, self.a_src, self.a_dst, self.scale)
+    }
+}
+
+impl CustomOp3 for GatAttention {
+    fn name(&self) -> &'static str {
+        "orla-gat-attention"
+    }
+
+    fn cpu_fwd(
+        &self,
+        s1: &CpuStorage,
+        l1: &Layout,
+        s2: &CpuStorage,
+        l2: &Layout,
+        s3: &CpuStorage,
+        l3: &Layout,
+    ) -> Result<(CpuStorage, Shape)> {
+        let (wh, a_src, a_dst) = (
+            f32s(s1, l1, self.name())?,
+            f32s(s2, l2, self.name())?,
+            f32s(s3, l3, self.name())?,
+        );
+        let [bb, n, hh, _] = self.dims;
+        let od = self.out_dim();
+        let scale = if self.concat { 1.0 } else { 1.0 / hh as f32 };
+        let out = vectorized(Aggregate {
+            op: self,
+            wh,
+            a_src,
+            a_dst,
+            scale,
+        });
+        Ok((CpuStorage::F32(out), Shape::from((bb, n, od))))
+    }
+
+    fn bwd(
+        &self,
+        wh_t: &Tensor,
+        a_src_t: &Tensor,
+        a_dst_t: &Tensor,
+        _res: &Tensor,
+        grad: &Tensor,
+    ) -> Result<(Option<Tensor>, Option<Tensor>, Option<Tensor>)> {
+        let (wh, a_src, a_dst, g) = (host(wh_t)?, host(a_src_t)?, host(a_dst_t)?, host(grad)?);
+        let mut dwh = vec![0f32; wh.len()];
+        let mut da_src = vec![0f32; a_src.len()];
+        let mut da_dst = vec![0f32; a_dst.len()];
+        vectorized(AttentionBackward {
+            op: self,
+            wh: &wh,
+            a_src: &a_src,
+            a_dst: &a_dst,
+            g: &g,
+            dwh: &mut dwh,
+            da_src: &mut da_src,
+            da_dst: &mut da_dst,
+        });
         let dev = wh_t.device();
         Ok((
             Some(Tensor::from_vec(dwh, wh_t.shape(), dev)?),

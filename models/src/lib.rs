@@ -15,6 +15,7 @@ pub mod io;
 pub mod ops;
 pub mod optim;
 pub mod shards;
+mod simd;
 
 pub use error::ModelError;
 pub use gat::{GatConfig, GatEncoder, GatLayer};

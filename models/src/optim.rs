@@ -31,6 +31,7 @@ use candle_core::{CpuStorage, DType, Layout, Storage, Tensor, Var};
 use rayon::prelude::*;
 
 use crate::error::ModelError;
+use crate::simd::{vectorized, Kernel};
 
 /// Format tag written into the metadata of saved optimiser state.
 const STATE_FORMAT: &str = "orla-adam-v1";
@@ -143,6 +144,7 @@ struct AdamUpdate {
 
 impl AdamUpdate {
     /// Updates `p`, `m` and `v` (equal lengths) element by element with the gradient `g`.
+    #[inline(always)]
     fn apply(&self, p: &mut [f32], g: &[f32], m: &mut [f32], v: &mut [f32]) {
         let k = p.len();
         let (g, m, v) = (&g[..k], &mut m[..k], &mut v[..k]);
@@ -161,6 +163,24 @@ impl AdamUpdate {
             v[j] = b2 * v[j] + (1.0 - b2) * g * g;
             p[j] -= step_size * m[j] / (v[j].sqrt() / bc2_sqrt + eps);
         }
+    }
+}
+
+/// [`AdamUpdate::apply`] on one run of elements, as a [`Kernel`].
+struct UpdateKernel<'a> {
+    u: AdamUpdate,
+    p: &'a mut [f32],
+    g: &'a [f32],
+    m: &'a mut [f32],
+    v: &'a mut [f32],
+}
+
+impl Kernel for UpdateKernel<'_> {
+    type Output = ();
+
+    #[inline(always)]
+    fn run(self) {
+        self.u.apply(self.p, self.g, self.m, self.v)
     }
 }
 
@@ -187,9 +207,15 @@ impl InPlace<'_> {
                 .zip(g.par_chunks(UPDATE_CHUNK))
                 .zip(m.par_chunks_mut(UPDATE_CHUNK))
                 .zip(v.par_chunks_mut(UPDATE_CHUNK))
-                .for_each(|(((p, g), m), v)| u.apply(p, g, m, v));
+                .for_each(|(((p, g), m), v)| vectorized(UpdateKernel { u, p, g, m, v }));
         } else {
-            u.apply(p, g, &mut m, &mut v);
+            vectorized(UpdateKernel {
+                u,
+                p,
+                g,
+                m: &mut m,
+                v: &mut v,
+            });
         }
     }
 }
