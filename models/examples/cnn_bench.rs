@@ -234,9 +234,9 @@ fn main() -> Result<()> {
         ([BATCH, 4, 84, 84], [32, 4, 8, 8], 4, false),
         ([BATCH, 32, 20, 20], [64, 32, 4, 4], 2, true),
         ([BATCH, 64, 9, 9], [64, 64, 3, 3], 1, true),
-        ([BATCH, 12, 48, 48], [32, 12, 8, 8], 4, false),
-        ([BATCH, 32, 11, 11], [64, 32, 4, 4], 2, true),
-        ([BATCH, 64, 4, 4], [64, 64, 3, 3], 1, true),
+        ([BATCH, 12, 48, 48], [32, 12, 8, 8], 2, false),
+        // 48×48 frames: first stride 2; the third layer is then the 84×84 one again.
+        ([BATCH, 32, 21, 21], [64, 32, 4, 4], 2, true),
     ] {
         if layers {
             bench_layer(x, w, s, dx)?;

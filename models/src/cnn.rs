@@ -10,15 +10,21 @@
 //!
 //! | layer | op | output (84×84 input) | output (48×48 input) |
 //! |---|---|---|---|
-//! | `conv0` | conv 32, 8×8, stride 4, ReLU | (B, 32, 20, 20) | (B, 32, 11, 11) |
-//! | `conv1` | conv 64, 4×4, stride 2, ReLU | (B, 64, 9, 9) | (B, 64, 4, 4) |
-//! | `conv2` | conv 64, 3×3, stride 1, ReLU | (B, 64, 7, 7) | (B, 64, 2, 2) |
+//! | `conv0` | conv 32, 8×8, stride 4 (84×84 and up) or 2 (smaller frames), ReLU | (B, 32, 20, 20) | (B, 32, 21, 21) |
+//! | `conv1` | conv 64, 4×4, stride 2, ReLU | (B, 64, 9, 9) | (B, 64, 9, 9) |
+//! | `conv2` | conv 64, 3×3, stride 1, ReLU | (B, 64, 7, 7) | (B, 64, 7, 7) |
 //! | `fc` | flatten, linear 512, ReLU | (B, 512) | (B, 512) |
 //! | `head` | dueling: `Q = V + A − mean_a A` | (B, \|A\|) | (B, \|A\|) |
 //!
 //! The head is [`crate::heads::DuelingHead`] on the 512 features: a value MLP (512 → 128,
-//! LeakyReLU(0.01), → 1) and an advantage MLP (512 → 128, LeakyReLU(0.01), → |A|). The flatten size follows the frame size; frames smaller
-//! than 36×36 would shrink a feature map below 1×1 and are refused by [`NatureCnnDueling::new`].
+//! LeakyReLU(0.01), → 1) and an advantage MLP (512 → 128, LeakyReLU(0.01), → |A|).
+//!
+//! "Adapted to the frame size" is the first stride: Mnih's stride 4 is for 84×84 frames. On the
+//! 48×48 frames of our domains it left a 2×2 final map (flatten 256), too coarse to place a
+//! 2-pixel ball against the paddle: on Column-Balls with one ball the greedy policy collapsed to
+//! a single action (return −21, every ball missed) within 20k frames, its three Q-values within
+//! 0.01 of each other. Stride 2 there gives Nature's own 7×7×64 map. The flatten size follows the
+//! frame size; frames smaller than 22×22 would shrink a feature map below 1×1 and are refused by [`NatureCnnDueling::new`].
 //!
 //! Variable names (under the builder's prefix; these are the names in saved safetensors):
 //! `conv0.weight` (32, C, 8, 8), `conv0.bias`, `conv1.weight` (64, 32, 4, 4), `conv1.bias`,
@@ -38,8 +44,12 @@ use crate::error::ModelError;
 use crate::heads::DuelingHead;
 use crate::ops::{linear_fused, Activation, Conv2d};
 
-/// Output channels, kernel size and stride of the three convolutions (Mnih et al., 2015).
+/// Output channels, kernel size and stride of the three convolutions (Mnih et al., 2015); the
+/// first stride is for frames of 84×84 and up, see [`NatureCnnConfig::strides`].
 const CONV_LAYERS: [(usize, usize, usize); 3] = [(32, 8, 4), (64, 4, 2), (64, 3, 1)];
+
+/// The first convolution's stride on frames smaller than 84×84 (module doc).
+const SMALL_FRAME_STRIDE: usize = 2;
 
 /// Width of the dense layer after the convolutions.
 pub const FC_HIDDEN: usize = 512;
@@ -52,15 +62,26 @@ pub const HEAD_HIDDEN: usize = 128;
 pub struct NatureCnnConfig {
     /// Channels of the input frame stack (e.g. 4 grey frames, or 4 × 3 colour channels = 12).
     pub in_channels: usize,
-    /// Frame height in pixels; at least 36.
+    /// Frame height in pixels; at least 22.
     pub height: usize,
-    /// Frame width in pixels; at least 36.
+    /// Frame width in pixels; at least 22.
     pub width: usize,
     /// Number of discrete actions |A|: the width of the Q output.
     pub num_actions: usize,
 }
 
 impl NatureCnnConfig {
+    /// The three convolutions' strides: Mnih's `[4, 2, 1]` on frames of at least 84×84, `[2, 2, 1]`
+    /// on smaller ones (module doc).
+    pub fn strides(&self) -> [usize; 3] {
+        let first = if self.height >= 84 && self.width >= 84 {
+            CONV_LAYERS[0].2
+        } else {
+            SMALL_FRAME_STRIDE
+        };
+        [first, CONV_LAYERS[1].2, CONV_LAYERS[2].2]
+    }
+
     /// The (height, width) of each convolution's output, or why the frame is too small.
     pub fn feature_sizes(&self) -> std::result::Result<[(usize, usize); 3], ModelError> {
         if self.in_channels == 0 || self.num_actions == 0 {
@@ -71,11 +92,11 @@ impl NatureCnnConfig {
         }
         let (mut h, mut w) = (self.height, self.width);
         let mut sizes = [(0, 0); 3];
-        for (i, &(_, k, s)) in CONV_LAYERS.iter().enumerate() {
+        for (i, (&(_, k, _), s)) in CONV_LAYERS.iter().zip(self.strides()).enumerate() {
             if h < k || w < k {
                 return Err(ModelError::InvalidConfig(format!(
                     "Nature CNN: a {}x{} frame shrinks to {h}x{w} before conv{i}, smaller than its \
-                     {k}x{k} kernel; frames must be at least 36x36",
+                     {k}x{k} kernel; frames must be at least 22x22",
                     self.height, self.width
                 )));
             }
@@ -85,8 +106,8 @@ impl NatureCnnConfig {
         Ok(sizes)
     }
 
-    /// Input width of the `fc` layer: 64 · h · w of the last feature map (3136 for 84×84, 256
-    /// for 48×48).
+    /// Input width of the `fc` layer: 64 · h · w of the last feature map (3136 for 84×84 and for
+    /// 48×48).
     pub fn flatten_size(&self) -> std::result::Result<usize, ModelError> {
         let (h, w) = self.feature_sizes()?[2];
         Ok(CONV_LAYERS[2].0 * h * w)
@@ -118,12 +139,12 @@ impl NatureCnnDueling {
     /// Builds the network for `cfg`, creating (or loading) its variables through `vb`.
     ///
     /// Errors with [`ModelError::InvalidConfig`] when the frame is too small for the three
-    /// convolutions (below 36×36) or `cfg` has no channels or actions.
+    /// convolutions (below 22×22) or `cfg` has no channels or actions.
     pub fn new(cfg: &NatureCnnConfig, vb: VarBuilder) -> std::result::Result<Self, ModelError> {
         let flat = cfg.flatten_size()?;
         let mut cin = cfg.in_channels;
         let mut convs = Vec::with_capacity(CONV_LAYERS.len());
-        for (i, &(cout, k, s)) in CONV_LAYERS.iter().enumerate() {
+        for (i, (&(cout, k, _), s)) in CONV_LAYERS.iter().zip(cfg.strides()).enumerate() {
             convs.push(Conv2d::new(cin, cout, k, s, 0, vb.pp(format!("conv{i}")))?.with_activation(Activation::Relu));
             cin = cout;
         }
@@ -202,17 +223,20 @@ mod tests {
     fn flatten_sizes_follow_the_frame() {
         assert_eq!(cfg(4, 84, 3).feature_sizes().unwrap(), [(20, 20), (9, 9), (7, 7)]);
         assert_eq!(cfg(4, 84, 3).flatten_size().unwrap(), 3136);
-        assert_eq!(cfg(12, 48, 3).feature_sizes().unwrap(), [(11, 11), (4, 4), (2, 2)]);
-        assert_eq!(cfg(12, 48, 3).flatten_size().unwrap(), 256);
-        assert_eq!(cfg(1, 36, 2).flatten_size().unwrap(), 64);
-        for bad in [cfg(4, 35, 3), cfg(4, 7, 3), cfg(0, 84, 3), cfg(4, 84, 0)] {
+        assert_eq!(cfg(4, 84, 3).strides(), [4, 2, 1]);
+        // Smaller frames: first stride 2, so 48×48 ends on Nature's own 7×7 map.
+        assert_eq!(cfg(12, 48, 3).strides(), [2, 2, 1]);
+        assert_eq!(cfg(12, 48, 3).feature_sizes().unwrap(), [(21, 21), (9, 9), (7, 7)]);
+        assert_eq!(cfg(12, 48, 3).flatten_size().unwrap(), 3136);
+        assert_eq!(cfg(1, 36, 2).flatten_size().unwrap(), 64 * 4 * 4);
+        for bad in [cfg(4, 21, 3), cfg(4, 7, 3), cfg(0, 84, 3), cfg(4, 84, 0)] {
             let err = bad.flatten_size().unwrap_err();
             assert!(matches!(err, ModelError::InvalidConfig(_)), "{err}");
         }
         let vm = VarMap::new();
         let vb = VarBuilder::from_varmap(&vm, DType::F32, &Device::Cpu);
-        let err = NatureCnnDueling::new(&cfg(4, 30, 3), vb).unwrap_err().to_string();
-        assert!(err.contains("at least 36x36"), "{err}");
+        let err = NatureCnnDueling::new(&cfg(4, 21, 3), vb).unwrap_err().to_string();
+        assert!(err.contains("at least 22x22"), "{err}");
     }
 
     #[test]
@@ -251,7 +275,7 @@ mod tests {
         };
         let leaky = |h: Tensor| h.maximum(&h.affine(0.01, 0.0).unwrap()).unwrap();
         let mut h = x.clone();
-        for (i, &(cout, _, stride)) in CONV_LAYERS.iter().enumerate() {
+        for (i, (&(cout, _, _), stride)) in CONV_LAYERS.iter().zip(net.config().strides()).enumerate() {
             let (w, b) = (var(&format!("conv{i}.weight")), var(&format!("conv{i}.bias")));
             h = h.conv2d(&w, 0, stride, 1, 1).unwrap();
             h = h

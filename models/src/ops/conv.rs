@@ -731,6 +731,10 @@ mod tests {
         ([4, 6, 1, 1], [3, 6, 1, 1], 1, 0),
         // K·L = 72·1225: two images per block, so blocks of 2, 2, 2 and a remainder of 1.
         ([7, 8, 35, 35], [4, 8, 3, 3], 1, 1),
+        // The Nature CNN's layers on the 48×48 frames of our domains, batch 1 (acting) and 3.
+        ([1, 12, 48, 48], [32, 12, 8, 8], 4, 0),
+        ([3, 32, 11, 11], [64, 32, 4, 4], 2, 0),
+        ([1, 64, 4, 4], [64, 64, 3, 3], 1, 0),
     ];
 
     /// Shapes whose backward candle 0.11 itself gets wrong (it errors on a shape mismatch: it
