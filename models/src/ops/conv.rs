@@ -35,7 +35,7 @@
 //!
 //! Only `f32` on the CPU takes this path; other devices fall back to `Tensor::conv2d`.
 
-use super::{contiguous_f32, for_chunks};
+use super::{contiguous_f32, for_chunks, return_scratch, take_scratch};
 use candle_core::backend::BackendStorage;
 use candle_core::{bail, CpuStorage, CustomOp2, CustomOp3, DType, Layout, Module, Result, Shape, Tensor};
 use candle_nn::{Init, VarBuilder};
@@ -173,6 +173,26 @@ fn to_phases(x: &[f32], nb: usize, g: &Geometry, ph: Phases, xs: &mut [f32]) {
             dst.fill(0.0);
         }
         let src = &x[p * hw..][..hw];
+        if covered && (s == 2 || s == 4) {
+            // The Nature CNN's strides: a fixed-width deal that LLVM vectorises (deinterleaving
+            // loads), through a one-row scratch copied out to the `s` phase rows.
+            let mut dealt = [0f32; 4 * MAX_DEALT_ROW];
+            if ph.ws <= MAX_DEALT_ROW {
+                for (y, row) in src.chunks_exact(g.w).enumerate() {
+                    let (py, i) = (y % s, y / s);
+                    let dealt = &mut dealt[..s * ph.ws];
+                    if s == 2 {
+                        deal::<2>(row, dealt, ph.ws);
+                    } else {
+                        deal::<4>(row, dealt, ph.ws);
+                    }
+                    for (px, part) in dealt.chunks_exact(ph.ws).enumerate() {
+                        dst[(py * s + px) * pq + i * ph.ws..][..ph.ws].copy_from_slice(part);
+                    }
+                }
+                return;
+            }
+        }
         for (y, row) in src.chunks(g.w).enumerate() {
             let (py, i) = ((y + g.pad) % s, (y + g.pad) / s);
             for px in 0..s {
@@ -186,6 +206,20 @@ fn to_phases(x: &[f32], nb: usize, g: &Geometry, ph: Phases, xs: &mut [f32]) {
             }
         }
     });
+}
+
+/// Longest phase row [`deal`] handles (a 256-pixel-wide input at stride 4).
+const MAX_DEALT_ROW: usize = 64;
+
+/// Splits `row` (a multiple of `S` long) into its `S` phases: `out[px·ws + j] = row[j·S + px]`.
+fn deal<const S: usize>(row: &[f32], out: &mut [f32], ws: usize) {
+    let mut phases = out.chunks_exact_mut(ws);
+    let mut rows: [&mut [f32]; S] = std::array::from_fn(|_| phases.next().unwrap_or_default());
+    for (j, c) in row.chunks_exact(S).enumerate() {
+        for (px, r) in rows.iter_mut().enumerate() {
+            r[j] = c[px];
+        }
+    }
 }
 
 /// The adjoint of [`to_phases`]: reads each input pixel's gradient back out of the phase layout.
@@ -313,16 +347,14 @@ impl Conv2dOp {
             return Ok((CpuStorage::F32(out), Shape::from((g.b, g.cout, 1, 1))));
         }
         let (bb, ph) = (block_images(&g), Phases::new(&g));
-        let mut out = vec![0f32; g.b * g.cout * l];
-        let mut cols = CpuStorage::F32(vec![0f32; k * bb * l]);
-        let mut xs = vec![
-            0f32;
-            if Phases::is_identity(&g) {
-                0
-            } else {
-                bb * g.cin * ph.plane(&g)
-            }
-        ];
+        // Written in order, block after block, (image, channel) rows within one: no zero-fill.
+        let mut out = Vec::with_capacity(g.b * g.cout * l);
+        let mut cols = CpuStorage::F32(take_scratch(k * bb * l));
+        let mut xs = take_scratch(if Phases::is_identity(&g) {
+            0
+        } else {
+            bb * g.cin * ph.plane(&g)
+        });
         for b0 in (0..g.b).step_by(bb) {
             let nb = bb.min(g.b - b0);
             let CpuStorage::F32(buf) = &mut cols else {
@@ -338,16 +370,19 @@ impl Conv2dOp {
             // (Cout, K) · (K, nb·L) -> (Cout, nb·L)
             let w_l = Layout::contiguous_with_offset((g.cout, k), l2.start_offset());
             let prod = gemm(s2, w_l, &cols, strided(k, nb * l, nb * l, 1, 0), (g.cout, nb * l, k))?;
-            let out_blk = &mut out[b0 * g.cout * l..(b0 + nb) * g.cout * l];
-            for (i, dst) in out_blk.chunks_mut(l).enumerate() {
+            for i in 0..nb * g.cout {
                 let (bi, co) = (i / g.cout, i % g.cout);
                 let src = &prod[co * nb * l + bi * l..][..l];
                 let b = bias.map_or(0.0, |b| b[co]);
                 match self.activation {
-                    Activation::Identity => dst.iter_mut().zip(src).for_each(|(d, s)| *d = s + b),
-                    Activation::Relu => dst.iter_mut().zip(src).for_each(|(d, s)| *d = (s + b).max(0.0)),
+                    Activation::Identity => out.extend(src.iter().map(|s| s + b)),
+                    Activation::Relu => out.extend(src.iter().map(|s| (s + b).max(0.0))),
                 }
             }
+        }
+        return_scratch(xs);
+        if let CpuStorage::F32(cols) = cols {
+            return_scratch(cols);
         }
         Ok((CpuStorage::F32(out), Shape::from((g.b, g.cout, g.ho, g.wo))))
     }
@@ -448,16 +483,15 @@ impl CustomOp2 for GradPrep {
         let res = contiguous_f32(s2, l2, self.name())?;
         let g = &self.0;
         let (l, n) = (g.l(), g.n());
-        let mut gt = vec![0f32; g.cout * n];
-        for (i, (src, r)) in grad.chunks(l).zip(res.chunks(l)).enumerate() {
-            let (bi, co) = (i / g.cout, i % g.cout);
-            let dst = &mut gt[co * n + bi * l..][..l];
-            match self.1 {
-                Activation::Identity => dst.copy_from_slice(src),
-                Activation::Relu => {
-                    for ((d, s), r) in dst.iter_mut().zip(src).zip(r) {
-                        *d = if *r > 0.0 { *s } else { 0.0 };
-                    }
+        // Written in order, channel after channel, each image's run within one: no zero-fill.
+        let mut gt = Vec::with_capacity(g.cout * n);
+        for co in 0..g.cout {
+            for bi in 0..g.b {
+                let i = bi * g.cout + co;
+                let (src, r) = (&grad[i * l..][..l], &res[i * l..][..l]);
+                match self.1 {
+                    Activation::Identity => gt.extend_from_slice(src),
+                    Activation::Relu => gt.extend(src.iter().zip(r).map(|(s, r)| if *r > 0.0 { *s } else { 0.0 })),
                 }
             }
         }
@@ -516,9 +550,9 @@ impl CustomOp3 for Conv2dBwd {
         let (gw, gx) = out.split_at_mut(nw);
         let (bb, ph) = (block_images(g), Phases::new(g));
         let identity = Phases::is_identity(g);
-        let mut cols = CpuStorage::F32(vec![0f32; if self.need_w { k * bb * l } else { 0 }]);
+        let mut cols = CpuStorage::F32(take_scratch(if self.need_w { k * bb * l } else { 0 }));
         // Phase-layout scratch, for x (im2col) and then for the input gradient (col2im).
-        let mut xs = vec![0f32; if identity { 0 } else { bb * g.cin * ph.plane(g) }];
+        let mut xs = take_scratch(if identity { 0 } else { bb * g.cin * ph.plane(g) });
         for b0 in (0..g.b).step_by(bb) {
             let nb = bb.min(g.b - b0);
             // G_blk: columns b0·L .. (b0+nb)·L of G, row stride N.
@@ -552,6 +586,10 @@ impl CustomOp3 for Conv2dBwd {
                     from_phases(&xs, nb, g, ph, gx_blk);
                 }
             }
+        }
+        return_scratch(xs);
+        if let CpuStorage::F32(cols) = cols {
+            return_scratch(cols);
         }
         let len = out.len();
         Ok((CpuStorage::F32(out), Shape::from(len)))

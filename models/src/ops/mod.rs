@@ -45,6 +45,36 @@ fn for_chunks(out: &mut [f32], len: usize, f: impl Fn(usize, &mut [f32]) + Sync 
     }
 }
 
+thread_local! {
+    /// Scratch buffers kept per thread between calls (see [`take_scratch`]).
+    static SCRATCH: std::cell::RefCell<Vec<Vec<f32>>> = const { std::cell::RefCell::new(Vec::new()) };
+}
+
+/// A scratch buffer of at least `len` elements whose contents are unspecified (the caller writes
+/// every element it reads), taken from this thread's pool; hand it back with [`return_scratch`].
+///
+/// Why: the convolutions' column matrices and phase copies (about 1 MiB each) are needed for one
+/// call only; allocating them zero-filled at every call cost a memset each, and page faults when
+/// the allocator had returned the memory. Buffers are moved out of the pool, never borrowed from
+/// it, so a nested call (rayon can run another op's job on a waiting thread) just allocates.
+fn take_scratch(len: usize) -> Vec<f32> {
+    let mut v = SCRATCH.with(|s| s.borrow_mut().pop()).unwrap_or_default();
+    if v.len() < len {
+        v.resize(len, 0.0);
+    }
+    v
+}
+
+/// Returns a buffer from [`take_scratch`] to this thread's pool (at most four are kept).
+fn return_scratch(v: Vec<f32>) {
+    SCRATCH.with(|s| {
+        let mut pool = s.borrow_mut();
+        if pool.len() < 4 {
+            pool.push(v);
+        }
+    });
+}
+
 /// The f32 elements of a contiguous CPU tensor argument of a custom op, or an error naming it.
 fn contiguous_f32<'a>(s: &'a CpuStorage, l: &Layout, op: &str) -> Result<&'a [f32]> {
     let CpuStorage::F32(v) = s else {
