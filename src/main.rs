@@ -50,8 +50,8 @@ enum Command {
 /// they share Zenoh's receive threads (2 by default): two actors' chunks blocked on the learner's
 /// full queue took both, nothing was left to read the learner's socket, and the run stopped (the CNN
 /// config's 1 MB chunks did it within seconds). With more receive threads than links the learner's
-/// link always has one. Set for `orla train` only: with it, the separate-process learner of the
-/// garbage test left a latest-weights query unanswered (not yet understood).
+/// link always has one. Set for `orla train` only (the separate-process roles have a router of their
+/// own).
 const ZENOH_RUNTIME_DEFAULT: &str = "(rx: (worker_threads: 16))";
 
 /// Every buffer of a training step (im2col columns, activations, gradients) is freshly allocated;

@@ -483,19 +483,29 @@ impl Adam {
 fn global_norm(gs: &[Option<&Tensor>]) -> Result<f64, ModelError> {
     let mut total = 0.0;
     for g in gs.iter().flatten() {
-        total += with_host_f32("gradient", g, |x| {
-            let mut acc = [0f64; 8];
-            let chunks = x.chunks_exact(8);
-            let tail: f64 = chunks.remainder().iter().map(|&v| (v as f64) * (v as f64)).sum();
-            for c in chunks {
-                for k in 0..8 {
-                    acc[k] += (c[k] as f64) * (c[k] as f64);
-                }
-            }
-            acc.iter().sum::<f64>() + tail
-        })?;
+        total += with_host_f32("gradient", g, |x| vectorized(SumOfSquares(x)))?;
     }
     Ok(total.sqrt())
+}
+
+/// `Σ x²` in f64 with eight partial sums (a fixed order, so the same on every SIMD level).
+struct SumOfSquares<'a>(&'a [f32]);
+
+impl Kernel for SumOfSquares<'_> {
+    type Output = f64;
+
+    #[inline(always)]
+    fn run(self) -> f64 {
+        let mut acc = [0f64; 8];
+        let chunks = self.0.chunks_exact(8);
+        let tail: f64 = chunks.remainder().iter().map(|&v| (v as f64) * (v as f64)).sum();
+        for c in chunks {
+            for k in 0..8 {
+                acc[k] += (c[k] as f64) * (c[k] as f64);
+            }
+        }
+        acc.iter().sum::<f64>() + tail
+    }
 }
 
 /// PyTorch's `clip_grad_norm_` factor: `max_norm / (norm + 1e-6)`, at most 1.
