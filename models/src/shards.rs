@@ -79,25 +79,25 @@ pub fn sharded_gradients<T: Send, E: From<candle_core::Error> + Send>(
             .map(|r| run(r.clone()))
             .collect::<std::result::Result<_, E>>()?
     } else {
-        std::thread::scope(|s| {
-            let handles: Vec<_> = shards
-                .iter()
-                .enumerate()
-                .map(|(i, r)| {
-                    let run = &run;
-                    s.spawn(move || -> std::result::Result<(GradStore, T), E> {
-                        shard_pool(i)?.install(|| run(r.clone()))
-                    })
-                })
-                .collect();
-            handles
-                .into_iter()
-                .map(|h| match h.join() {
-                    Ok(r) => r,
-                    Err(p) => std::panic::resume_unwind(p),
-                })
-                .collect::<std::result::Result<_, E>>()
-        })?
+        // Dispatched through the global pool's (already running) workers, each of which hands its
+        // shard to that shard's pool: spawning a thread per shard and step had cost the GAT update
+        // (~1.3 ms) about a fifth of its time on 2 threads.
+        let mut slots: Vec<Option<std::result::Result<(GradStore, T), E>>> = shards.iter().map(|_| None).collect();
+        rayon::scope(|s| {
+            for (i, (r, slot)) in shards.iter().zip(slots.iter_mut()).enumerate() {
+                let run = &run;
+                s.spawn(move |_| {
+                    *slot = Some(match shard_pool(i) {
+                        Ok(pool) => pool.install(|| run(r.clone())),
+                        Err(e) => Err(e.into()),
+                    });
+                });
+            }
+        });
+        slots
+            .into_iter()
+            .map(|slot| slot.unwrap_or_else(|| Err(candle_core::Error::Msg("a shard did not run".into()).into())))
+            .collect::<std::result::Result<_, E>>()?
     };
     let (stores, extras): (Vec<GradStore>, Vec<T>) = parts.into_iter().unzip();
     Ok((sum_gradients(vars, &stores)?, extras))
