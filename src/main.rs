@@ -61,6 +61,18 @@ static ALLOCATOR: mimalloc::MiMalloc = mimalloc::MiMalloc;
 
 fn main() -> std::process::ExitCode {
     let cli = Cli::parse();
+    // The command's own tensor-maths thread count first: `configure_threads` only fills in what is
+    // still unset (one thread per physical core). Acting and evaluation run batch-1 forwards.
+    let threads = match &cli.command {
+        Command::Train(a) => a.threads(),
+        Command::Learner(a) => a.threads(),
+        Command::Actor(_) | Command::Eval(_) | Command::Coverage(_) => Some(1),
+        Command::Bench(cmd::bench::BenchCommand::Transport { .. }) => Some(1),
+        _ => None,
+    };
+    if let Some(n) = threads {
+        cmd::train::set_threads(n);
+    }
     orla_models::shards::configure_threads();
     // Only the one-process cluster needs it (separate processes have a router of their own); set
     // before any thread exists and before Zenoh reads it (at its first use).

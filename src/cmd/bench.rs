@@ -99,10 +99,7 @@ impl Report {
 pub fn run(cmd: BenchCommand) -> Result<()> {
     match cmd {
         BenchCommand::Envs { json, seconds, repeats } => envs(&Report::new(json), seconds, repeats.max(1)),
-        BenchCommand::Transport { json, seconds } => {
-            super::train::set_threads(1);
-            super::bench_transport::run(&Report::new(json), seconds)
-        }
+        BenchCommand::Transport { json, seconds } => super::bench_transport::run(&Report::new(json), seconds),
         BenchCommand::Learner { json, seconds, peer } => {
             super::bench_learner::run(&Report::new(json), json, seconds, peer.as_deref())
         }

@@ -180,11 +180,18 @@ pub struct LearnerArgs {
     /// any `--set`, e.g. a larger `train.frames`).
     #[arg(long, value_name = "RUN_DIR", conflicts_with_all = ["config", "run_dir"])]
     resume: Option<PathBuf>,
-    /// Threads for tensor maths (RAYON_NUM_THREADS wins if set).
-    #[arg(long, default_value_t = 1)]
-    threads: usize,
+    /// Threads for tensor maths; default: the physical core count (RAYON_NUM_THREADS wins if set).
+    #[arg(long)]
+    threads: Option<usize>,
     #[command(flatten)]
     zenoh: ZenohFlags,
+}
+
+impl LearnerArgs {
+    /// `--threads`, if given.
+    pub fn threads(&self) -> Option<usize> {
+        self.threads
+    }
 }
 
 /// The resolved config and learner settings of `--resume DIR` or a fresh run.
@@ -212,7 +219,6 @@ fn learner_settings(
 
 /// Run `orla learner` until the budget is spent or Ctrl-C.
 pub fn learner(a: LearnerArgs) -> Result<()> {
-    super::train::set_threads(a.threads);
     let settings = learner_settings(&a.run, a.run_dir, a.resume, None)?;
     let shutdown = Shutdown::new();
     stop_on_signals(&shutdown);
@@ -264,7 +270,6 @@ pub struct ActorArgs {
 
 /// Run `orla actor` until the run ends or Ctrl-C.
 pub fn actor(a: ActorArgs) -> Result<()> {
-    super::train::set_threads(1);
     let resolved = a.run.resolve(None)?;
     if a.list_instances {
         for (i, s) in resolved.train.iter().enumerate() {

@@ -31,17 +31,27 @@ pub struct TrainArgs {
     /// No progress bar (also off when stderr is not a terminal).
     #[arg(long)]
     quiet: bool,
-    /// Threads for tensor maths (RAYON_NUM_THREADS wins if set). The GAT is small: one thread is
-    /// about twice as fast as two here, because splitting tiny matrices costs more than it saves.
-    #[arg(long, default_value_t = 1)]
-    threads: usize,
+    /// Threads for tensor maths; default: the physical core count (RAYON_NUM_THREADS wins if
+    /// set). The DQN update splits its batch into one shard per thread, so a serial run is
+    /// deterministic for a given thread count.
+    #[arg(long)]
+    threads: Option<usize>,
     /// Zenoh flags for the embedded router (distributed mode), e.g. `--listen tcp/0.0.0.0:7447`
     /// so that actors on other machines can join the run.
     #[command(flatten)]
     zenoh: super::cluster::ZenohFlags,
 }
 
-/// Fix the tensor-maths thread count before candle first reads it.
+impl TrainArgs {
+    /// `--threads`, if given.
+    pub fn threads(&self) -> Option<usize> {
+        self.threads
+    }
+}
+
+/// Fix the tensor-maths thread count before candle first reads it, unless `RAYON_NUM_THREADS` is
+/// set. `main` calls it with the command's count before `shards::configure_threads` fills in the
+/// default (which would otherwise have set the variable first and made every `--threads` void).
 pub fn set_threads(n: usize) {
     if std::env::var_os("RAYON_NUM_THREADS").is_none() {
         std::env::set_var("RAYON_NUM_THREADS", n.max(1).to_string());
@@ -53,7 +63,6 @@ const DEFAULT_CONFIG: &str = include_str!("../../configs/column-balls/ggat-dqn.t
 
 /// Run `orla train`.
 pub fn train(a: TrainArgs) -> Result<()> {
-    set_threads(a.threads);
     let default = (DEFAULT_CONFIG, "the built-in default config");
     let local = if a.serial {
         None
@@ -169,7 +178,6 @@ pub struct EvalArgs {
 
 /// Run `orla eval`.
 pub fn eval(a: EvalArgs) -> Result<()> {
-    set_threads(1);
     anyhow::ensure!(a.episodes > 0, "--episodes must be at least 1");
     let (net, meta) = QNetwork::load_checkpoint(&a.checkpoint)?;
     let specs: Vec<EnvSpec> = if a.env.is_empty() {
@@ -218,7 +226,6 @@ pub struct CoverageArgs {
 
 /// Run `orla coverage`: the goal-coverage map of the paper's Figure 4.
 pub fn coverage(a: CoverageArgs) -> Result<()> {
-    set_threads(1);
     let (net, meta) = QNetwork::load_checkpoint(&a.checkpoint)?;
     let extractor = serial::checkpoint_extractor(&a.checkpoint, &meta, a.extractor.as_deref())?;
     let base = EnvSpec::parse(&a.env)?;
