@@ -92,13 +92,7 @@ impl std::fmt::Debug for Adam {
 
 /// Reads a tensor's values as a flat `Vec<f32>`, requiring dtype f32.
 fn host_f32(name: &str, t: &Tensor) -> Result<Vec<f32>, ModelError> {
-    if t.dtype() != DType::F32 {
-        return Err(ModelError::DTypeMismatch {
-            name: name.to_string(),
-            expected: "F32".into(),
-            found: format!("{:?}", t.dtype()),
-        });
-    }
+    check_f32(name, t)?;
     Ok(t.flatten_all()?.to_vec1::<f32>()?)
 }
 
