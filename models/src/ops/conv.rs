@@ -330,19 +330,23 @@ impl Conv2dOp {
         }
         let (k, l, chw) = (g.k(), g.l(), g.cin * g.h * g.w);
         if g.is_dense() {
-            // x (B, K) · Wᵀ (K, Cout) is already the (B, Cout) output: no im2col, no permute.
-            let x_l = Layout::contiguous_with_offset((g.b, k), l1.start_offset());
-            let w_t = strided(k, g.cout, 1, k, l2.start_offset());
-            let mut out = gemm(s1, x_l, s2, w_t, (g.b, g.cout, k))?;
-            for row in out.chunks_mut(g.cout) {
-                for (co, v) in row.iter_mut().enumerate() {
-                    let y = *v + bias.map_or(0.0, |b| b[co]);
-                    *v = if self.activation == Activation::Relu {
-                        y.max(0.0)
-                    } else {
-                        y
-                    };
-                }
+            // W (Cout, K) · xᵀ (K, B), then transposed to the (B, Cout) output with the bias and
+            // activation: no im2col. Not x · Wᵀ, which is the same product: the `gemm` crate
+            // computes a row-major product as its transpose, and for x · Wᵀ that makes it pack all
+            // of W at every call (the Nature CNN's fc, 1.6M weights for 16 rows: 1.64 ms against
+            // 0.53 ms on one thread, measured with both orientations back to back).
+            let w_l = Layout::contiguous_with_offset((g.cout, k), l2.start_offset());
+            let x_t = strided(k, g.b, 1, k, l1.start_offset());
+            let prod = gemm(s2, w_l, s1, x_t, (g.cout, g.b, k))?;
+            let mut out = Vec::with_capacity(g.b * g.cout);
+            for bi in 0..g.b {
+                out.extend((0..g.cout).map(|co| {
+                    let y = prod[co * g.b + bi] + bias.map_or(0.0, |b| b[co]);
+                    match self.activation {
+                        Activation::Identity => y,
+                        Activation::Relu => y.max(0.0),
+                    }
+                }));
             }
             return Ok((CpuStorage::F32(out), Shape::from((g.b, g.cout, 1, 1))));
         }
