@@ -148,19 +148,6 @@ fn sum_gradients(vars: &[Var], stores: &[GradStore]) -> Result<GradStore> {
 }
 
 /// `d += x`, element by element, as a [`crate::simd::Kernel`].
-struct AddInto<'a> {
-    d: &'a mut [f32],
-    x: &'a [f32],
-}
-
-impl crate::simd::Kernel for AddInto<'_> {
-    type Output = ();
-
-    #[inline(always)]
-    fn run(self) {
-        self.d.iter_mut().zip(self.x).for_each(|(d, x)| *d += x)
-    }
-}
 
 /// Elements per parallel chunk of [`AddAssign`].
 const ADD_CHUNK: usize = 1 << 14;
@@ -194,7 +181,7 @@ impl candle_core::InplaceOp2 for AddAssign {
             candle_core::bail!("orla-add-assign: gradients differ in length")
         }
         let (d, x) = (&mut d[da..db], &x[xa..xb]);
-        let add = |(d, x): (&mut [f32], &[f32])| crate::simd::vectorized(AddInto { d, x });
+        let add = |(dst, src): (&mut [f32], &[f32])| crate::simd::vectorized(crate::simd::AddInto { dst, src });
         if d.len() >= 2 * ADD_CHUNK && rayon::current_num_threads() > 1 {
             d.par_chunks_mut(ADD_CHUNK).zip(x.par_chunks(ADD_CHUNK)).for_each(add);
         } else {

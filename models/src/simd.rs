@@ -36,3 +36,18 @@ impl<K: Kernel> pulp::WithSimd for Dispatch<K> {
 pub(crate) fn vectorized<K: Kernel>(kernel: K) -> K::Output {
     pulp::Arch::new().dispatch(Dispatch(kernel))
 }
+
+/// `dst += src` element by element (over the shorter of the two).
+pub(crate) struct AddInto<'a> {
+    pub dst: &'a mut [f32],
+    pub src: &'a [f32],
+}
+
+impl Kernel for AddInto<'_> {
+    type Output = ();
+
+    #[inline(always)]
+    fn run(self) {
+        self.dst.iter_mut().zip(self.src).for_each(|(d, x)| *d += x)
+    }
+}

@@ -552,6 +552,8 @@ impl CustomOp3 for Conv2dBwd {
         }
         let mut out = vec![0f32; nw + nx];
         let (gw, gx) = out.split_at_mut(nw);
+        // grad_Wᵀ (K, Cout), summed over the blocks.
+        let mut grad_w_t: Option<Vec<f32>> = None;
         let (bb, ph) = (block_images(g), Phases::new(g));
         let identity = Phases::is_identity(g);
         let mut cols = CpuStorage::F32(take_scratch(if self.need_w { k * bb * l } else { 0 }));
@@ -572,10 +574,16 @@ impl CustomOp3 for Conv2dBwd {
                     to_phases(x_blk, nb, g, ph, &mut xs);
                     im2col(&xs, nb, g, ph, buf);
                 }
-                // (Cout, nb·L) · (nb·L, K): cols_blk read transposed.
-                let cols_t = strided(nb * l, k, 1, nb * l, 0);
-                let part = gemm(s3, g_blk.clone(), &cols, cols_t, (g.cout, k, nb * l))?;
-                gw.iter_mut().zip(&part).for_each(|(a, p)| *a += p);
+                // (K, nb·L) · (nb·L, Cout): G_blk read transposed. The transpose of grad_W's
+                // block, summed as such and transposed once at the end: as (Cout, nb·L) ·
+                // (nb·L, K) the `gemm` crate packs the whole column matrix (conv1 of the Nature CNN:
+                // 144 µs against 97 µs per block on one thread, measured back to back).
+                let g_blk_t = strided(nb * l, g.cout, 1, n, l3.start_offset() + b0 * l);
+                let part = gemm(&cols, Layout::contiguous((k, nb * l)), s3, g_blk_t, (k, g.cout, nb * l))?;
+                match &mut grad_w_t {
+                    None => grad_w_t = Some(part),
+                    Some(sum) => add_into(sum, &part),
+                }
             }
             if self.need_x {
                 // (K, Cout) · (Cout, nb·L): W read transposed.
@@ -595,9 +603,19 @@ impl CustomOp3 for Conv2dBwd {
         if let CpuStorage::F32(cols) = cols {
             return_scratch(cols);
         }
+        if let Some(sum) = grad_w_t {
+            for (kk, row) in sum.chunks_exact(g.cout).enumerate() {
+                row.iter().enumerate().for_each(|(co, v)| gw[co * k + kk] = *v);
+            }
+        }
         let len = out.len();
         Ok((CpuStorage::F32(out), Shape::from(len)))
     }
+}
+
+/// `dst += src`, element by element, vectorised (see [`crate::simd`]).
+fn add_into(dst: &mut [f32], src: &[f32]) {
+    crate::simd::vectorized(crate::simd::AddInto { dst, src })
 }
 
 /// Whether the custom-op path applies: f32 tensors on the CPU.
