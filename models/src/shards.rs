@@ -147,8 +147,6 @@ fn sum_gradients(vars: &[Var], stores: &[GradStore]) -> Result<GradStore> {
     Ok(summed)
 }
 
-/// `d += x`, element by element, as a [`crate::simd::Kernel`].
-
 /// Elements per parallel chunk of [`AddAssign`].
 const ADD_CHUNK: usize = 1 << 14;
 

@@ -62,7 +62,15 @@ struct Geometry {
 impl Geometry {
     /// Checks the shapes and computes the output size; errors are candle errors so they surface
     /// from `conv2d` like candle's own shape errors.
+    ///
+    /// A 2-D `x` (B, Cin) with a 2-D `w` (Cout, Cin) is a dense layer: a 1×1 kernel on 1×1 images.
     fn new(x: &[usize], w: &[usize], stride: usize, pad: usize) -> Result<Self> {
+        if let (&[b, cin], &[cout, cin_w]) = (x, w) {
+            if cin != cin_w {
+                bail!("linear: input has {cin} features but the weight expects {cin_w}")
+            }
+            return Self::new(&[b, cin, 1, 1], &[cout, cin, 1, 1], 1, 0);
+        }
         let (&[b, cin, h, wi], &[cout, cin_w, kh, kw]) = (x, w) else {
             bail!("conv2d: input must be (B, Cin, H, W) and weight (Cout, Cin, kh, kw), got {x:?} and {w:?}")
         };
@@ -348,7 +356,12 @@ impl Conv2dOp {
                     }
                 }));
             }
-            return Ok((CpuStorage::F32(out), Shape::from((g.b, g.cout, 1, 1))));
+            let shape = if l1.dims().len() == 2 {
+                Shape::from((g.b, g.cout))
+            } else {
+                Shape::from((g.b, g.cout, 1, 1))
+            };
+            return Ok((CpuStorage::F32(out), shape));
         }
         let (bb, ph) = (block_images(&g), Phases::new(&g));
         // Written in order, block after block, (image, channel) rows within one: no zero-fill.
@@ -410,8 +423,16 @@ impl Conv2dOp {
         if !need_x && !need_w {
             return Ok([None, None, grad_b]);
         }
-        let bwd = Conv2dBwd { g, need_x, need_w };
-        let flat = x.contiguous()?.apply_op3_no_bwd(&w.contiguous()?, &gt, &bwd)?;
+        let (x, w) = (x.contiguous()?, w.contiguous()?);
+        let run = |need_x, need_w| x.apply_op3_no_bwd(&w, &gt, &Conv2dBwd { g, need_x, need_w });
+        if g.is_dense() {
+            // One op per gradient: each returns its GEMM's output as it is. In one buffer, the
+            // fc's 1.6M-element weight gradient was copied once more.
+            let grad_w = need_w.then(|| run(false, true)?.reshape(w.shape())).transpose()?;
+            let grad_x = need_x.then(|| run(true, false)?.reshape(x.shape())).transpose()?;
+            return Ok([grad_x, grad_w, grad_b]);
+        }
+        let flat = run(need_x, need_w)?;
         let nw = if need_w { w.elem_count() } else { 0 };
         let grad_w = if need_w {
             Some(flat.narrow(0, 0, nw)?.reshape(w.shape())?)
@@ -536,17 +557,20 @@ impl CustomOp3 for Conv2dBwd {
         let nx = if self.need_x { g.b * chw } else { 0 };
         if g.is_dense() {
             // x is (B, K) and G is (Cout, B): grad_W = G · x, grad_x = Gᵀ · W, no im2col/col2im.
-            let mut out = Vec::with_capacity(nw + nx);
-            let g_l = Layout::contiguous_with_offset((g.cout, n), l3.start_offset());
-            if self.need_w {
-                let x_l = Layout::contiguous_with_offset((g.b, k), l1.start_offset());
-                out.extend(gemm(s3, g_l.clone(), s1, x_l, (g.cout, k, g.b))?);
-            }
-            if self.need_x {
-                let g_t = strided(g.b, g.cout, 1, n, l3.start_offset());
-                let w_l = Layout::contiguous_with_offset((g.cout, k), l2.start_offset());
-                out.extend(gemm(s3, g_t, s2, w_l, (g.b, k, g.cout))?);
-            }
+            // `backward` asks for one of the two per call, so the GEMM's output is the result.
+            let out = match (self.need_w, self.need_x) {
+                (true, false) => {
+                    let g_l = Layout::contiguous_with_offset((g.cout, n), l3.start_offset());
+                    let x_l = Layout::contiguous_with_offset((g.b, k), l1.start_offset());
+                    gemm(s3, g_l, s1, x_l, (g.cout, k, g.b))?
+                }
+                (false, true) => {
+                    let g_t = strided(g.b, g.cout, 1, n, l3.start_offset());
+                    let w_l = Layout::contiguous_with_offset((g.cout, k), l2.start_offset());
+                    gemm(s3, g_t, s2, w_l, (g.b, k, g.cout))?
+                }
+                _ => bail!("{}: a dense layer's gradients are computed one per call", self.name()),
+            };
             let len = out.len();
             return Ok((CpuStorage::F32(out), Shape::from(len)));
         }
@@ -618,8 +642,33 @@ fn add_into(dst: &mut [f32], src: &[f32]) {
     crate::simd::vectorized(crate::simd::AddInto { dst, src })
 }
 
+/// The public convolutions take 4-D tensors only (a 2-D pair is [`dense_fused`]'s).
+fn check_rank4(x: &Tensor, w: &Tensor) -> Result<()> {
+    if x.rank() != 4 || w.rank() != 4 {
+        bail!(
+            "conv2d: input must be (B, Cin, H, W) and weight (Cout, Cin, kh, kw), got {:?} and {:?}",
+            x.dims(),
+            w.dims()
+        )
+    }
+    Ok(())
+}
+
+/// `activation(x · wᵀ + bias)` for `x` (B, in), `w` (out, in) and `bias` (out) on the convolution
+/// op as a 1×1 kernel, with no reshape: a reshaped variable is one more node in candle's backprop,
+/// whose gradient is zero-filled and added to once more (1.6M elements for the Nature CNN's fc).
+/// For f32 CPU tensors only; [`super::linear_fused`] checks the shapes and falls back elsewhere.
+pub(super) fn dense_fused(x: &Tensor, w: &Tensor, bias: &Tensor, activation: Activation) -> Result<Tensor> {
+    let op = Conv2dOp {
+        stride: 1,
+        pad: 0,
+        activation,
+    };
+    x.contiguous()?.apply_op3(&w.contiguous()?, &bias.contiguous()?, op)
+}
+
 /// Whether the custom-op path applies: f32 tensors on the CPU.
-fn fast_path(ts: &[&Tensor]) -> bool {
+pub(super) fn fast_path(ts: &[&Tensor]) -> bool {
     ts.iter().all(|t| t.device().is_cpu() && t.dtype() == DType::F32)
 }
 
@@ -630,6 +679,7 @@ fn fast_path(ts: &[&Tensor]) -> bool {
 /// Same values as `x.conv2d(w, padding, stride, 1, 1)`, with a GEMM backward (module doc). f32 CPU
 /// tensors take the fast path; anything else is handed to candle's `conv2d`.
 pub fn conv2d(x: &Tensor, w: &Tensor, stride: usize, padding: usize) -> Result<Tensor> {
+    check_rank4(x, w)?;
     if !fast_path(&[x, w]) {
         return x.conv2d(w, padding, stride, 1, 1);
     }
@@ -657,6 +707,7 @@ pub fn conv2d_fused(
     padding: usize,
     activation: Activation,
 ) -> Result<Tensor> {
+    check_rank4(x, w)?;
     let g = Geometry::new(x.dims(), w.dims(), stride, padding)?;
     if bias.dims() != [g.cout] {
         bail!("conv2d_fused: bias must be ({}), got {:?}", g.cout, bias.dims())

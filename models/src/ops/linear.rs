@@ -4,33 +4,36 @@
 //! reaches the `(out, in)` variable through the transpose's backward as a transposed view, and
 //! every later op on it (the gradient accumulation's add, the optimiser's update) takes candle's
 //! strided slow path over the whole matrix; for the Nature CNN's 3136 × 512 `fc` that costs
-//! several milliseconds per update. Run as a 1×1 convolution on `(B, in, 1, 1)`, the same layer
-//! gets its weight gradient from one GEMM straight into `(out, in)` layout, and its bias and ReLU
-//! fused, like [`super::conv2d_fused`]. Small layers gain nothing; keep `candle_nn::Linear` there.
+//! several milliseconds per update. Run on the convolution op as a 1×1 kernel (the op takes the
+//! 2-D tensors as they are, so no reshape node adds its own gradient pass), the same layer gets its
+//! weight gradient from one GEMM straight into `(out, in)` layout, and its bias and ReLU fused,
+//! like [`super::conv2d_fused`]. Small layers gain nothing; keep `candle_nn::Linear` there.
 
 use candle_core::{bail, Result, Tensor};
 
-use super::conv::{conv2d_fused, Activation};
+use super::conv::{dense_fused, fast_path, Activation};
 
 /// `activation(x · wᵀ + bias)` for `x` (B, in), `w` (out, in), `bias` (out); returns (B, out).
 ///
 /// Same values and gradients as `candle_nn::Linear` followed by the activation, with the weight
 /// gradient produced contiguous in `(out, in)` layout (module doc).
 pub fn linear_fused(x: &Tensor, w: &Tensor, bias: &Tensor, activation: Activation) -> Result<Tensor> {
-    let (b, input) = x.dims2()?;
+    let (_, input) = x.dims2()?;
     let (out, w_in) = w.dims2()?;
     if input != w_in {
         bail!("linear_fused: input has {input} features but the weight expects {w_in}")
     }
-    let y = conv2d_fused(
-        &x.reshape((b, input, 1, 1))?,
-        &w.reshape((out, input, 1, 1))?,
-        bias,
-        1,
-        0,
-        activation,
-    )?;
-    y.reshape((b, out))
+    if bias.dims() != [out] {
+        bail!("linear_fused: bias must be ({out}), got {:?}", bias.dims())
+    }
+    if fast_path(&[x, w, bias]) {
+        return dense_fused(x, w, bias, activation);
+    }
+    let y = x.matmul(&w.t()?)?.broadcast_add(bias)?;
+    match activation {
+        Activation::Identity => Ok(y),
+        Activation::Relu => y.relu(),
+    }
 }
 
 #[cfg(test)]
@@ -84,5 +87,8 @@ mod tests {
             }
         }
         assert!(linear_fused(&x, &ramp(&[3, 6], 1.0), &b, Activation::Identity).is_err());
+        assert!(linear_fused(&x, &w, &ramp(&[4], 1.0), Activation::Identity).is_err());
+        // The convolutions keep to 4-D tensors.
+        assert!(crate::ops::conv2d(&x, &w, 1, 0).is_err());
     }
 }
