@@ -29,6 +29,8 @@
 use candle_core::backprop::GradStore;
 use candle_core::{Result, Tensor, Var};
 
+use crate::ops::deferred::Tape;
+
 /// Sets `CANDLE_NUM_THREADS=1` and `RAYON_NUM_THREADS` = candle's count of physical cores, each
 /// unless already set (see the module doc): candle's elementwise ops then run on the calling thread,
 /// the cores are rayon's and the shards', and no matrix product reads `/proc/cpuinfo`. Call at the
@@ -69,14 +71,18 @@ pub fn sharded_gradients<T: Send, E: From<candle_core::Error> + Send>(
     shards: &[std::ops::Range<usize>],
     loss: impl Fn(std::ops::Range<usize>) -> std::result::Result<(Tensor, T), E> + Sync,
 ) -> std::result::Result<(GradStore, Vec<T>), E> {
-    let run = |r: std::ops::Range<usize>| -> std::result::Result<(GradStore, T), E> {
-        let (l, extra) = loss(r)?;
-        Ok((l.backward()?, extra))
+    // The dense layers' weight gradients, computed for the whole batch at the end (`ops::deferred`).
+    let tape = std::sync::Arc::new(Tape::default());
+    let run = |i: usize, r: std::ops::Range<usize>| -> std::result::Result<(GradStore, T), E> {
+        tape.record_during(i, || {
+            let (l, extra) = loss(r)?;
+            Ok((l.backward()?, extra))
+        })
     };
     let parts: Vec<(GradStore, T)> = if shards.len() <= 1 {
         shards
             .iter()
-            .map(|r| run(r.clone()))
+            .map(|r| run(0, r.clone()))
             .collect::<std::result::Result<_, E>>()?
     } else {
         // Dispatched through the global pool's (already running) workers, each of which hands its
@@ -88,7 +94,7 @@ pub fn sharded_gradients<T: Send, E: From<candle_core::Error> + Send>(
                 let run = &run;
                 s.spawn(move |_| {
                     *slot = Some(match shard_pool(i) {
-                        Ok(pool) => pool.install(|| run(r.clone())),
+                        Ok(pool) => pool.install(|| run(i, r.clone())),
                         Err(e) => Err(e.into()),
                     });
                 });
@@ -100,7 +106,9 @@ pub fn sharded_gradients<T: Send, E: From<candle_core::Error> + Send>(
             .collect::<std::result::Result<_, E>>()?
     };
     let (stores, extras): (Vec<GradStore>, Vec<T>) = parts.into_iter().unzip();
-    Ok((sum_gradients(vars, &stores)?, extras))
+    let mut summed = sum_gradients(vars, &stores)?;
+    tape.finish(vars, &mut summed)?;
+    Ok((summed, extras))
 }
 
 /// The one-thread rayon pool that shard `i` runs on, built at its first use and kept for the
@@ -235,6 +243,58 @@ mod tests {
                 "no gradient for an unused variable"
             );
         }
+    }
+
+    /// A dense layer's weight gradient is left to the step's tape (`ops::deferred`) when the weight
+    /// is a variable: sharded, it must equal the plain whole-batch backward, also with the layer
+    /// applied twice, beside a derived weight (whose gradient flows through candle) and a variable
+    /// left out of `vars`.
+    #[test]
+    fn deferred_dense_gradients_equal_the_whole_batch_gradient() {
+        use crate::ops::{linear_fused, Activation};
+        let dev = Device::Cpu;
+        let ramp = |n: usize, k: f32| (0..n).map(|i| (i as f32 * k).sin() * 0.5).collect::<Vec<_>>();
+        let w = Var::from_vec(ramp(4 * 5, 0.7), (4, 5), &dev).unwrap();
+        let b = Var::from_vec(ramp(4, 1.1), 4, &dev).unwrap();
+        let w2 = Var::from_vec(ramp(3 * 4, 0.3), (3, 4), &dev).unwrap();
+        let b2 = Var::from_vec(ramp(3, 0.9), 3, &dev).unwrap();
+        let skipped = Var::from_vec(ramp(4 * 5, 0.2), (4, 5), &dev).unwrap();
+        let x = Tensor::from_vec(ramp(7 * 5, 0.37), (7, 5), &dev).unwrap();
+        let share = |r: std::ops::Range<usize>| -> Result<(Tensor, ())> {
+            let xs = x.narrow(0, r.start, r.len())?;
+            let h = linear_fused(&xs, w.as_tensor(), b.as_tensor(), Activation::Relu)?;
+            let h2 = linear_fused(&xs, w.as_tensor(), b.as_tensor(), Activation::Identity)?;
+            let h3 = linear_fused(&xs, skipped.as_tensor(), b.as_tensor(), Activation::Identity)?;
+            // A derived weight: not deferred, its gradient reaches w2 through candle's graph.
+            let w2x2 = (w2.as_tensor() * 2.0)?;
+            let y = linear_fused(&(h + h2 + h3)?, &w2x2, b2.as_tensor(), Activation::Identity)?;
+            Ok(((y.sqr()?.sum_all()? / 7.0)?, ()))
+        };
+        let vars = [w.clone(), b.clone(), w2.clone(), b2.clone()];
+        let whole = share(0..7).unwrap().0.backward().unwrap();
+        for shards in [shard_ranges(7, 1), shard_ranges(7, 2), shard_ranges(7, 3)] {
+            let (g, _) = sharded_gradients(&vars, &shards, share).unwrap();
+            for v in &vars {
+                let got: Vec<f32> = g.get(v.as_tensor()).unwrap().flatten_all().unwrap().to_vec1().unwrap();
+                let want: Vec<f32> = whole
+                    .get(v.as_tensor())
+                    .unwrap()
+                    .flatten_all()
+                    .unwrap()
+                    .to_vec1()
+                    .unwrap();
+                assert!(got.iter().any(|x| *x != 0.0));
+                for (a, e) in got.iter().zip(&want) {
+                    assert!((a - e).abs() < 1e-5, "{} shards: {got:?} vs {want:?}", shards.len());
+                }
+            }
+            assert!(
+                g.get(skipped.as_tensor()).is_none(),
+                "a variable not asked for has no gradient"
+            );
+        }
+        // Outside a sharded step nothing is deferred: a plain backward has every gradient.
+        assert!(whole.get(w.as_tensor()).is_some() && whole.get(skipped.as_tensor()).is_some());
     }
 
     /// Large gradients take the parallel in-place sum; it must equal the plain sum, shard by shard.

@@ -427,7 +427,9 @@ impl Conv2dOp {
         let run = |need_x, need_w| x.apply_op3_no_bwd(&w, &gt, &Conv2dBwd { g, need_x, need_w });
         if g.is_dense() {
             // One op per gradient: each returns its GEMM's output as it is. In one buffer, the
-            // fc's 1.6M-element weight gradient was copied once more.
+            // fc's 1.6M-element weight gradient was copied once more. Inside a sharded step the
+            // weight gradient is left to the step's tape (see `deferred`).
+            let need_w = need_w && !super::deferred::defer(&w, &gt, &x.reshape((g.b, g.k()))?);
             let grad_w = need_w.then(|| run(false, true)?.reshape(w.shape())).transpose()?;
             let grad_x = need_x.then(|| run(true, false)?.reshape(x.shape())).transpose()?;
             return Ok([grad_x, grad_w, grad_b]);

@@ -9,9 +9,12 @@
 //! - [`conv`]: [`conv2d`] (im2col + GEMM forward and backward), [`conv2d_fused`] (with bias and
 //!   ReLU in the same op) and the [`Conv2d`] layer.
 //! - [`linear`]: [`linear_fused`], a large dense layer on the same op (contiguous weight gradient).
+//! - [`deferred`]: in a sharded step, the dense op's weight gradient computed once for the whole
+//!   batch instead of per shard.
 //! - [`pool`]: [`max_pool2x2`] and [`upsample_nearest2x`].
 
 pub mod conv;
+pub mod deferred;
 pub mod linear;
 pub mod pool;
 
