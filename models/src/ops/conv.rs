@@ -250,18 +250,62 @@ fn from_phases(dxs: &[f32], nb: usize, g: &Geometry, ph: Phases, dx: &mut [f32])
     });
 }
 
+/// `dst.copy_from_slice(src)` for the short runs of im2col and the phase split (7 to 21 floats in
+/// the Nature CNN), as fixed-size moves of 8 and 4 floats, the last one overlapping the one before:
+/// `copy_from_slice` of a run-time length calls `memmove`, whose call and size dispatch cost more
+/// than the copy at these lengths (memmove plus im2col's own loop were 14% of a Nature-CNN update).
+#[inline(always)]
+fn copy_run(dst: &mut [f32], src: &[f32]) {
+    let n = dst.len();
+    debug_assert_eq!(n, src.len());
+    match n {
+        8.. => {
+            for i in (0..n - 8).step_by(8) {
+                dst[i..i + 8].copy_from_slice(&src[i..i + 8]);
+            }
+            dst[n - 8..].copy_from_slice(&src[n - 8..n]);
+        }
+        4..8 => {
+            dst[..4].copy_from_slice(&src[..4]);
+            dst[n - 4..].copy_from_slice(&src[n - 4..n]);
+        }
+        _ => dst.iter_mut().zip(src).for_each(|(d, s)| *d = *s),
+    }
+}
+
 /// Unfolds `nb` images given in the phase layout `xs` into `cols`, the `(K, nb·L)` column matrix.
 fn im2col(xs: &[f32], nb: usize, g: &Geometry, ph: Phases, cols: &mut [f32]) {
-    let (l, plane) = (g.l(), ph.plane(g));
+    let l = g.l();
     for_chunks(&mut cols[..g.k() * nb * l], nb * l, |r, row| {
+        crate::simd::vectorized(Im2colRow { xs, g, ph, r, row })
+    });
+}
+
+/// Row `r` of the column matrix (one kernel tap, all `nb` images), as a SIMD kernel so that
+/// [`copy_run`]'s fixed-size moves are full-width vector moves.
+struct Im2colRow<'a> {
+    xs: &'a [f32],
+    g: &'a Geometry,
+    ph: Phases,
+    r: usize,
+    row: &'a mut [f32],
+}
+
+impl crate::simd::Kernel for Im2colRow<'_> {
+    type Output = ();
+
+    #[inline(always)]
+    fn run(self) {
+        let Self { xs, g, ph, r, row } = self;
+        let (l, plane) = (g.l(), ph.plane(g));
         let (kx, ky, ci) = (r % g.kw, (r / g.kw) % g.kh, r / (g.kw * g.kh));
         for (bi, dst_img) in row.chunks_mut(l).enumerate() {
             let src = &xs[(bi * g.cin + ci) * plane..][..plane];
             for (oy, dst) in dst_img.chunks_mut(g.wo).enumerate() {
-                dst.copy_from_slice(&src[ph.run(g, ky, kx, oy)..][..g.wo]);
+                copy_run(dst, &src[ph.run(g, ky, kx, oy)..][..g.wo]);
             }
         }
-    });
+    }
 }
 
 /// The adjoint of [`im2col`]: adds a `(K, nb·L)` column matrix into `dxs`, phase layout.
