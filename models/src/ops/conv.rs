@@ -1029,6 +1029,17 @@ mod tests {
     }
 
     #[test]
+    fn copy_run_copies_every_length() {
+        let src: Vec<f32> = (0..40).map(|i| i as f32).collect();
+        for n in 0..=33 {
+            let mut dst = vec![-1f32; n + 2];
+            copy_run(&mut dst[1..n + 1], &src[3..3 + n]);
+            assert_eq!(&dst[1..n + 1], &src[3..3 + n], "length {n}");
+            assert_eq!((dst[0], dst[n + 1]), (-1.0, -1.0), "length {n} wrote outside its run");
+        }
+    }
+
+    #[test]
     fn blocks_cover_the_batch() {
         let g = Geometry::new(&[7, 8, 35, 35], &[4, 8, 3, 3], 1, 1).unwrap();
         assert_eq!(block_images(&g), 2);
