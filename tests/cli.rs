@@ -145,6 +145,13 @@ fn bad_specs_fail_with_a_message_that_names_the_problem() {
 }
 
 #[test]
+fn bench_learner_rejects_zero_sittings() {
+    let o = orla(&["bench", "learner", "--sittings", "0"]);
+    assert!(!o.status.success());
+    assert!(stderr(&o).contains("--sittings"), "{}", stderr(&o));
+}
+
+#[test]
 fn bench_envs_prints_one_json_figure_a_line() {
     let o = orla(&["bench", "envs", "--json", "--seconds", "0.02", "--repeats", "1"]);
     assert!(o.status.success(), "{}", stderr(&o));

@@ -36,6 +36,10 @@ pub enum BenchCommand {
         /// A Python with torch 2.15 (see shared/peers/README.md) to run the peer in the same sitting.
         #[arg(long)]
         peer: Option<String>,
+        /// Sittings, one after another (ours, then the peer's, each time): each figure is the
+        /// median over them, each ratio the median of the sittings' ratios, shown with the range.
+        #[arg(long, default_value_t = 1, value_parser = clap::value_parser!(u32).range(1..=100))]
+        sittings: u32,
     },
     /// Experience ingest, weights broadcast and latest-weights query, each beside raw Zenoh.
     Transport {
@@ -93,6 +97,40 @@ impl Report {
             println!("{bench:<58} {value:>14.digits$} {unit}");
         }
     }
+
+    /// Print one figure measured once or more: the median, and with several values their range
+    /// (JSON: every value under `values`).
+    pub fn summary(&self, bench: &str, values: &[f64], unit: &str) {
+        let mut sorted = values.to_vec();
+        sorted.sort_by(f64::total_cmp);
+        let Some(median) = median(&sorted) else { return };
+        if sorted.len() == 1 {
+            return self.figure(bench, median, unit);
+        }
+        let (lo, hi) = (sorted[0], sorted[sorted.len() - 1]);
+        if self.json {
+            println!(
+                "{}",
+                serde_json::json!({"bench": bench, "value": median, "unit": unit, "values": values})
+            );
+        } else {
+            let digits = if median.abs() < 100.0 { 2 } else { 0 };
+            println!(
+                "{bench:<58} {median:>14.digits$} {unit}  (median of {}; {lo:.digits$}-{hi:.digits$})",
+                sorted.len()
+            );
+        }
+    }
+}
+
+/// The median of sorted values (the mean of the middle two for an even count).
+fn median(sorted: &[f64]) -> Option<f64> {
+    let n = sorted.len();
+    match n {
+        0 => None,
+        _ if n % 2 == 1 => Some(sorted[n / 2]),
+        _ => Some((sorted[n / 2 - 1] + sorted[n / 2]) / 2.0),
+    }
 }
 
 /// Run a `bench` subcommand.
@@ -100,9 +138,12 @@ pub fn run(cmd: BenchCommand) -> Result<()> {
     match cmd {
         BenchCommand::Envs { json, seconds, repeats } => envs(&Report::new(json), seconds, repeats.max(1)),
         BenchCommand::Transport { json, seconds } => super::bench_transport::run(&Report::new(json), seconds),
-        BenchCommand::Learner { json, seconds, peer } => {
-            super::bench_learner::run(&Report::new(json), json, seconds, peer.as_deref())
-        }
+        BenchCommand::Learner {
+            json,
+            seconds,
+            peer,
+            sittings,
+        } => super::bench_learner::run(&Report::new(json), json, seconds, peer.as_deref(), sittings as usize),
         BenchCommand::Extractor {
             json,
             steps,
@@ -175,5 +216,18 @@ fn steps_per_second(env: &mut dyn orla_envs::Env, frame: &mut Frame, render: boo
         if elapsed >= budget {
             return Ok(steps as f64 / elapsed.as_secs_f64());
         }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::median;
+
+    #[test]
+    fn median_of_odd_and_even_counts() {
+        assert_eq!(median(&[]), None);
+        assert_eq!(median(&[3.0]), Some(3.0));
+        assert_eq!(median(&[1.0, 2.0, 10.0]), Some(2.0));
+        assert_eq!(median(&[1.0, 2.0, 4.0, 10.0]), Some(3.0));
     }
 }

@@ -9,7 +9,7 @@
 //!
 //! Each thread count runs in a child process of its own (the thread pools are sized once per
 //! process). With `--peer PYTHON` the peer script runs right after, in the same sitting, and the
-//! ratios are printed.
+//! ratios are printed. `--sittings N` repeats the whole sitting N times and prints medians.
 
 use std::process::Command;
 use std::time::Instant;
@@ -148,10 +148,57 @@ pub fn measure_here(report: &Report, threads: usize, seconds: f64) -> Result<()>
     Ok(())
 }
 
-/// Run every thread count in a child process, then the peer if asked; print all figures.
-pub fn run(report: &Report, json: bool, seconds: f64, peer: Option<&str>) -> Result<()> {
+/// Run every thread count in a child process, then the peer if asked, `sittings` times in turn;
+/// print each figure (the median over the sittings, with their range when there are several).
+///
+/// A ratio is taken within each sitting (ours over the peer's figure measured right after it) and
+/// its median reported: on a shared machine both sides' speeds drift by up to 2× within minutes,
+/// so a ratio of two medians from different moments would mean less.
+pub fn run(report: &Report, json: bool, seconds: f64, peer: Option<&str>, sittings: usize) -> Result<()> {
+    let mut figures = Figures::default();
+    for sitting in 0..sittings.max(1) {
+        let ours = measure_children(seconds)?;
+        for (name, value, unit) in &ours {
+            figures.add(name, *value, unit);
+        }
+        if let Some(python) = peer {
+            for (name, value, unit) in measure_peer(python)? {
+                figures.add(&format!("peer/{name}"), value, &unit);
+                if let Some((_, o, _)) = ours.iter().find(|(n, _, _)| *n == name) {
+                    figures.add(&format!("ratio/{name}"), o / value, "x");
+                }
+            }
+        }
+        if sittings > 1 && !json {
+            eprintln!("sitting {} of {sittings} done", sitting + 1);
+        }
+    }
+    for (name, values, unit) in &figures.0 {
+        report.summary(name, values, unit);
+    }
+    if peer.is_none() && !json {
+        println!("(add --peer /path/to/python with torch installed to run the PyTorch peer beside these)");
+    }
+    Ok(())
+}
+
+/// Figures in the order first seen, each with its values over the sittings.
+#[derive(Default)]
+struct Figures(Vec<(String, Vec<f64>, String)>);
+
+impl Figures {
+    fn add(&mut self, name: &str, value: f64, unit: &str) {
+        match self.0.iter_mut().find(|(n, _, _)| n == name) {
+            Some((_, values, _)) => values.push(value),
+            None => self.0.push((name.to_string(), vec![value], unit.to_string())),
+        }
+    }
+}
+
+/// Our figures on 1 and on 2 threads, each thread count in a child process of its own.
+fn measure_children(seconds: f64) -> Result<Vec<(String, f64, String)>> {
     let exe = std::env::current_exe().context("locating the orla binary")?;
-    let mut ours = std::collections::HashMap::new();
+    let mut figures = Vec::new();
     for threads in [1usize, 2] {
         let out = Command::new(&exe)
             .args([
@@ -172,20 +219,19 @@ pub fn run(report: &Report, json: bool, seconds: f64, peer: Option<&str>) -> Res
         );
         for line in String::from_utf8_lossy(&out.stdout).lines() {
             let v: serde_json::Value = serde_json::from_str(line).context("bench child output")?;
-            let (name, value) = (
-                v["bench"].as_str().unwrap_or_default().to_string(),
-                v["value"].as_f64().unwrap_or(0.0),
-            );
-            report.figure(&name, value, v["unit"].as_str().unwrap_or_default());
-            ours.insert(name, value);
+            let (Some(name), Some(value), Some(unit)) = (v["bench"].as_str(), v["value"].as_f64(), v["unit"].as_str())
+            else {
+                anyhow::bail!("bench child printed an unexpected line: {line}")
+            };
+            figures.push((name.to_string(), value, unit.to_string()));
         }
     }
-    let Some(python) = peer else {
-        if !json {
-            println!("(add --peer /path/to/python with torch installed to run the PyTorch peer beside these)");
-        }
-        return Ok(());
-    };
+    Ok(figures)
+}
+
+/// The peer's figures on 1 and on 2 threads, under our names.
+fn measure_peer(python: &str) -> Result<Vec<(String, f64, String)>> {
+    let mut figures = Vec::new();
     for threads in [1usize, 2] {
         for (key, val) in run_peer(python, "torch_gat_dqn_bench.py", threads)? {
             let (ours_name, unit) = match key.as_str() {
@@ -194,14 +240,10 @@ pub fn run(report: &Report, json: bool, seconds: f64, peer: Option<&str>) -> Res
                 "cnn_dqn_update_per_s" => ("learner/cnn-dqn-update", "updates/s"),
                 _ => continue,
             };
-            let name = format!("{ours_name}/threads={threads}");
-            report.figure(&format!("peer/{name}"), val, unit);
-            if let Some(o) = ours.get(&name) {
-                report.figure(&format!("ratio/{name}"), o / val, "x");
-            }
+            figures.push((format!("{ours_name}/threads={threads}"), val, unit.to_string()));
         }
     }
-    Ok(())
+    Ok(figures)
 }
 
 /// Run peer script `name` on `threads` threads; its `key value` output lines.
