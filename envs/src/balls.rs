@@ -187,6 +187,7 @@ pub static COLUMN_BALLS: DomainInfo = DomainInfo {
         "catch balls moving up and down in columns; train on 1-3 balls in fixed columns, test on 4-5 in random ones",
     action_names: ACTIONS,
     type_names: &["paddle", "ball"],
+    agent_type: types::PADDLE,
     sprites: &[PADDLE_SPRITE, BALL_SPRITE],
     background: BACKGROUND,
     params: &[
@@ -218,6 +219,7 @@ pub static DIAGONAL_BALLS: DomainInfo = DomainInfo {
         "catch balls moving diagonally and bouncing off the walls; zero-shot from Column-Balls' training on 4-5 balls",
     action_names: ACTIONS,
     type_names: &["paddle", "ball"],
+    agent_type: types::PADDLE,
     sprites: &[PADDLE_SPRITE, BALL_SPRITE],
     background: BACKGROUND,
     params: &[
@@ -240,6 +242,7 @@ pub static MULTITYPE_BALLS: DomainInfo = DomainInfo {
     summary: "catch green balls and dodge red ones, moving diagonally; train on up to 2 green + 1 red, test on more",
     action_names: ACTIONS,
     type_names: &["paddle", "green-ball", "red-ball"],
+    agent_type: types::PADDLE,
     sprites: &[PADDLE_SPRITE, GREEN_SPRITE, RED_SPRITE],
     background: BACKGROUND,
     params: &[

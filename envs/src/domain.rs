@@ -39,6 +39,9 @@ pub struct DomainInfo {
     pub action_names: &'static [&'static str],
     /// Object type names, by type id.
     pub type_names: &'static [&'static str],
+    /// The type id of the object the agent moves (the paddle, the robot): what agent-relative node
+    /// features are measured from (`symbolic::GraphConfig::relative_to`).
+    pub agent_type: u8,
     /// How each type is drawn, by type id.
     pub sprites: &'static [Sprite],
     /// The fixed background colour.

@@ -37,6 +37,7 @@ pub static NAVIGATION: DomainInfo = DomainInfo {
     summary: "reach a goal from the centre of an 11x11 grid; train on goals within 2 cells, test anywhere",
     action_names: &["up", "down", "left", "right"],
     type_names: &["robot", "goal"],
+    agent_type: types::ROBOT,
     sprites: &[
         Sprite {
             color: Rgb([60, 120, 255]),

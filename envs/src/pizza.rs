@@ -80,6 +80,7 @@ pub static PIZZA: DomainInfo = DomainInfo {
     summary: "collect pizzas (+25) on a 6x6 grid before reaching the goal (+5); train on 1-2 pizzas, test on 3-5",
     action_names: &["up", "down", "left", "right"],
     type_names: &["robot", "goal", "pizza", "eaten-pizza"],
+    agent_type: types::ROBOT,
     sprites: &[
         Sprite {
             color: Rgb([60, 120, 255]),

@@ -16,6 +16,15 @@
 //! speed 2 on 48 px reads ≈ 0.4 rather than 0.04), and `θ = atan2(dy, dx)` in radians. An object with
 //! no history object (the first frame of an episode, or a type absent at t−1) has zero velocity and
 //! `θ = 0`. The graph is fully connected; the model adds self-loops.
+//!
+//! With [`GraphConfig::relative_to`] set to the agent's type (our addition, off by default), every
+//! node also carries its position relative to the agent's object, `[x − x_a, y − y_a]`, between θ
+//! and the one-hot (zeros when no object of that type is in the frame; the first one when there are
+//! several). Why: the test instances put objects where training never did (Column-Balls' random
+//! columns). With absolute positions only, what the paddle must do depends on the difference of two
+//! inputs that training saw at five ball columns, and G-GAT's zero-shot score on 4 and 5 random
+//! columns stayed at 0.26–0.61; with the offset as an input of its own it reached 0.8 and more
+//! (README, Results).
 
 use crate::{FrameSize, GoldObject};
 
@@ -46,6 +55,9 @@ pub struct GraphConfig {
     pub velocity_scale: f32,
     /// Objects beyond this many are dropped (in list order).
     pub max_nodes: usize,
+    /// The agent's type id, when nodes also carry their position relative to the agent's object
+    /// (module doc).
+    pub relative_to: Option<u8>,
 }
 
 impl GraphConfig {
@@ -55,13 +67,25 @@ impl GraphConfig {
             num_types,
             velocity_scale: 10.0,
             max_nodes: 64,
+            relative_to: None,
         }
     }
 
-    /// Features per node: `[x, y, dx, dy, θ]` and the one-hot type.
+    /// Features per node: `[x, y, dx, dy, θ]`, `[x − x_a, y − y_a]` with [`Self::relative_to`],
+    /// and the one-hot type.
     pub fn feature_dim(&self) -> usize {
-        5 + self.num_types
+        feature_dim(self.num_types, self.relative_to.is_some())
     }
+
+    /// Where the one-hot type starts in a node's features.
+    fn type_offset(&self) -> usize {
+        self.feature_dim() - self.num_types
+    }
+}
+
+/// Features per node for `num_types` object types, with or without the agent-relative position.
+pub fn feature_dim(num_types: usize, agent_relative: bool) -> usize {
+    5 + if agent_relative { 2 } else { 0 } + num_types
 }
 
 /// A symbolic state graph: `num_nodes` rows of `feature_dim` features (fully connected).
@@ -123,6 +147,12 @@ impl GraphBuilder {
         out.features.clear();
         out.features.resize(n * dim, 0.0);
         let (w, h) = (self.size.width as f32, self.size.height as f32);
+        let agent = self
+            .cfg
+            .relative_to
+            .and_then(|t| objects.iter().find(|o| o.type_id == t))
+            .map(|a| (a.center[0] / w, a.center[1] / h));
+        let type_offset = self.cfg.type_offset();
         for (i, o) in objects[..n].iter().enumerate() {
             let row = &mut out.features[i * dim..(i + 1) * dim];
             let (x, y) = (o.center[0] / w, o.center[1] / h);
@@ -140,8 +170,12 @@ impl GraphBuilder {
                 row[3] = dy;
                 row[4] = dy.atan2(dx);
             }
+            if let Some((ax, ay)) = agent {
+                row[5] = x - ax;
+                row[6] = y - ay;
+            }
             let t = (o.type_id as usize).min(self.cfg.num_types.saturating_sub(1));
-            row[5 + t] = 1.0;
+            row[type_offset + t] = 1.0;
         }
         self.prev.clear();
         self.prev.extend_from_slice(objects);
@@ -189,6 +223,28 @@ mod tests {
         assert_eq!(&ball[5..], &[0.0, 1.0]);
         let paddle = g.node(1);
         assert!((paddle[2] - 30.0 / 48.0).abs() < 1e-6 && paddle[4].abs() < 1e-6);
+    }
+
+    #[test]
+    fn agent_relative_positions_sit_between_angle_and_type() {
+        let mut cfg = GraphConfig::new(2);
+        cfg.relative_to = Some(0);
+        let mut b = GraphBuilder::new(cfg, FrameSize::DEFAULT);
+        let mut g = Graph::default();
+        b.build(&[obj(1, 12.0, 12.0), obj(0, 24.0, 45.0)], &mut g);
+        assert_eq!(g.feature_dim, 9);
+        let ball = g.node(0);
+        assert!((ball[5] - (12.0 - 24.0) / 48.0).abs() < 1e-6 && (ball[6] - (12.0 - 45.0) / 48.0).abs() < 1e-6);
+        assert_eq!(&ball[7..], &[0.0, 1.0]);
+        assert_eq!(
+            &g.node(1)[5..],
+            &[0.0, 0.0, 1.0, 0.0],
+            "the agent sits at its own origin"
+        );
+        // No agent in the frame: zero offsets, the rest unchanged.
+        b.build(&[obj(1, 12.0, 14.0)], &mut g);
+        assert_eq!(&g.node(0)[5..], &[0.0, 0.0, 0.0, 1.0]);
+        assert!((g.node(0)[3] - 20.0 / 48.0).abs() < 1e-6);
     }
 
     #[test]

@@ -199,6 +199,12 @@ pub struct ModelConfig {
     pub layers: usize,
     /// Factor on normalised velocities in node features (see `orla_envs::symbolic`).
     pub velocity_scale: f32,
+    /// Node features also carry each object's position relative to the agent's object (`[x − x_a,
+    /// y − y_a]`; our addition, see `orla_envs::symbolic`). Off by default; the Column-Balls and
+    /// Diagonal-Balls G-GAT configs turn it on: G-GAT's zero-shot score on Column-Balls 4 and 5 in
+    /// random columns rose from 0.26–0.61 to above 0.8 with it (README, Results). Graph methods on
+    /// gold objects only (`ggat`, `random`): the extractor's types do not say which is the agent.
+    pub agent_relative: bool,
     /// Frames stacked for the CNN.
     pub frame_stack: usize,
 }
@@ -210,6 +216,7 @@ impl Default for ModelConfig {
             heads: 4,
             layers: 2,
             velocity_scale: 10.0,
+            agent_relative: false,
             frame_stack: 4,
         }
     }
@@ -487,6 +494,12 @@ impl TrainConfig {
             m.velocity_scale,
             "must be finite",
         )?;
+        check(
+            !m.agent_relative || !matches!(self.method.kind, Method::Orla | Method::Cnn),
+            "model.agent_relative",
+            m.agent_relative,
+            "is for graphs of gold objects (methods ggat and random): the extractor's types do not say which object is the agent, and the CNN reads pixels",
+        )?;
         let d = &self.dqn;
         check(d.lr > 0.0 && d.lr < 1.0, "dqn.lr", d.lr, "must be in (0, 1)")?;
         check(
@@ -675,5 +688,22 @@ kind = "ggat"
         assert!(e.to_string().contains("balls"), "{e}");
         let e = TrainConfig::from_toml("[run\n", "broken.toml", &[]).unwrap_err();
         assert!(e.to_string().contains("broken.toml"), "{e}");
+    }
+
+    #[test]
+    fn agent_relative_features_are_for_gold_graphs_only() {
+        let on = ["model.agent_relative=true".to_string()];
+        assert!(
+            TrainConfig::from_toml(MINIMAL, "t.toml", &on)
+                .unwrap()
+                .config
+                .model
+                .agent_relative
+        );
+        for kind in ["orla", "cnn"] {
+            let toml = MINIMAL.replace("ggat", kind);
+            let e = TrainConfig::from_toml(&toml, "t.toml", &on).unwrap_err();
+            assert!(e.to_string().contains("model.agent_relative"), "{kind}: {e}");
+        }
     }
 }

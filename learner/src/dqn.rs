@@ -358,7 +358,7 @@ mod tests {
         let size = orla_envs::make_str("column-balls:balls=1").unwrap().frame_size();
         let ts = transitions(
             ["column-balls:balls=1", "column-balls:balls=3"],
-            crate::state::GoldGraphSource::new(2, size, 10.0),
+            crate::state::GoldGraphSource::new(2, size, 10.0, None),
         );
         let input = NetInput::Graph {
             feature_dim: 7,
@@ -367,6 +367,7 @@ mod tests {
             heads: 2,
             layers: 2,
             velocity_scale: 10.0,
+            agent_relative: false,
         };
         assert_sharding_is_exact(NetSpec { input, num_actions: 3 }, &ts);
     }

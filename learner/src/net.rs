@@ -31,6 +31,11 @@ pub enum NetInput {
         layers: usize,
         /// Factor on velocities in node features.
         velocity_scale: f32,
+        /// Whether nodes carry their position relative to the agent's object
+        /// (`orla_envs::symbolic::GraphConfig::relative_to`). Absent in checkpoints written before
+        /// it existed, which read `false`.
+        #[serde(default)]
+        agent_relative: bool,
     },
     /// Stacked frames.
     Pixels {

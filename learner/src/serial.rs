@@ -64,12 +64,13 @@ pub fn net_spec(resolved: &Resolved, env: &dyn Env) -> Result<NetSpec> {
     let num_types = env.info().type_names.len();
     let input = match resolved.config.method.kind {
         Method::Ggat | Method::Random | Method::Orla => NetInput::Graph {
-            feature_dim: 5 + num_types,
+            feature_dim: orla_envs::symbolic::feature_dim(num_types, m.agent_relative),
             num_types,
             hidden: m.hidden,
             heads: m.heads,
             layers: m.layers,
             velocity_scale: m.velocity_scale,
+            agent_relative: m.agent_relative,
         },
         Method::Cnn => NetInput::Pixels {
             channels: 3 * m.frame_stack,
@@ -205,12 +206,18 @@ pub fn source_with(spec: &NetSpec, env: &dyn Env, extractor: Option<&ExtractorHa
         NetInput::Graph {
             num_types,
             velocity_scale,
+            agent_relative,
             ..
         },
     ) = (extractor, spec.input)
     else {
         return Ok(source);
     };
+    if agent_relative {
+        return Err(LearnerError::Unsupported(
+            "agent-relative features need the agent's type, which the extractor's types do not name".into(),
+        ));
+    }
     Ok(Box::new(ExtractorGraphSource::new(
         extractor.finder(env.frame_size())?,
         num_types,
@@ -234,6 +241,7 @@ pub fn source_for(spec: &NetSpec, env: &dyn Env) -> Result<Box<dyn StateSource>>
         NetInput::Graph {
             num_types,
             velocity_scale,
+            agent_relative,
             ..
         } => {
             let n = env.info().type_names.len();
@@ -247,6 +255,7 @@ pub fn source_for(spec: &NetSpec, env: &dyn Env) -> Result<Box<dyn StateSource>>
                 num_types,
                 env.frame_size(),
                 velocity_scale,
+                agent_relative.then_some(env.info().agent_type),
             )))
         }
         NetInput::Pixels {
@@ -535,5 +544,57 @@ pub(crate) fn progress(
             .map(|(name, r)| (name.clone(), r.iter().sum::<f64>() / r.len() as f64))
             .collect(),
         last_eval: last_eval.to_vec(),
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::config::TrainConfig;
+
+    const GGAT: &str = "[run]\nname = \"t\"\n[env]\ndomain = \"column-balls\"\n[method]\nkind = \"ggat\"\n";
+
+    /// The spec, the state source and a checkpoint's record agree on the agent-relative features.
+    #[test]
+    fn agent_relative_features_reach_the_spec_and_the_graphs() {
+        let mut env = orla_envs::make_str("column-balls:balls=2").unwrap();
+        for on in [false, true] {
+            let sets = [format!("model.agent_relative={on}")];
+            let resolved = TrainConfig::from_toml(GGAT, "t.toml", &sets).unwrap();
+            let spec = net_spec(&resolved, env.as_ref()).unwrap();
+            let NetInput::Graph {
+                feature_dim,
+                agent_relative,
+                ..
+            } = spec.input
+            else {
+                panic!("a graph spec")
+            };
+            assert_eq!((feature_dim, agent_relative), (if on { 9 } else { 7 }, on));
+            let mut source = source_for(&spec, env.as_ref()).unwrap();
+            env.reset(1);
+            let Obs::Graph(g) = source.reset(env.as_ref()) else {
+                panic!("a graph")
+            };
+            assert_eq!(g.feature_dim, feature_dim);
+            if on {
+                // The paddle (type 0, one-hot at 7) sits at its own origin; a ball does not.
+                let nodes: Vec<&[f32]> = (0..g.num_nodes).map(|i| g.node(i)).collect();
+                let paddle = nodes.iter().find(|n| n[7] == 1.0).unwrap();
+                assert_eq!(&paddle[5..7], &[0.0, 0.0]);
+                assert!(nodes.iter().any(|n| n[8] == 1.0 && n[6] != 0.0));
+            }
+        }
+        // A checkpoint written before the field existed reads as without it.
+        let old =
+            r#"{"input":"graph","feature_dim":7,"num_types":2,"hidden":8,"heads":1,"layers":1,"velocity_scale":10.0}"#;
+        let input: NetInput = serde_json::from_str(old).unwrap();
+        assert!(matches!(
+            input,
+            NetInput::Graph {
+                agent_relative: false,
+                ..
+            }
+        ));
     }
 }

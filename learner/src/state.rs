@@ -69,10 +69,12 @@ pub struct GoldGraphSource {
 }
 
 impl GoldGraphSource {
-    /// A source for an environment with `num_types` object types and frames of `size`.
-    pub fn new(num_types: usize, size: FrameSize, velocity_scale: f32) -> Self {
+    /// A source for an environment with `num_types` object types and frames of `size`; with
+    /// `relative_to` (the agent's type) nodes also carry their offset from the agent's object.
+    pub fn new(num_types: usize, size: FrameSize, velocity_scale: f32, relative_to: Option<u8>) -> Self {
         let mut cfg = GraphConfig::new(num_types);
         cfg.velocity_scale = velocity_scale;
+        cfg.relative_to = relative_to;
         Self {
             builder: GraphBuilder::new(cfg, size),
             gold: Vec::new(),
@@ -236,7 +238,7 @@ mod tests {
     #[test]
     fn gold_graph_has_one_node_per_object_and_velocities_after_a_step() {
         let mut env = orla_envs::make_str("column-balls:balls=3").unwrap();
-        let mut src = GoldGraphSource::new(2, env.frame_size(), 10.0);
+        let mut src = GoldGraphSource::new(2, env.frame_size(), 10.0, None);
         env.reset(0);
         let Obs::Graph(g0) = src.reset(env.as_ref()) else {
             panic!("graph")

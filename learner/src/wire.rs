@@ -172,7 +172,7 @@ mod tests {
     #[test]
     fn graphs_round_trip_and_mismatches_are_named() {
         let mut env = orla_envs::make_str("column-balls:balls=3").unwrap();
-        let mut src = GoldGraphSource::new(2, env.frame_size(), 10.0);
+        let mut src = GoldGraphSource::new(2, env.frame_size(), 10.0, None);
         env.reset(0);
         let o = src.reset(env.as_ref());
         let spec = NetSpec {
@@ -183,6 +183,7 @@ mod tests {
                 heads: 1,
                 layers: 1,
                 velocity_scale: 10.0,
+                agent_relative: false,
             },
             num_actions: 3,
         };

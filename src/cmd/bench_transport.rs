@@ -39,6 +39,7 @@ fn gat_spec() -> NetSpec {
             heads: 4,
             layers: 2,
             velocity_scale: 10.0,
+            agent_relative: false,
         },
         num_actions: 3,
     }
@@ -58,7 +59,7 @@ fn cnn_spec() -> NetSpec {
 /// A chunk of real Column-Balls 3 experience under a random policy.
 fn sample_chunk(seq: u64) -> Result<ExperienceChunk> {
     let mut env = orla_envs::make_str("column-balls:balls=3")?;
-    let mut src = GoldGraphSource::new(2, env.frame_size(), 10.0);
+    let mut src = GoldGraphSource::new(2, env.frame_size(), 10.0, None);
     let mut rng = rand::rngs::SmallRng::seed_from_u64(seq);
     env.reset(seq);
     let mut obs = to_proto(&src.reset(env.as_ref()));
