@@ -202,9 +202,14 @@ pub struct ModelConfig {
     /// Node features also carry each object's position relative to the agent's object (`[x − x_a,
     /// y − y_a]`; our addition, see `orla_envs::symbolic`). Off by default; the Column-Balls and
     /// Diagonal-Balls G-GAT configs turn it on: G-GAT's zero-shot score on Column-Balls 4 and 5 in
-    /// random columns rose from 0.26–0.61 to above 0.8 with it (README, Results). Graph methods on
-    /// gold objects only (`ggat`, `random`): the extractor's types do not say which is the agent.
+    /// random columns rose from 0.26–0.61 to above 0.8 with it (README, Results). Graph methods
+    /// only; method `orla` must also name the agent's type in `agent_type`.
     pub agent_relative: bool,
+    /// The type id the agent-relative offsets are measured from. Default: the domain's agent type
+    /// (the paddle, the robot), right for gold objects. Method `orla` reads the extractor's types,
+    /// k-means clusters whose ids say nothing: name the agent's cluster here (the centroid in the
+    /// extractor's `model/types.json` that matches the agent's sprite: colour, then size).
+    pub agent_type: Option<u8>,
     /// Frames stacked for the CNN.
     pub frame_stack: usize,
 }
@@ -217,6 +222,7 @@ impl Default for ModelConfig {
             layers: 2,
             velocity_scale: 10.0,
             agent_relative: false,
+            agent_type: None,
             frame_stack: 4,
         }
     }
@@ -495,10 +501,16 @@ impl TrainConfig {
             "must be finite",
         )?;
         check(
-            !m.agent_relative || !matches!(self.method.kind, Method::Orla | Method::Cnn),
+            !m.agent_relative || self.method.kind != Method::Cnn,
             "model.agent_relative",
             m.agent_relative,
-            "is for graphs of gold objects (methods ggat and random): the extractor's types do not say which object is the agent, and the CNN reads pixels",
+            "is for graph methods: the CNN reads pixels",
+        )?;
+        check(
+            !m.agent_relative || self.method.kind != Method::Orla || m.agent_type.is_some(),
+            "model.agent_type",
+            "unset",
+            "must name the agent's type with method orla and model.agent_relative: the extractor's types are clusters whose ids do not say which is the agent",
         )?;
         let d = &self.dqn;
         check(d.lr > 0.0 && d.lr < 1.0, "dqn.lr", d.lr, "must be in (0, 1)")?;
@@ -691,7 +703,7 @@ kind = "ggat"
     }
 
     #[test]
-    fn agent_relative_features_are_for_gold_graphs_only() {
+    fn agent_relative_features_are_for_graphs_and_orla_names_its_agent() {
         let on = ["model.agent_relative=true".to_string()];
         assert!(
             TrainConfig::from_toml(MINIMAL, "t.toml", &on)
@@ -700,10 +712,13 @@ kind = "ggat"
                 .model
                 .agent_relative
         );
-        for kind in ["orla", "cnn"] {
-            let toml = MINIMAL.replace("ggat", kind);
-            let e = TrainConfig::from_toml(&toml, "t.toml", &on).unwrap_err();
-            assert!(e.to_string().contains("model.agent_relative"), "{kind}: {e}");
-        }
+        let e = TrainConfig::from_toml(&MINIMAL.replace("ggat", "cnn"), "t.toml", &on).unwrap_err();
+        assert!(e.to_string().contains("model.agent_relative"), "{e}");
+        let orla = MINIMAL.replace("ggat", "orla");
+        let e = TrainConfig::from_toml(&orla, "t.toml", &on).unwrap_err();
+        assert!(e.to_string().contains("model.agent_type"), "{e}");
+        let named = [on[0].clone(), "model.agent_type=1".into()];
+        let r = TrainConfig::from_toml(&orla, "t.toml", &named).unwrap();
+        assert_eq!(r.config.model.agent_type, Some(1));
     }
 }

@@ -367,7 +367,7 @@ mod tests {
             heads: 2,
             layers: 2,
             velocity_scale: 10.0,
-            agent_relative: false,
+            relative_to: None,
         };
         assert_sharding_is_exact(NetSpec { input, num_actions: 3 }, &ts);
     }

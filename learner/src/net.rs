@@ -31,11 +31,11 @@ pub enum NetInput {
         layers: usize,
         /// Factor on velocities in node features.
         velocity_scale: f32,
-        /// Whether nodes carry their position relative to the agent's object
-        /// (`orla_envs::symbolic::GraphConfig::relative_to`). Absent in checkpoints written before
-        /// it existed, which read `false`.
+        /// The type id of the agent's objects when nodes also carry their offset from it
+        /// (`orla_envs::symbolic::GraphConfig::relative_to`); absent (`None`) in checkpoints
+        /// written before it existed.
         #[serde(default)]
-        agent_relative: bool,
+        relative_to: Option<u8>,
     },
     /// Stacked frames.
     Pixels {

@@ -62,15 +62,21 @@ pub struct RunSummary {
 pub fn net_spec(resolved: &Resolved, env: &dyn Env) -> Result<NetSpec> {
     let m = &resolved.config.model;
     let num_types = env.info().type_names.len();
+    if let Some(t) = m.agent_type.filter(|t| *t as usize >= num_types) {
+        return Err(LearnerError::Unsupported(format!(
+            "model.agent_type = {t}: {} has {num_types} object types (ids 0..{num_types})",
+            env.spec()
+        )));
+    }
     let input = match resolved.config.method.kind {
         Method::Ggat | Method::Random | Method::Orla => NetInput::Graph {
             feature_dim: orla_envs::symbolic::feature_dim(num_types, m.agent_relative),
+            relative_to: m.agent_relative.then(|| m.agent_type.unwrap_or(env.info().agent_type)),
             num_types,
             hidden: m.hidden,
             heads: m.heads,
             layers: m.layers,
             velocity_scale: m.velocity_scale,
-            agent_relative: m.agent_relative,
         },
         Method::Cnn => NetInput::Pixels {
             channels: 3 * m.frame_stack,
@@ -206,23 +212,19 @@ pub fn source_with(spec: &NetSpec, env: &dyn Env, extractor: Option<&ExtractorHa
         NetInput::Graph {
             num_types,
             velocity_scale,
-            agent_relative,
+            relative_to,
             ..
         },
     ) = (extractor, spec.input)
     else {
         return Ok(source);
     };
-    if agent_relative {
-        return Err(LearnerError::Unsupported(
-            "agent-relative features need the agent's type, which the extractor's types do not name".into(),
-        ));
-    }
     Ok(Box::new(ExtractorGraphSource::new(
         extractor.finder(env.frame_size())?,
         num_types,
         env.frame_size(),
         velocity_scale,
+        relative_to,
     )))
 }
 
@@ -241,7 +243,7 @@ pub fn source_for(spec: &NetSpec, env: &dyn Env) -> Result<Box<dyn StateSource>>
         NetInput::Graph {
             num_types,
             velocity_scale,
-            agent_relative,
+            relative_to,
             ..
         } => {
             let n = env.info().type_names.len();
@@ -255,7 +257,7 @@ pub fn source_for(spec: &NetSpec, env: &dyn Env) -> Result<Box<dyn StateSource>>
                 num_types,
                 env.frame_size(),
                 velocity_scale,
-                agent_relative.then_some(env.info().agent_type),
+                relative_to,
             )))
         }
         NetInput::Pixels {
@@ -564,13 +566,13 @@ mod tests {
             let spec = net_spec(&resolved, env.as_ref()).unwrap();
             let NetInput::Graph {
                 feature_dim,
-                agent_relative,
+                relative_to,
                 ..
             } = spec.input
             else {
                 panic!("a graph spec")
             };
-            assert_eq!((feature_dim, agent_relative), (if on { 9 } else { 7 }, on));
+            assert_eq!((feature_dim, relative_to), (if on { 9 } else { 7 }, on.then_some(0)));
             let mut source = source_for(&spec, env.as_ref()).unwrap();
             env.reset(1);
             let Obs::Graph(g) = source.reset(env.as_ref()) else {
@@ -589,12 +591,11 @@ mod tests {
         let old =
             r#"{"input":"graph","feature_dim":7,"num_types":2,"hidden":8,"heads":1,"layers":1,"velocity_scale":10.0}"#;
         let input: NetInput = serde_json::from_str(old).unwrap();
-        assert!(matches!(
-            input,
-            NetInput::Graph {
-                agent_relative: false,
-                ..
-            }
-        ));
+        assert!(matches!(input, NetInput::Graph { relative_to: None, .. }));
+        // A named agent type must exist.
+        let sets = ["model.agent_relative=true".to_string(), "model.agent_type=2".into()];
+        let resolved = TrainConfig::from_toml(GGAT, "t.toml", &sets).unwrap();
+        let e = net_spec(&resolved, env.as_ref()).unwrap_err();
+        assert!(e.to_string().contains("model.agent_type = 2"), "{e}");
     }
 }

@@ -134,10 +134,18 @@ pub struct ExtractorGraphSource {
 }
 
 impl ExtractorGraphSource {
-    /// A source reading frames of `size` through `finder`, for `num_types` object types.
-    pub fn new(finder: Box<dyn ObjectFinder>, num_types: usize, size: FrameSize, velocity_scale: f32) -> Self {
+    /// A source reading frames of `size` through `finder`, for `num_types` object types; with
+    /// `relative_to` (the extractor's type id of the agent) nodes also carry their offset from it.
+    pub fn new(
+        finder: Box<dyn ObjectFinder>,
+        num_types: usize,
+        size: FrameSize,
+        velocity_scale: f32,
+        relative_to: Option<u8>,
+    ) -> Self {
         let mut cfg = GraphConfig::new(num_types);
         cfg.velocity_scale = velocity_scale;
+        cfg.relative_to = relative_to;
         let frame = Frame::new(size);
         Self {
             finder,

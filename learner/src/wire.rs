@@ -183,7 +183,7 @@ mod tests {
                 heads: 1,
                 layers: 1,
                 velocity_scale: 10.0,
-                agent_relative: false,
+                relative_to: None,
             },
             num_actions: 3,
         };

@@ -67,7 +67,7 @@ pub fn measure_here(report: &Report, threads: usize, seconds: f64) -> Result<()>
             heads: 1,
             layers: 2,
             velocity_scale: 10.0,
-            agent_relative: false,
+            relative_to: None,
         },
         num_actions: 3,
     };

@@ -39,7 +39,7 @@ fn gat_spec() -> NetSpec {
             heads: 4,
             layers: 2,
             velocity_scale: 10.0,
-            agent_relative: false,
+            relative_to: None,
         },
         num_actions: 3,
     }
