@@ -250,10 +250,12 @@ fn from_phases(dxs: &[f32], nb: usize, g: &Geometry, ph: Phases, dx: &mut [f32])
     });
 }
 
-/// `dst.copy_from_slice(src)` for the short runs of im2col and the phase split (7 to 21 floats in
-/// the Nature CNN), as fixed-size moves of 8 and 4 floats, the last one overlapping the one before:
+/// `dst.copy_from_slice(src)` for im2col's short runs (7 to 20 floats in the Nature CNN), as
+/// fixed-size moves of 8 and 4 floats, the last one overlapping the one before:
 /// `copy_from_slice` of a run-time length calls `memmove`, whose call and size dispatch cost more
 /// than the copy at these lengths (memmove plus im2col's own loop were 14% of a Nature-CNN update).
+/// The phase split keeps `copy_from_slice`: compiled outside a SIMD kernel, these moves were slower
+/// there than memmove (perf: `to_phases` 3.3% → 6.4%).
 #[inline(always)]
 fn copy_run(dst: &mut [f32], src: &[f32]) {
     let n = dst.len();
