@@ -1,29 +1,8 @@
 //! The `orla` binary as a user runs it: every `envs` and `bench envs` command, and its errors.
 
-use std::path::PathBuf;
-use std::process::{Command, Output};
+mod util;
 
-fn orla(args: &[&str]) -> Output {
-    Command::new(env!("CARGO_BIN_EXE_orla"))
-        .args(args)
-        .env("RUST_LOG", "warn")
-        .output()
-        .expect("the orla binary runs")
-}
-
-fn stdout(o: &Output) -> String {
-    String::from_utf8_lossy(&o.stdout).into_owned()
-}
-
-fn stderr(o: &Output) -> String {
-    String::from_utf8_lossy(&o.stderr).into_owned()
-}
-
-fn scratch(name: &str) -> PathBuf {
-    let dir = std::env::temp_dir().join(format!("orla-cli-{}-{name}", std::process::id()));
-    std::fs::create_dir_all(&dir).unwrap();
-    dir
-}
+use util::{orla, scratch, stderr, stdout};
 
 #[test]
 fn envs_list_names_every_domain_with_its_suites() {

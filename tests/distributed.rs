@@ -5,6 +5,8 @@
 //! when dropped (a failing assertion leaves no process behind). The tests take turns (one lock):
 //! on two cores, several runs at once would only make each slower.
 
+mod util;
+
 use std::io::{BufRead, BufReader};
 use std::path::{Path, PathBuf};
 use std::process::{Child, Command, Stdio};
@@ -12,6 +14,8 @@ use std::sync::{Arc, Mutex};
 use std::time::{Duration, Instant};
 
 use zenoh::Wait;
+
+use util::scratch;
 
 static ONE_AT_A_TIME: Mutex<()> = Mutex::new(());
 
@@ -91,18 +95,7 @@ impl Drop for Proc {
 }
 
 fn free_port() -> u16 {
-    std::net::TcpListener::bind("127.0.0.1:0")
-        .unwrap()
-        .local_addr()
-        .unwrap()
-        .port()
-}
-
-fn scratch(name: &str) -> PathBuf {
-    let dir = std::env::temp_dir().join(format!("orla-dist-{}-{name}", std::process::id()));
-    let _ = std::fs::remove_dir_all(&dir);
-    std::fs::create_dir_all(&dir).unwrap();
-    dir
+    orla_transport::router::free_local_port().unwrap()
 }
 
 /// Wait until `cond` holds, polling; panics with `what` and the logs after `limit`.

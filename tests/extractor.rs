@@ -2,33 +2,9 @@
 //! collect, experts, labels, detector, types, evaluation, drawing, and a method-`orla` policy run
 //! that reads its graphs from the trained extractor.
 
-use std::path::PathBuf;
-use std::process::{Command, Output};
+mod util;
 
-fn orla(args: &[&str]) -> Output {
-    Command::new(env!("CARGO_BIN_EXE_orla"))
-        .args(args)
-        .env("RUST_LOG", "warn")
-        .output()
-        .expect("the orla binary runs")
-}
-
-fn ok(o: &Output) -> String {
-    assert!(
-        o.status.success(),
-        "stdout:\n{}\nstderr:\n{}",
-        String::from_utf8_lossy(&o.stdout),
-        String::from_utf8_lossy(&o.stderr)
-    );
-    String::from_utf8_lossy(&o.stdout).into_owned()
-}
-
-fn scratch(name: &str) -> PathBuf {
-    let dir = std::env::temp_dir().join(format!("orla-extractor-{}-{name}", std::process::id()));
-    let _ = std::fs::remove_dir_all(&dir);
-    std::fs::create_dir_all(&dir).unwrap();
-    dir
-}
+use util::{ok, orla, scratch, stderr};
 
 #[test]
 fn the_pipeline_runs_every_stage_then_skips_them_and_an_orla_policy_trains_on_its_objects() {
@@ -83,7 +59,7 @@ fn the_pipeline_runs_every_stage_then_skips_them_and_an_orla_policy_trains_on_it
     assert!(out.contains("column-balls:balls=5,columns=random"), "{out}");
     // A second run finds every artefact and only evaluates.
     let again = orla(&tiny);
-    let err = String::from_utf8_lossy(&again.stderr);
+    let err = stderr(&again);
     assert!(again.status.success() && err.matches("skipped").count() >= 6, "{err}");
 
     let json = ok(&orla(&[
@@ -156,7 +132,7 @@ fn the_pipeline_runs_every_stage_then_skips_them_and_an_orla_policy_trains_on_it
     let json = ok(&orla(&[&eval[..], &["--json"]].concat()));
     assert!(json.contains("\"normalised\""), "{json}");
     let bad = orla(&[&eval[..], &["--extractor", "/nonexistent/model"]].concat());
-    let err = String::from_utf8_lossy(&bad.stderr);
+    let err = stderr(&bad);
     assert!(!bad.status.success() && err.contains("/nonexistent/model"), "{err}");
     // The same in `orla train`: the actors query the extractor service it starts in-process, and
     // they act (and the eval actor evaluates) only once the service answers.
@@ -190,7 +166,7 @@ fn the_pipeline_runs_every_stage_then_skips_them_and_an_orla_policy_trains_on_it
             args.push("--serial");
         }
         let missing = orla(&args);
-        let err = String::from_utf8_lossy(&missing.stderr);
+        let err = stderr(&missing);
         assert!(
             !missing.status.success() && err.contains("orla extractor pipeline"),
             "serial {serial}: {err}"
@@ -202,7 +178,7 @@ fn the_pipeline_runs_every_stage_then_skips_them_and_an_orla_policy_trains_on_it
 #[test]
 fn bad_extractor_input_is_named() {
     let o = orla(&["extractor", "collect", "--domain", "nowhere"]);
-    assert!(!o.status.success() && String::from_utf8_lossy(&o.stderr).contains("unknown domain `nowhere`"));
+    assert!(!o.status.success() && stderr(&o).contains("unknown domain `nowhere`"));
     let dir = scratch("bad");
     let o = orla(&[
         "extractor",
@@ -212,7 +188,7 @@ fn bad_extractor_input_is_named() {
         "--env",
         "column-balls",
     ]);
-    let err = String::from_utf8_lossy(&o.stderr);
+    let err = stderr(&o);
     assert!(!o.status.success() && err.contains("holds no extractor"), "{err}");
     let o = orla(&[
         "extractor",
@@ -224,7 +200,7 @@ fn bad_extractor_input_is_named() {
         "--instance",
         "0",
     ]);
-    let err = String::from_utf8_lossy(&o.stderr);
+    let err = stderr(&o);
     assert!(!o.status.success() && err.contains("dataset.json"), "{err}");
     let _ = std::fs::remove_dir_all(&dir);
 }

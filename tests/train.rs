@@ -1,33 +1,12 @@
 //! Tiny-budget training runs through the binary, as a user runs them: the run directory, the
 //! checkpoint, `orla eval` and `orla coverage` on it, determinism, and config errors.
 
+mod util;
+
 use std::path::{Path, PathBuf};
-use std::process::{Command, Output};
 
-fn orla(args: &[&str]) -> Output {
-    Command::new(env!("CARGO_BIN_EXE_orla"))
-        .args(args)
-        .env("RUST_LOG", "warn")
-        .output()
-        .expect("the orla binary runs")
-}
-
-fn ok(o: &Output) -> String {
-    assert!(
-        o.status.success(),
-        "stdout:\n{}\nstderr:\n{}",
-        String::from_utf8_lossy(&o.stdout),
-        String::from_utf8_lossy(&o.stderr)
-    );
-    String::from_utf8_lossy(&o.stdout).into_owned()
-}
-
-fn scratch(name: &str) -> PathBuf {
-    let dir = std::env::temp_dir().join(format!("orla-train-{}-{name}", std::process::id()));
-    let _ = std::fs::remove_dir_all(&dir);
-    std::fs::create_dir_all(&dir).unwrap();
-    dir
-}
+use orla_learner::records::MetricsLine;
+use util::{ok, orla, scratch, stderr};
 
 fn tiny_run(config: &str, out: &Path, name: &str, frames: u64) -> PathBuf {
     let sets = [
@@ -133,11 +112,7 @@ fn ggat_dqn_run_writes_its_directory_and_its_checkpoint_evaluates() {
 
     let o = orla(&["eval", "--checkpoint", run.to_str().unwrap(), "--env", "pizza:pizzas=3"]);
     assert!(!o.status.success(), "a column-balls policy cannot read pizza");
-    assert!(
-        String::from_utf8_lossy(&o.stderr).contains("actions"),
-        "{}",
-        String::from_utf8_lossy(&o.stderr)
-    );
+    assert!(stderr(&o).contains("actions"), "{}", stderr(&o));
     std::fs::remove_dir_all(out).ok();
 }
 
@@ -149,7 +124,9 @@ fn serial_mode_is_deterministic_for_a_seed() {
     let strip = |v: Vec<serde_json::Value>| -> Vec<serde_json::Value> {
         v.into_iter()
             .map(|mut l| {
-                l.as_object_mut().unwrap().remove("charts/fps");
+                for k in MetricsLine::WALL_CLOCK_FIELDS {
+                    l.as_object_mut().unwrap().remove(k);
+                }
                 l
             })
             .collect()
@@ -222,7 +199,150 @@ fn config_errors_name_the_field() {
         "dqn.gamma=2",
     ]);
     assert!(!o.status.success());
-    assert!(String::from_utf8_lossy(&o.stderr).contains("dqn.gamma"));
+    assert!(stderr(&o).contains("dqn.gamma"));
     let o = orla(&["train", "--serial", "--config", "no/such.toml"]);
-    assert!(String::from_utf8_lossy(&o.stderr).contains("no/such.toml"));
+    assert!(stderr(&o).contains("no/such.toml"));
+}
+
+/// The recorded output of `orla train --serial --set train.frames=20000 --threads 1` (the default
+/// config), from before the learner was restructured. Regenerate only when a change is *meant* to
+/// alter a serial run's numbers: `ORLA_BLESS=1 cargo test --test train golden`, then say why in
+/// the commit.
+const GOLDEN: &str = "tests/golden/serial-ggat-dqn-20k";
+
+/// Fields that depend on the wall clock, or that runs written before them did not have.
+const NOT_COMPARED: [&str; 4] = ["time", "wall_s", "charts/fps", "charts/updates_per_s"];
+
+/// Every field of `reference` (less [`NOT_COMPARED`]) has the same value in `got`.
+fn assert_same_fields(what: &str, line: usize, reference: &serde_json::Value, got: &serde_json::Value) {
+    let (Some(want), Some(have)) = (reference.as_object(), got.as_object()) else {
+        panic!("{what} line {line}: not JSON objects");
+    };
+    for (k, v) in want {
+        if NOT_COMPARED.contains(&k.as_str()) {
+            continue;
+        }
+        assert_eq!(have.get(k), Some(v), "{what} line {line}: field `{k}` changed");
+    }
+}
+
+#[test]
+fn golden_serial_run_writes_the_recorded_metrics_evaluations_and_weights() {
+    let out = scratch("golden");
+    let out_set = format!("run.out_dir={}", out.display());
+    let args = [
+        "train",
+        "--serial",
+        "--quiet",
+        "--threads",
+        "1",
+        "--set",
+        "train.frames=20000",
+        "--set",
+        &out_set,
+    ];
+    ok(&orla(&args));
+    let run = out.join("column-balls-ggat-dqn");
+    let golden = Path::new(env!("CARGO_MANIFEST_DIR")).join(GOLDEN);
+    let files = ["metrics.jsonl", "eval.jsonl", "baselines.json", "model.safetensors"];
+    let produced = |f: &str| match f {
+        "model.safetensors" => run.join("checkpoints/frames-20000").join(f),
+        _ => run.join(f),
+    };
+    if std::env::var_os("ORLA_BLESS").is_some() {
+        std::fs::create_dir_all(&golden).unwrap();
+        for f in files {
+            std::fs::copy(produced(f), golden.join(f)).unwrap();
+        }
+    }
+    for f in ["metrics.jsonl", "eval.jsonl"] {
+        let (want, got) = (lines(&golden.join(f)), lines(&produced(f)));
+        assert_eq!(want.len(), got.len(), "{f}: number of lines");
+        for (i, (w, g)) in want.iter().zip(&got).enumerate() {
+            assert_same_fields(f, i + 1, w, g);
+        }
+    }
+    let read = |p: PathBuf| std::fs::read(&p).unwrap_or_else(|e| panic!("{}: {e}", p.display()));
+    assert!(
+        read(golden.join("baselines.json")) == read(produced("baselines.json")),
+        "baselines.json changed"
+    );
+    assert!(
+        read(golden.join("model.safetensors")) == read(produced("model.safetensors")),
+        "the final weights changed"
+    );
+    std::fs::remove_dir_all(out).ok();
+}
+
+/// The Python that reads TensorBoard files: `ORLA_PYTHON`, else the repository's `.venv` (what
+/// `.ci/run` creates), else `python3` from the PATH.
+fn python() -> PathBuf {
+    if let Some(p) = std::env::var_os("ORLA_PYTHON") {
+        return p.into();
+    }
+    let venv = Path::new(env!("CARGO_MANIFEST_DIR")).join(".venv/bin/python");
+    if venv.is_file() {
+        venv
+    } else {
+        "python3".into()
+    }
+}
+
+#[test]
+fn tensorboard_events_carry_every_metrics_line() {
+    let out = scratch("tb");
+    let run = tiny_run("configs/column-balls/ggat-dqn.toml", &out, "tb", 800);
+    let metrics: Vec<MetricsLine> = orla_learner::records::read_jsonl(&run.join("metrics.jsonl")).unwrap();
+    assert_eq!(metrics.len(), 4);
+    let events: Vec<PathBuf> = std::fs::read_dir(&run)
+        .unwrap()
+        .map(|e| e.unwrap().path())
+        .filter(|p| {
+            p.file_name()
+                .unwrap()
+                .to_string_lossy()
+                .starts_with("events.out.tfevents.")
+        })
+        .collect();
+    assert_eq!(events.len(), 1, "one event file beside metrics.jsonl: {events:?}");
+
+    // Our own reader: the framing and both CRCs check, and every line's scalars are there.
+    let scalars = orla_learner::tensorboard::read_scalars(&std::fs::read(&events[0]).unwrap()).unwrap();
+    for line in &metrics {
+        for (tag, value) in line.scalars() {
+            let found = scalars.iter().find(|s| s.tag == tag && s.step == line.frames as i64);
+            let found = found.unwrap_or_else(|| panic!("{tag} at {} missing", line.frames));
+            assert_eq!(found.value, value as f32, "{tag} at {}", line.frames);
+        }
+    }
+
+    // TensorBoard's own readers, where the Python packages are installed.
+    let o = std::process::Command::new(python())
+        .arg(Path::new(env!("CARGO_MANIFEST_DIR")).join("tests/tensorboard_check.py"))
+        .arg(&run)
+        .output();
+    match o {
+        Ok(o) if o.status.code() == Some(3) => {
+            eprintln!(
+                "skipped the TensorBoard reader check: {}",
+                String::from_utf8_lossy(&o.stderr).trim()
+            );
+        }
+        Err(e) => eprintln!("skipped the TensorBoard reader check: no Python ({e})"),
+        Ok(o) => {
+            let text = ok(&o);
+            let read: serde_json::Value = serde_json::from_str(&text).unwrap();
+            let eps = read["charts/epsilon"]
+                .as_array()
+                .unwrap_or_else(|| panic!("no charts/epsilon in {text}"));
+            assert_eq!(eps.len(), metrics.len());
+            for (point, line) in eps.iter().zip(&metrics) {
+                assert_eq!(point[0].as_u64(), Some(line.frames));
+                let want = line.epsilon.unwrap() as f32;
+                assert_eq!(point[1].as_f64().map(|v| v as f32), Some(want));
+            }
+            assert!(read["losses/td"].as_array().is_some_and(|p| !p.is_empty()), "{text}");
+        }
+    }
+    std::fs::remove_dir_all(out).ok();
 }

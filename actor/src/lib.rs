@@ -20,7 +20,7 @@ use orla_envs::{Env, EnvSpec};
 use orla_learner::config::{Method, Resolved};
 use orla_learner::eval::{episode_returns, EVAL_SEED_BASE};
 use orla_learner::net::{NetSpec, QNetwork};
-use orla_learner::serial::{net_spec, source_with, ExtractorHandle};
+use orla_learner::setup::{net_spec, source_with, ExtractorHandle};
 use orla_learner::state::{Obs, StateSource};
 use orla_learner::wire::to_proto;
 use orla_learner::LearnerError;
@@ -225,6 +225,106 @@ fn episode_seed(seed: u64, id: u32, k: u64) -> u64 {
     (z ^ (z >> 31)) % EVAL_SEED_BASE
 }
 
+/// What the credit says an actor may do now.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+enum Go {
+    /// Play and send one more chunk.
+    Send,
+    /// Wait for more credit (none yet, or this actor's share is used up).
+    Wait,
+    /// The learner is done: stop.
+    Stop,
+}
+
+/// Whether actor `id`, having sent `sent` frames, may send another chunk of `chunk` frames under
+/// `credit`: its frames not yet ingested plus the chunk must fit its share of what the run may
+/// still produce (at least one chunk), and the run must not have reached its allowance.
+fn credit_decision(credit: Option<&Credit>, id: u32, sent: u64, chunk: u64) -> Go {
+    let Some(c) = credit else { return Go::Wait };
+    if c.done {
+        return Go::Stop;
+    }
+    let ingested_mine = c.per_actor.iter().find(|(a, _)| *a == id).map_or(0, |p| p.1);
+    let outstanding = sent.saturating_sub(ingested_mine);
+    let share = c.frames_allowed.saturating_sub(c.frames_ingested) / u64::from(c.actors.max(1));
+    if outstanding + chunk <= share.max(chunk) && c.frames_ingested < c.frames_allowed {
+        Go::Send
+    } else {
+        Go::Wait
+    }
+}
+
+/// A training actor's environment, state source and running episode.
+struct Stepper {
+    env: Box<dyn Env>,
+    source: Box<dyn StateSource>,
+    rng: rand::rngs::SmallRng,
+    seed: u64,
+    id: u32,
+    episode: u64,
+    obs: Obs,
+    obs_wire: orla_proto::Observation,
+    ep_return: f32,
+}
+
+impl Stepper {
+    fn new(mut env: Box<dyn Env>, mut source: Box<dyn StateSource>, seed: u64, id: u32) -> Self {
+        env.reset(episode_seed(seed, id, 0));
+        let obs = source.reset(env.as_ref());
+        Self {
+            obs_wire: to_proto(&obs),
+            obs,
+            rng: rand::rngs::SmallRng::seed_from_u64(episode_seed(seed, id, u64::MAX)),
+            env,
+            source,
+            seed,
+            id,
+            episode: 0,
+            ep_return: 0.0,
+        }
+    }
+
+    /// Play `n` steps ε-greedily with `policy` (uniformly at random for method `random`): the
+    /// transitions, and the returns of the episodes that ended.
+    fn play(
+        &mut self,
+        n: usize,
+        policy: &LocalPolicy,
+        random: bool,
+    ) -> Result<(Vec<Transition>, Vec<f32>), ActorError> {
+        let mut transitions = Vec::with_capacity(n);
+        let mut returns = Vec::new();
+        for _ in 0..n {
+            let action = if random || self.rng.random::<f64>() < policy.epsilon {
+                self.rng.random_range(0..policy.spec.num_actions)
+            } else {
+                policy.net.greedy(&self.obs)?
+            };
+            let step = self.env.step(action).map_err(LearnerError::from)?;
+            let next = self.source.observe(self.env.as_ref());
+            let next_wire = to_proto(&next);
+            self.ep_return += step.reward;
+            transitions.push(Transition {
+                obs: std::mem::replace(&mut self.obs_wire, next_wire.clone()),
+                action: action as u16,
+                reward: step.reward,
+                terminated: step.terminated,
+                truncated: step.truncated,
+                next_obs: next_wire,
+            });
+            self.obs = next;
+            if step.done() {
+                returns.push(std::mem::take(&mut self.ep_return));
+                self.episode += 1;
+                self.env.reset(episode_seed(self.seed, self.id, self.episode));
+                self.obs = self.source.reset(self.env.as_ref());
+                self.obs_wire = to_proto(&self.obs);
+            }
+        }
+        Ok((transitions, returns))
+    }
+}
+
 fn train(
     settings: &ActorSettings,
     instance: usize,
@@ -238,10 +338,10 @@ fn train(
         count: resolved.train.len(),
     })?;
     let run = &settings.run_id;
-    let mut env = orla_envs::make(spec).map_err(LearnerError::from)?;
+    let env = orla_envs::make(spec).map_err(LearnerError::from)?;
     let net_spec = net_spec(resolved, env.as_ref())?;
     let extractor = ExtractorHandle::service_for(resolved, session, run);
-    let mut source = source_with(&net_spec, env.as_ref(), extractor.as_ref())?;
+    let source = source_with(&net_spec, env.as_ref(), extractor.as_ref())?;
     let random = cfg.method.kind == Method::Random;
     let chunk_len = cfg.distributed.chunk;
 
@@ -260,72 +360,24 @@ fn train(
     policy.refresh(&weights);
     tracing::info!(actor = settings.id, instance, spec = %spec, version = policy.version, "actor up");
 
-    let mut rng = rand::rngs::SmallRng::seed_from_u64(episode_seed(cfg.run.seed, settings.id, u64::MAX));
-    let mut episode = 0u64;
-    env.reset(episode_seed(cfg.run.seed, settings.id, episode));
-    let mut obs = source.reset(env.as_ref());
-    let mut obs_wire = to_proto(&obs);
-    let mut ep_return = 0.0f32;
+    let mut stepper = Stepper::new(env, source, cfg.run.seed, settings.id);
     let (mut seq, mut sent) = (0u64, 0u64);
-    let mut transitions = Vec::with_capacity(chunk_len);
-    let mut returns = Vec::new();
-    loop {
-        if shutdown.is_triggered() {
-            break;
-        }
-        // Wait for credit: the run may produce frames up to `frames_allowed`; ours not yet
-        // ingested count against it.
-        let go = credit.with(|c| match c {
-            None => None,
-            Some(c) if c.done => Some(false),
-            Some(c) => {
-                let ingested_mine = c.per_actor.iter().find(|(id, _)| *id == settings.id).map_or(0, |p| p.1);
-                let outstanding = sent.saturating_sub(ingested_mine);
-                let share = c.frames_allowed.saturating_sub(c.frames_ingested) / u64::from(c.actors.max(1));
-                (outstanding + chunk_len as u64 <= share.max(chunk_len as u64) && c.frames_ingested < c.frames_allowed)
-                    .then_some(true)
-            }
-        });
-        match go {
-            Some(false) => break,
-            None => {
+    while !shutdown.is_triggered() {
+        // The run may produce frames up to the credit's allowance; ours not yet ingested count
+        // against it.
+        match credit.with(|c| credit_decision(c, settings.id, sent, chunk_len as u64)) {
+            Go::Stop => break,
+            Go::Wait => {
                 shutdown.wait_timeout(Duration::from_millis(1));
                 continue;
             }
-            Some(true) => {}
+            Go::Send => {}
         }
         if policy.refresh(&weights) {
             summary.weights_applied = policy.applied;
         }
         let version = policy.version;
-        for _ in 0..chunk_len {
-            let action = if random || rng.random::<f64>() < policy.epsilon {
-                rng.random_range(0..net_spec.num_actions)
-            } else {
-                policy.net.greedy(&obs)?
-            };
-            let step = env.step(action).map_err(LearnerError::from)?;
-            let next = source.observe(env.as_ref());
-            let next_wire = to_proto(&next);
-            ep_return += step.reward;
-            transitions.push(Transition {
-                obs: std::mem::replace(&mut obs_wire, next_wire.clone()),
-                action: action as u16,
-                reward: step.reward,
-                terminated: step.terminated,
-                truncated: step.truncated,
-                next_obs: next_wire,
-            });
-            obs = next;
-            if step.done() {
-                returns.push(ep_return);
-                ep_return = 0.0;
-                episode += 1;
-                env.reset(episode_seed(cfg.run.seed, settings.id, episode));
-                obs = source.reset(env.as_ref());
-                obs_wire = to_proto(&obs);
-            }
-        }
+        let (transitions, episode_returns) = stepper.play(chunk_len, &policy, random)?;
         let n = transitions.len() as u64;
         sent += n;
         summary.frames += n;
@@ -336,8 +388,8 @@ fn train(
             weights_version: version,
             seq,
             frames: sent,
-            transitions: std::mem::take(&mut transitions),
-            episode_returns: std::mem::take(&mut returns),
+            transitions,
+            episode_returns,
         })?;
         seq += 1;
         summary.published += 1;
@@ -446,4 +498,69 @@ fn evaluate(settings: &ActorSettings, session: &Session, shutdown: &Shutdown) ->
     summary.first_version = policy.first_version;
     summary.garbage = counters.garbage();
     Ok(summary)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn credit(allowed: u64, ingested: u64, actors: u32, per_actor: Vec<(u32, u64)>) -> Credit {
+        Credit {
+            seq: 1,
+            frames_allowed: allowed,
+            frames_ingested: ingested,
+            actors,
+            per_actor,
+            done: false,
+        }
+    }
+
+    #[test]
+    fn without_credit_an_actor_waits_and_a_done_credit_stops_it() {
+        assert_eq!(credit_decision(None, 0, 0, 64), Go::Wait);
+        let done = Credit {
+            done: true,
+            ..credit(1000, 0, 1, vec![])
+        };
+        assert_eq!(credit_decision(Some(&done), 0, 0, 64), Go::Stop);
+    }
+
+    #[test]
+    fn an_actor_sends_within_its_share_of_the_allowance() {
+        // 1,000 frames still allowed, 2 actors: a share of 500.
+        let c = credit(1000, 0, 2, vec![(3, 0)]);
+        assert_eq!(credit_decision(Some(&c), 3, 0, 64), Go::Send);
+        assert_eq!(credit_decision(Some(&c), 3, 436, 64), Go::Send);
+        assert_eq!(
+            credit_decision(Some(&c), 3, 437, 64),
+            Go::Wait,
+            "437 outstanding + 64 > 500"
+        );
+        // Once the learner has ingested 400 of this actor's frames they no longer count.
+        let c = credit(1400, 400, 2, vec![(3, 400)]);
+        assert_eq!(credit_decision(Some(&c), 3, 836, 64), Go::Send, "436 outstanding + 64 = 500");
+        assert_eq!(credit_decision(Some(&c), 3, 837, 64), Go::Wait);
+    }
+
+    #[test]
+    fn a_share_below_one_chunk_still_lets_an_idle_actor_send_one() {
+        let c = credit(100, 90, 4, vec![]);
+        assert_eq!(credit_decision(Some(&c), 9, 0, 64), Go::Send);
+        let reached = credit(100, 100, 4, vec![]);
+        assert_eq!(
+            credit_decision(Some(&reached), 9, 0, 64),
+            Go::Wait,
+            "the allowance is reached"
+        );
+    }
+
+    #[test]
+    fn actors_get_distinct_episode_seeds_below_the_evaluation_seeds() {
+        let seeds: std::collections::HashSet<u64> = (0..4)
+            .flat_map(|id| (0..100).map(move |k| episode_seed(7, id, k)))
+            .collect();
+        assert_eq!(seeds.len(), 400);
+        assert!(seeds.iter().all(|s| *s < EVAL_SEED_BASE));
+        assert_eq!(episode_seed(7, 1, 3), episode_seed(7, 1, 3));
+    }
 }

@@ -59,8 +59,8 @@
 //! and far apart in space, which no policy can all catch. Random columns (Column-Balls' test) add
 //! column layouts and spacings never seen in training, and the events budget is spent faster, so a
 //! mistake costs a larger share of the return. Multitype's test instances have more red balls to
-//! dodge while chasing more green ones. Even the oracle feels it: over 50 episodes its mean return
-//! falls from 19.0 on 3 fixed columns to 15.8 on 5 random ones and 13.9 on 5 diagonal balls.
+//! dodge while chasing more green ones. Even the oracle's return falls on the test instances
+//! (`docs/results/baselines.md`).
 //!
 //! Drawing. Dark grey background (24, 24, 24), no grid lines; the paddle is a light grey rectangle
 //! (230, 230, 230); Column/Diagonal balls are orange discs (255, 160, 32); Multitype's balls are green

@@ -5,6 +5,7 @@
 
 use rand::{Rng, SeedableRng};
 
+use crate::stats::median;
 use crate::{Env, EnvError};
 
 /// Summary statistics of a set of episode returns.
@@ -30,7 +31,7 @@ impl Stats {
     /// Statistics of `values` (all zero when empty).
     pub fn of(values: &[f64]) -> Stats {
         let n = values.len();
-        if n == 0 {
+        let Some(median) = median(values) else {
             return Stats {
                 n,
                 mean: 0.0,
@@ -40,19 +41,12 @@ impl Stats {
                 min: 0.0,
                 max: 0.0,
             };
-        }
+        };
         let mean = values.iter().sum::<f64>() / n as f64;
         let var = if n > 1 {
             values.iter().map(|v| (v - mean).powi(2)).sum::<f64>() / (n - 1) as f64
         } else {
             0.0
-        };
-        let mut sorted = values.to_vec();
-        sorted.sort_by(f64::total_cmp);
-        let median = if n % 2 == 1 {
-            sorted[n / 2]
-        } else {
-            (sorted[n / 2 - 1] + sorted[n / 2]) * 0.5
         };
         Stats {
             n,
@@ -60,8 +54,8 @@ impl Stats {
             std: var.sqrt(),
             sem: var.sqrt() / (n as f64).sqrt(),
             median,
-            min: sorted[0],
-            max: sorted[n - 1],
+            min: values.iter().copied().fold(f64::INFINITY, f64::min),
+            max: values.iter().copied().fold(f64::NEG_INFINITY, f64::max),
         }
     }
 }
@@ -121,6 +115,13 @@ mod tests {
         assert!((s.std - 1.290_994_4).abs() < 1e-6);
         assert_eq!((s.min, s.max), (1.0, 4.0));
         assert_eq!(Stats::of(&[5.0]).std, 0.0);
+        let u = Stats::of(&[4.0, -1.0, 9.0]);
+        assert_eq!((u.median, u.min, u.max), (4.0, -1.0, 9.0));
+        let empty = Stats::of(&[]);
+        assert_eq!(
+            (empty.n, empty.mean, empty.median, empty.min, empty.max),
+            (0, 0.0, 0.0, 0.0, 0.0)
+        );
     }
 
     #[test]

@@ -5,7 +5,8 @@
 //! renders an RGB u8 frame on a fixed background with no grid lines ([`Env::render`]), lists the gold
 //! objects (type, centre, box) of every frame ([`Env::objects`]) and ships a scripted oracle that
 //! reads the gold state ([`Env::oracle_action`]). Oracle and uniform-random returns ([`baseline`])
-//! are the two ends of the normalised score every later result is reported in.
+//! are the two ends of the normalised score every later result is reported in; [`stats::median`]
+//! is the one median the workspace uses.
 //!
 //! This crate depends on neither candle nor zenoh: it is plain, fast, deterministic Rust, so that it
 //! can be used from the learner, the actors, the extractor's data collection and the tests alike.
@@ -22,6 +23,7 @@ mod frame;
 pub mod navigation;
 pub mod pizza;
 mod spec;
+pub mod stats;
 pub mod symbolic;
 
 pub use domain::{make, make_str, Domain, DomainInfo, ParamDoc};

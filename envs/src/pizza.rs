@@ -40,8 +40,8 @@
 //!   later layer would be the same, so the programme stops there and layer `h` serves every larger
 //!   number of remaining steps. At most `max_steps × grid² × 2^pizzas × 4` updates; in practice the
 //!   layers converge after about 25 steps on 6×6 boards (36 cells × 32 masks × 25 layers × 4 actions
-//!   with 5 pizzas: a fraction of a millisecond; about 50 layers for 8 pizzas on 12×12). The buffers
-//!   are kept across episodes, so neither planning after the first episode nor acting allocates.
+//!   with 5 pizzas; about 50 layers for 8 pizzas on 12×12). The buffers are kept across episodes,
+//!   so neither planning after the first episode nor acting allocates.
 //!   With no episode running (before the first reset, after the end) the oracle answers `up`.
 
 use rand::{Rng, SeedableRng};

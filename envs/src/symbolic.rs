@@ -22,9 +22,8 @@
 //! and the one-hot (zeros when no object of that type is in the frame; the first one when there are
 //! several). Why: the test instances put objects where training never did (Column-Balls' random
 //! columns). With absolute positions only, what the paddle must do depends on the difference of two
-//! inputs that training saw at five ball columns, and G-GAT's zero-shot score on 4 and 5 random
-//! columns stayed at 0.26–0.61; with the offset as an input of its own it reached 0.8 and more
-//! (README, Results).
+//! inputs that training saw at five ball columns; with the offset as an input of its own the policy
+//! transfers (measured in `docs/results/column-balls.md`).
 
 use crate::{FrameSize, GoldObject};
 

@@ -2,8 +2,8 @@
 //! channel configuration, on random-content 48×48 frames.
 //!
 //! Why this example exists: the detector's widths were chosen by throughput on candle's CPU
-//! backend (see `detector`'s module doc); this is the measurement, to rerun beside the PyTorch peer
-//! (`shared/peers/torch_unet_bench.py`).
+//! backend (see `detector`'s module doc and `docs/performance.md`); this is the measurement, to
+//! rerun beside the PyTorch peer's small detector (`orla bench extractor --peer PYTHON`).
 //!
 //! ```text
 //! cargo run -p orla-extractor --release --example detector_speed -- [channels, default 12,12,12]

@@ -24,54 +24,30 @@
 //! The heatmap is on a stride-1 grid (`grid_stride` 1), but every layer still runs at stride 2:
 //! the head predicts, for each coarse cell, the five outputs of each of its 2×2 pixels (ESPCN's
 //! "pixel shuffle", Shi et al. 2016), which a cell's features can tell apart because the stride-2
-//! stem read every pixel. It exists for sprites drawn over one another: on the stride-2 grid, with
-//! a 3×3 peak suppression and a 3-px separation, two balls closer than ~4 px were one detection,
-//! and on Column-Balls 5 with random columns 17% of the balls have another within 4 px (11% within
-//! 3, 5% within 2; `examples/overlap_bound.rs`). Detectors saved before (`detector.json` without
-//! `grid_stride`) keep the stride-2 grid.
+//! stem read every pixel. It exists for sprites drawn over one another, which a stride-2 grid with
+//! a 3×3 peak suppression merges when closer than ~4 px, and which the test suites draw often.
+//! A `detector.json` without `grid_stride` keeps the stride-2 grid.
 //!
 //! The stride-1 grid alone is not enough, because the training suites rarely draw sprites over one
-//! another; copy-paste augmentation ([`paste_objects`]) shows the detector such frames. Measured
-//! with gold labels (`examples/column_balls_detector.rs`, 4,500 Column-Balls 1-3 frames, 2,800
-//! steps at batch 16, 2 cores), recall within 2 px on Column-Balls 5 with random columns (3,000
-//! balls and paddles; 1.000 on fixed columns in every variant):
-//!
-//! | variant | recall | batch-16 frames/s (same sitting) |
-//! |---|---|---|
-//! | stride-2 grid, 3-px separation (before) | 0.936 | 9,341 |
-//! | stride-1 grid (pixel shuffle), 1.5-px separation | 0.951 | 7,070 |
-//! | + a full-resolution branch (3→8 conv at 48×48, its own 1×1 head) | 0.962 | (2.2-4.8k) |
-//! | stride-1 grid + copy-paste, up to 2 objects | 0.965 | |
-//! | **stride-1 grid + copy-paste, up to 4 objects (the default)** | **0.974** | |
-//! | full-resolution branch + copy-paste, up to 2 | 0.980 | |
-//!
-//! The full-resolution branch is the most accurate but runs at about half the speed, under the
-//! PyTorch peer's small detector; the default keeps every layer at stride 2. The remaining misses
-//! are mostly balls within 1 px of another (1.1% of the balls), which no heatmap separates.
+//! another; copy-paste augmentation ([`paste_objects`]) shows the detector such frames. What each
+//! variant recalls is measured in `docs/results/extractor.md`.
 //!
 //! The first layer already has stride 2 (every pixel is still read: a 3×3 window at stride 2
 //! overlaps its neighbours), so all later layers run on the 24×24 grid. The receptive field of a
 //! grid cell is `3 + 4·(layers − 1)` pixels (11 px for the default three convolutions), more than the
 //! largest sprite of every domain (the 8-px paddle), which the heatmap peak needs to find a centre.
 //!
-//! Why the default is three 12-channel layers and not a wider, stride-1 stem: inference speed on
-//! candle's CPU backend is FLOP-bound (every layer is already one fused im2col + GEMM + bias + ReLU
-//! op of `orla_models::ops`, the whole forward five ops). Measured on the 2-core machine, in release,
-//! batch 16, while other builds kept it loaded (load average 5-8, so these are lower bounds): a
-//! `3→32 (stride 1) → 64 (stride 2) → 64 → 64` stack costs ~110 MFLOP a 48×48 frame and ran at ~600
-//! frames/s; `[32, 32, 32]` with the stride-2 stem ~22 MFLOP, 1,400-1,900 frames/s; `[16, 16, 16]`
-//! ~5.9 MFLOP, 4,300-5,500 frames/s; `[12, 12, 12]` ~3.4 MFLOP, 7,000-9,900 frames/s. On
-//! Column-Balls, Navigation and Pizza the 12- and 16-channel stacks are equally accurate after 40-60 s
-//! of training (precision 1.000; recall 0.984-0.997 where the misses are sprites drawn over one
-//! another; centre error 0.02-0.12 px; `examples/column_balls_detector.rs`). Wider stacks are
-//! one config field away (`channels`). The layers stay at stride 2 rather than the stride 4 of many
+//! Why the default is three 12-channel layers and not a wider, stride-1 stem: inference on candle's
+//! CPU backend is FLOP-bound (every layer is already one fused im2col + GEMM + bias + ReLU op of
+//! `orla_models::ops`, the whole forward five ops), and the narrow stack is as accurate as wider
+//! ones on these sprites (widths against frames/s: `docs/performance.md`). Wider stacks are one
+//! config field away (`channels`). The layers stay at stride 2 rather than the stride 4 of many
 //! small CenterNets: on Navigation's 11×11 grid, adjacent objects are 4.4 px apart, which a 4-px grid
-//! would merge under the 3×3 peak suppression. (These figures are for the stride-2 heatmap; the
-//! table above has the stride-1 one beside it.)
+//! would merge under the 3×3 peak suppression.
 //!
 //! [`Detector::detect`] splits a batch into slices of 4-8 frames run on the rayon threads in parallel
-//! (data parallelism): for small layers that is about twice as fast as one batch-wide forward whose
-//! every GEMM is split across threads, and small slices keep the activations in cache.
+//! (data parallelism): for small layers that is faster than one batch-wide forward whose every GEMM
+//! is split across threads, and small slices keep the activations in cache.
 //!
 //! The five head outputs per grid cell (`s = grid_stride` px, 1 by default) are:
 //!

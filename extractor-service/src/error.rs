@@ -45,6 +45,15 @@ pub enum ExtractorError {
         /// How long the request waited.
         waited: std::time::Duration,
     },
+    /// A stage's input is missing or unreadable; `hint` says which stage makes it, `source` why.
+    #[error("{hint}")]
+    Needs {
+        /// What to run first.
+        hint: String,
+        /// The failure that revealed the missing input.
+        #[source]
+        source: Box<ExtractorError>,
+    },
     /// A tensor operation failed (a shape bug, not bad input).
     #[error("tensor: {0}")]
     Candle(#[from] candle_core::Error),
@@ -59,6 +68,14 @@ impl ExtractorError {
         Self::Io {
             path: path.into(),
             source,
+        }
+    }
+
+    /// This error as the cause of an [`ExtractorError::Needs`] with `hint`.
+    pub fn needs(self, hint: impl Into<String>) -> Self {
+        Self::Needs {
+            hint: hint.into(),
+            source: Box::new(self),
         }
     }
 

@@ -41,12 +41,8 @@
 //!
 //! A mask cannot settle on an object an earlier mask holds (its pixels sit τ·ln ε ≈ −37 below the
 //! uncovered foreground), so K masks go to K distinct objects from the first step, and the network
-//! only has to learn which object each mask takes. This was the step that made experts bind, on
-//! Column-Balls 3 (K = 4: three balls and the paddle), batch 8, 2 quiet cores
-//! (`examples/expert_probe.rs`): with the paper's 32..256 channels, 394 steps in 5 minutes put a
-//! centre within 2 px of 100% of the gold objects (median 0.05 px); with 16..128 channels, 569
-//! steps in 4 minutes, 96.1% (median 0.22 px). Without it, the paper network labelled about half
-//! of them after 160 steps in 7 minutes (the masks shared objects). The scope needs the
+//! only has to learn which object each mask takes. Without it the masks share objects and an expert
+//! labels about half of them (measured in `docs/results/extractor.md`). The scope needs the
 //! foreground, hence the background, at inference as well; both come with the expert.
 //!
 //! ## Loss, and what makes it bind in minutes
@@ -60,11 +56,9 @@
 //!   twice alike: masks are pushed apart, onto distinct objects.
 //! - `L_fg = mean_k Σ_j p_k(j) · [j is background]`: each mask's softmax mass should sit on
 //!   foreground pixels. This gives every mask a gradient toward objects however far they are, which
-//!   the reconstruction term alone lacks (a Gaussian feels only the objects within ~3σ).
-//!   Tried instead: weighting by the foreground that the *other* masks leave uncovered
-//!   (`[fg] · max(0, 1 − Σ_{k'≠k} g_k')`, meant to push masks sharing an object apart). On
-//!   Column-Balls 3 with the same 7-minute budget it labelled fewer objects (recall 0.41 against
-//!   0.51 after ~150 steps), so the plain term stays.
+//!   the reconstruction term alone lacks (a Gaussian feels only the objects within ~3σ). It is the
+//!   plain term on purpose: a variant weighted by the foreground the *other* masks leave uncovered
+//!   labelled fewer objects (`docs/results/extractor.md`).
 //! - Two annealed aids, both gone by `anneal_fraction` of the budget: σ starts at `sigma_start_px`
 //!   and shrinks linearly to `sigma_px`, and each mask's logits get a prior
 //!   `prior_k(j) = −‖pos_j − a_k‖² / 2s²` toward its own anchor `a_k` (anchors spread on a grid,

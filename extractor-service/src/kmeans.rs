@@ -461,16 +461,7 @@ mod tests {
             }
             let mut dets: Vec<Vec<Detection>> = gold
                 .iter()
-                .map(|g| {
-                    g.iter()
-                        .map(|o| Detection {
-                            center: o.center,
-                            bbox: o.bbox,
-                            type_id: None,
-                            score: 1.0,
-                        })
-                        .collect()
-                })
+                .map(|g| g.iter().map(Detection::untyped).collect())
                 .collect();
             let mut feats = Vec::new();
             for (f, d) in frames.iter().zip(&dets) {

@@ -13,7 +13,7 @@
 //! object radius) and either holds centres at least [`min_separation`] apart or its one centre is
 //! more than 0.75 r from its middle. Two 8-px Pizza discs side by side make one 16×8 component;
 //! labelled at its middle, the point where they touch, they taught the Pizza detector to fire there
-//! (precision 0.919 on Pizza 5). The centres of such a component, less those closer than the
+//! (`docs/results/extractor.md`, Pizza). The centres of such a component, less those closer than the
 //! separation to one already kept, each keep their own position and a box of the frame's median
 //! object size.
 

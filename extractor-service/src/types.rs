@@ -1,6 +1,6 @@
 //! What every stage of the extractor hands to the next: detections in pixel coordinates.
 
-use orla_envs::BBox;
+use orla_envs::{BBox, GoldObject};
 
 /// One object found in a frame.
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -13,6 +13,18 @@ pub struct Detection {
     pub type_id: Option<u8>,
     /// Confidence in `[0, 1]`.
     pub score: f32,
+}
+
+impl Detection {
+    /// `gold` as an expert labels an object: its centre and box, no type, score 1.
+    pub fn untyped(gold: &GoldObject) -> Self {
+        Self {
+            center: gold.center,
+            bbox: gold.bbox,
+            type_id: None,
+            score: 1.0,
+        }
+    }
 }
 
 /// The most frequent colour of an RGB u8 frame (HWC): the background in every orla domain, where

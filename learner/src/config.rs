@@ -201,8 +201,7 @@ pub struct ModelConfig {
     pub velocity_scale: f32,
     /// Node features also carry each object's position relative to the agent's object (`[x − x_a,
     /// y − y_a]`; our addition, see `orla_envs::symbolic`). Off by default; the Column-Balls and
-    /// Diagonal-Balls G-GAT configs turn it on: G-GAT's zero-shot score on Column-Balls 4 and 5 in
-    /// random columns rose from 0.26–0.61 to above 0.8 with it (README, Results). Graph methods
+    /// Diagonal-Balls G-GAT configs turn it on (its measured effect: `docs/results/column-balls.md`). Graph methods
     /// only; method `orla` must also name the agent's type in `agent_type`.
     pub agent_relative: bool,
     /// The type id the agent-relative offsets are measured from. Default: the domain's agent type
@@ -442,17 +441,15 @@ impl TrainConfig {
     }
 
     fn validate(&self) -> Result<(), ConfigError> {
-        fn check(ok: bool, field: &'static str, value: impl ToString, reason: &str) -> Result<(), ConfigError> {
-            if ok {
-                Ok(())
-            } else {
-                Err(ConfigError::Invalid {
-                    field,
-                    value: value.to_string(),
-                    reason: reason.to_string(),
-                })
-            }
-        }
+        self.validate_train()?;
+        self.validate_model()?;
+        self.validate_dqn()?;
+        self.validate_ppo()?;
+        self.validate_distributed()
+    }
+
+    /// Check the `[train]` section.
+    fn validate_train(&self) -> Result<(), ConfigError> {
         let t = &self.train;
         check(t.frames > 0, "train.frames", t.frames, "must be at least 1")?;
         check(t.eval_every > 0, "train.eval_every", t.eval_every, "must be at least 1")?;
@@ -469,6 +466,11 @@ impl TrainConfig {
             "must be at least 1",
         )?;
         check(t.log_every > 0, "train.log_every", t.log_every, "must be at least 1")?;
+        Ok(())
+    }
+
+    /// Check the `[model]` section.
+    fn validate_model(&self) -> Result<(), ConfigError> {
         let m = &self.model;
         check(
             m.hidden > 0 && m.hidden <= 4096,
@@ -512,6 +514,11 @@ impl TrainConfig {
             "unset",
             "must name the agent's type with method orla and model.agent_relative: the extractor's types are clusters whose ids do not say which is the agent",
         )?;
+        Ok(())
+    }
+
+    /// Check the `[dqn]` section.
+    fn validate_dqn(&self) -> Result<(), ConfigError> {
         let d = &self.dqn;
         check(d.lr > 0.0 && d.lr < 1.0, "dqn.lr", d.lr, "must be in (0, 1)")?;
         check(
@@ -564,6 +571,11 @@ impl TrainConfig {
             d.huber_delta,
             "must be positive",
         )?;
+        Ok(())
+    }
+
+    /// Check the `[ppo]` section.
+    fn validate_ppo(&self) -> Result<(), ConfigError> {
         let p = &self.ppo;
         check(p.lr > 0.0 && p.lr < 1.0, "ppo.lr", p.lr, "must be in (0, 1)")?;
         check(
@@ -582,6 +594,11 @@ impl TrainConfig {
         check(p.rollout > 0, "ppo.rollout", p.rollout, "must be at least 1")?;
         check(p.epochs > 0, "ppo.epochs", p.epochs, "must be at least 1")?;
         check(p.minibatch > 0, "ppo.minibatch", p.minibatch, "must be at least 1")?;
+        Ok(())
+    }
+
+    /// Check the `[distributed]` section.
+    fn validate_distributed(&self) -> Result<(), ConfigError> {
         let x = &self.distributed;
         check(
             x.chunk > 0 && x.chunk <= orla_proto::MAX_CHUNK,
@@ -614,6 +631,19 @@ impl TrainConfig {
     /// The configuration as TOML (what the run directory keeps).
     pub fn to_toml(&self) -> String {
         toml::to_string_pretty(self).unwrap_or_else(|e| format!("# cannot serialise config: {e}\n"))
+    }
+}
+
+/// `Ok` if `ok`, else the error naming `field`, its `value` and why it is refused.
+fn check(ok: bool, field: &'static str, value: impl ToString, reason: &str) -> Result<(), ConfigError> {
+    if ok {
+        Ok(())
+    } else {
+        Err(ConfigError::Invalid {
+            field,
+            value: value.to_string(),
+            reason: reason.to_string(),
+        })
     }
 }
 

@@ -21,8 +21,9 @@ use rand::Rng;
 use crate::config::DqnConfig;
 use crate::error::{LearnerError, Result};
 use crate::net::{batch, NetSpec, QNetwork};
+use crate::records::{CheckpointMeta, UpdateFields};
 use crate::replay::Transition;
-use crate::rundir::{read_file, write_checkpoint, CheckpointFiles, CheckpointMeta};
+use crate::rundir::{read_file, write_checkpoint, CheckpointFiles};
 use crate::state::Obs;
 
 /// What one update measured.
@@ -34,6 +35,17 @@ pub struct UpdateStats {
     pub mean_q: f32,
     /// Gradient norm before clipping.
     pub grad_norm: f32,
+}
+
+impl From<UpdateStats> for UpdateFields {
+    fn from(s: UpdateStats) -> Self {
+        Self {
+            td_loss: Some(f64::from(s.loss)),
+            mean_q: Some(f64::from(s.mean_q)),
+            grad_norm: Some(f64::from(s.grad_norm)),
+            ..Self::default()
+        }
+    }
 }
 
 /// The online and target networks, the optimiser and the update counter.
@@ -261,17 +273,6 @@ fn one_hot_of(idx: &Tensor, n: usize, dev: &Device) -> Result<Tensor> {
     Ok(Tensor::from_vec(v, (idx.len(), n), dev)?.to_dtype(DType::F32)?)
 }
 
-/// Index of the largest value (the first on ties).
-pub fn argmax(v: &[f32]) -> usize {
-    let mut best = 0;
-    for (i, &x) in v.iter().enumerate() {
-        if x > v[best] {
-            best = i;
-        }
-    }
-    best
-}
-
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -370,11 +371,5 @@ mod tests {
             relative_to: None,
         };
         assert_sharding_is_exact(NetSpec { input, num_actions: 3 }, &ts);
-    }
-
-    #[test]
-    fn argmax_takes_the_first_of_ties() {
-        assert_eq!(argmax(&[1.0, 3.0, 3.0, -1.0]), 1);
-        assert_eq!(argmax(&[0.0]), 0);
     }
 }

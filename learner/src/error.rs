@@ -34,6 +34,16 @@ pub enum LearnerError {
         /// What is wrong.
         reason: String,
     },
+    /// A line of a run record (metrics.jsonl, eval.jsonl) that does not read as its type.
+    #[error("{path} line {line}: {reason}")]
+    Record {
+        /// The file.
+        path: std::path::PathBuf,
+        /// The line (from 1).
+        line: usize,
+        /// What is wrong.
+        reason: String,
+    },
     /// Zenoh: a session, declaration or send failed.
     #[error(transparent)]
     Transport(#[from] orla_transport::TransportError),

@@ -1,18 +1,12 @@
-//! PPO (Schulman et al. 2017) with the clipped objective and GAE (Schulman et al. 2016), on the
-//! training instances in turn (paper §3.3; the network of appendix A.1 "PPO network").
+//! PPO (Schulman et al. 2017) with the clipped objective and GAE (Schulman et al. 2016), as ORLA
+//! trains it (paper §3.3; the network of appendix A.1 "PPO network"). The serial loop that
+//! gathers rollouts around it is `serial::ppo`.
 //!
-//! The serial loop ([`run`]), one iteration:
-//!
-//! 1. Rollout: each training instance in turn plays `ppo.rollout` steps with the current policy,
-//!    actions drawn from `softmax(logits)` with the run's seeded RNG. An instance's episode goes
-//!    on across rollouts; a new one starts (seeded like the DQN loop's, by a run-wide episode
-//!    counter) only when the last one ends. The last iteration plays fewer steps, shared evenly
-//!    between the instances, so that the run stops at exactly `train.frames`.
-//! 2. GAE(γ, λ) per instance ([`gae`]): `δ_t = r_t + γ (1 − terminated_t) V(s_{t+1}) − V(s_t)`,
+//! 1. GAE(γ, λ) per instance ([`gae`]): `δ_t = r_t + γ (1 − terminated_t) V(s_{t+1}) − V(s_t)`,
 //!    `A_t = δ_t + γλ (1 − end_t) A_{t+1}`. A truncated episode (the step limit) and a rollout
 //!    that stops mid-episode bootstrap from the value of the state reached; a terminated episode
 //!    bootstraps nothing. Returns `R_t = A_t + V(s_t)`.
-//! 3. The update ([`Ppo::update`]): `epochs` passes over the whole rollout (all instances
+//! 2. The update ([`Ppo::update`]): `epochs` passes over the whole rollout (all instances
 //!    together) in shuffled minibatches of `minibatch` samples. Per minibatch:
 //!    - advantages normalised to mean 0 and standard deviation 1 within the minibatch;
 //!    - `ρ = π(a|s) / π_old(a|s)`, from a log-softmax and a one-hot product (no gather backward);
@@ -20,133 +14,19 @@
 //!      ([`clipped_surrogate`]; the value loss is not clipped);
 //!    - backward, global-norm clip at `grad_clip`, one Adam step at `lr`.
 //!
-//! Around it, as in [`crate::serial`]: greedy evaluation (argmax of the logits) on every train and
-//! test instance every `train.eval_every` frames and at the end, a metrics line every
-//! `train.log_every` frames, a checkpoint every `train.checkpoint_every` frames and at the end.
-//! Checkpoints hold the policy (`model.safetensors`, actor and critic) and the optimiser, no
-//! target network; [`crate::net::QNetwork::load_checkpoint`] recognises a policy by its weight
-//! names and scores actions with the actor's logits, so `orla eval` and `orla coverage` read it.
+//! Actions are drawn from `softmax(logits)` ([`sample`]); evaluation is greedy (argmax of the
+//! logits, [`crate::net::PolicyNetwork::greedy`]).
 
-use std::collections::VecDeque;
-use std::time::Instant;
-
-use candle_core::{DType, Device, Tensor, D};
-use candle_nn::{VarBuilder, VarMap};
-use orla_envs::{Env, EnvSpec};
+use candle_core::{Device, Tensor, D};
 use orla_models::optim::{Adam, AdamConfig};
-use orla_models::{GatConfig, GatPpo};
-use rand::{Rng, SeedableRng};
+use rand::Rng;
 
-use crate::config::{Method, PpoConfig, Resolved};
+use crate::config::PpoConfig;
 use crate::error::{LearnerError, Result};
-use crate::eval::{ends, episode_returns, Ends, EvalRecord, EVAL_SEED_BASE};
-use crate::net::{batch, NetInput, NetSpec, ObsBatch};
-use crate::rundir::{write_checkpoint, CheckpointFiles, CheckpointMeta, RunDir};
-use crate::serial::{episode_seed, net_spec, progress, Progress, RunSummary};
-use crate::state::{Obs, StateSource};
-
-/// The name of a weight that only a policy network has (the first actor layer): how a checkpoint
-/// of a PPO policy is told from a Q-network's.
-pub const POLICY_MARKER: &str = "head.actor.0.weight";
-
-enum Body {
-    Gat(GatPpo),
-}
-
-/// An actor-critic network: logits over the actions and a state value.
-pub struct PolicyNetwork {
-    spec: NetSpec,
-    varmap: VarMap,
-    body: Body,
-}
-
-impl PolicyNetwork {
-    /// Build a network for `spec` with weights drawn from `seed`. Graph inputs only: pixels give
-    /// [`LearnerError::Unsupported`] (`orla_models::cnn` has no actor-critic variant yet).
-    pub fn new(spec: NetSpec, seed: u64, device: &Device) -> Result<Self> {
-        let varmap = VarMap::new();
-        let vb = VarBuilder::from_varmap(&varmap, DType::F32, device);
-        let body = match spec.input {
-            NetInput::Graph {
-                feature_dim,
-                hidden,
-                heads,
-                layers,
-                ..
-            } => {
-                let cfg = GatConfig {
-                    in_dim: feature_dim,
-                    hidden,
-                    heads,
-                    layers,
-                    ..GatConfig::default()
-                };
-                Body::Gat(GatPpo::new(&cfg, spec.num_actions, vb)?)
-            }
-            NetInput::Pixels { .. } => return Err(cnn_unsupported()),
-        };
-        orla_models::init::reseed(&varmap, seed)?;
-        Ok(Self { spec, varmap, body })
-    }
-
-    /// What the network reads and scores.
-    pub fn spec(&self) -> &NetSpec {
-        &self.spec
-    }
-
-    /// The variables (names are the safetensors names).
-    pub fn varmap(&self) -> &VarMap {
-        &self.varmap
-    }
-
-    /// `(logits (B, A), value (B,))`.
-    pub fn forward(&self, batch: &ObsBatch) -> Result<(Tensor, Tensor)> {
-        match (&self.body, batch) {
-            (Body::Gat(m), ObsBatch::Graph { x, mask }) => Ok(m.forward(x, mask)?),
-            _ => Err(LearnerError::Unsupported(
-                "the graph policy network was given pixels".into(),
-            )),
-        }
-    }
-
-    /// Logits and value of one observation.
-    pub fn logits_and_value(&self, obs: &Obs) -> Result<(Vec<f32>, f32)> {
-        let (logits, value) = self.forward(&batch(&[obs], &Device::Cpu)?)?;
-        Ok((
-            logits.squeeze(0)?.to_vec1::<f32>()?,
-            value.squeeze(0)?.to_scalar::<f32>()?,
-        ))
-    }
-
-    /// The most probable action (the first on ties): the greedy policy of evaluation.
-    pub fn greedy(&self, obs: &Obs) -> Result<usize> {
-        Ok(crate::dqn::argmax(&self.logits_and_value(obs)?.0))
-    }
-
-    /// The weights as safetensors bytes.
-    pub fn to_bytes(&self) -> Result<Vec<u8>> {
-        Ok(orla_models::io::to_safetensors(&self.varmap)?)
-    }
-
-    /// Load weights from safetensors bytes (every name and shape must match).
-    pub fn load_bytes(&self, bytes: &[u8]) -> Result<()> {
-        Ok(orla_models::io::load_safetensors(&self.varmap, bytes)?)
-    }
-}
-
-fn cnn_unsupported() -> LearnerError {
-    LearnerError::Unsupported(
-        "cnn with ppo is not in this build yet: orla_models::cnn has no actor-critic network; \
-         use method.kind = \"ggat\" with algo = \"ppo\", or algo = \"dqn\" with cnn"
-            .into(),
-    )
-}
-
-/// Whether safetensors `bytes` hold a policy network's weights (they contain [`POLICY_MARKER`]).
-pub fn is_policy_weights(bytes: &[u8]) -> Result<bool> {
-    let tensors = candle_core::safetensors::load_buffer(bytes, &Device::Cpu)?;
-    Ok(tensors.contains_key(POLICY_MARKER))
-}
+use crate::net::{batch, NetSpec, PolicyNetwork};
+use crate::records::{CheckpointMeta, UpdateFields};
+use crate::rundir::{write_checkpoint, CheckpointFiles};
+use crate::state::Obs;
 
 /// One step of one instance's rollout, as GAE reads it.
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -229,6 +109,20 @@ pub struct UpdateStats {
     pub grad_norm: f32,
 }
 
+impl From<UpdateStats> for UpdateFields {
+    fn from(s: UpdateStats) -> Self {
+        Self {
+            policy_loss: Some(f64::from(s.policy_loss)),
+            value_loss: Some(f64::from(s.value_loss)),
+            entropy: Some(f64::from(s.entropy)),
+            approx_kl: Some(f64::from(s.approx_kl)),
+            clipfrac: Some(f64::from(s.clipfrac)),
+            grad_norm: Some(f64::from(s.grad_norm)),
+            ..Self::default()
+        }
+    }
+}
+
 /// The policy network, its optimiser and the update counter.
 pub struct Ppo {
     cfg: PpoConfig,
@@ -282,6 +176,22 @@ impl Ppo {
     /// Restore the update counter (from a checkpoint).
     pub fn set_updates(&mut self, n: u64) {
         self.updates = n;
+    }
+
+    /// Write a checkpoint of the policy and the optimiser (no target network) into run directory
+    /// `run`.
+    pub fn write_checkpoint(&self, run: &std::path::Path, meta: &CheckpointMeta) -> Result<std::path::PathBuf> {
+        let model = self.policy.to_bytes()?;
+        let optimizer = self.adam.state_to_safetensors()?;
+        write_checkpoint(
+            run,
+            meta,
+            CheckpointFiles {
+                model: &model,
+                target: &[],
+                optimizer: &optimizer,
+            },
+        )
     }
 
     /// Draw an action from `softmax(logits)`: `(action, log π(action | obs), V(obs))`.
@@ -427,298 +337,12 @@ fn shuffle(v: &mut [usize], rng: &mut impl Rng) {
     }
 }
 
-struct Instance {
-    spec: EnvSpec,
-    split: &'static str,
-    env: Box<dyn Env>,
-    source: Box<dyn StateSource>,
-    ends: Ends,
-    /// The current observation of a running training episode, `None` between episodes.
-    obs: Option<Obs>,
-    /// Return of the running training episode so far.
-    ep_return: f64,
-}
-
-/// Train PPO serially as `resolved` says (`method.algo = "ppo"`), writing the run directory like
-/// [`crate::serial::run`]. `observer` is told the progress after every episode and evaluation.
-pub fn run(resolved: &Resolved, observer: &mut dyn FnMut(&Progress)) -> Result<RunSummary> {
-    let cfg = &resolved.config;
-    let p = &cfg.ppo;
-    match cfg.method.kind {
-        Method::Cnn => return Err(cnn_unsupported()),
-        Method::Random => {
-            return Err(LearnerError::Unsupported(
-                "method `random` does not learn: serial::run plays it whatever the algo".into(),
-            ))
-        }
-        Method::Ggat | Method::Orla => {}
-    }
-    let started = Instant::now();
-    let first = orla_envs::make(&resolved.train[0])?;
-    let spec = net_spec(resolved, first.as_ref())?;
-    let mut dir = RunDir::create(&cfg.run.out_dir, &cfg.run.name)?;
-    dir.write("config.toml", cfg.to_toml().as_bytes())?;
-    tracing::info!(dir = %dir.path().display(), method = ?cfg.method.kind, "serial PPO run");
-
-    let extractor = crate::serial::load_extractor(resolved)?;
-    let make_instance = |s: &EnvSpec, split: &'static str| -> Result<Instance> {
-        let env = orla_envs::make(s)?;
-        let source = crate::serial::source_with(&spec, env.as_ref(), extractor.as_ref())?;
-        Ok(Instance {
-            spec: s.clone(),
-            split,
-            env,
-            source,
-            ends: ends(s, cfg.train.baseline_episodes.max(1))?,
-            obs: None,
-            ep_return: 0.0,
-        })
-    };
-    let mut train: Vec<Instance> = resolved
-        .train
-        .iter()
-        .map(|s| make_instance(s, "train"))
-        .collect::<Result<_>>()?;
-    let train_names: Vec<String> = resolved.train.iter().map(ToString::to_string).collect();
-    let mut evals: Vec<Instance> = resolved
-        .train
-        .iter()
-        .map(|s| make_instance(s, "train"))
-        .chain(resolved.test.iter().map(|s| make_instance(s, "test")))
-        .collect::<Result<_>>()?;
-    let baselines: serde_json::Map<String, serde_json::Value> = evals
-        .iter()
-        .map(|i| (i.spec.to_string(), serde_json::json!(i.ends)))
-        .collect();
-    dir.write(
-        "baselines.json",
-        serde_json::to_string_pretty(&baselines).unwrap_or_default().as_bytes(),
-    )?;
-
-    let mut ppo = Ppo::new(spec, p.clone(), cfg.run.seed)?;
-    let mut rng = rand::rngs::SmallRng::seed_from_u64(cfg.run.seed ^ 0x00c0_ffee);
-
-    let mut frames: u64 = 0;
-    let mut episodes: u64 = 0; // finished
-    let mut episodes_started: u64 = 0;
-    let mut iterations: u64 = 0;
-    let mut recent: Vec<VecDeque<f64>> = vec![VecDeque::new(); train.len()];
-    let mut last_stats: Option<UpdateStats> = None;
-    let mut last_eval: Vec<EvalRecord> = Vec::new();
-    let mut next_log = cfg.train.log_every;
-    let mut next_eval = cfg.train.eval_every;
-    let mut next_ckpt = cfg.train.checkpoint_every;
-    let mut log_clock = (Instant::now(), 0u64);
-
-    let evaluate = |policy: &PolicyNetwork, evals: &mut [Instance], frames: u64| -> Result<Vec<EvalRecord>> {
-        let mut out = Vec::new();
-        for inst in evals.iter_mut() {
-            let mut greedy = |o: &Obs| policy.greedy(o);
-            let r = episode_returns(
-                inst.env.as_mut(),
-                inst.source.as_mut(),
-                &mut greedy,
-                cfg.train.eval_episodes,
-                EVAL_SEED_BASE,
-            )?;
-            out.push(EvalRecord::new(frames, &inst.spec, inst.split, &r, inst.ends));
-        }
-        Ok(out)
-    };
-    let checkpoint = |ppo: &Ppo, frames: u64, episodes: u64, path: &std::path::Path| -> Result<()> {
-        let meta = CheckpointMeta {
-            net: spec,
-            method: format!("{:?}", cfg.method.kind).to_lowercase(),
-            domain: resolved.domain.name().to_string(),
-            frames,
-            episodes,
-            updates: ppo.updates(),
-            epsilon: 0.0,
-            weights_version: 0,
-        };
-        let model = ppo.policy().to_bytes()?;
-        let optimizer = ppo.adam().state_to_safetensors()?;
-        write_checkpoint(
-            path,
-            &meta,
-            CheckpointFiles {
-                model: &model,
-                target: &[],
-                optimizer: &optimizer,
-            },
-        )?;
-        Ok(())
-    };
-
-    while frames < cfg.train.frames {
-        // 1. Rollout: each instance in turn; the last iteration shares what is left evenly.
-        let left = cfg.train.frames - frames;
-        let per_instance = (p.rollout as u64).min(left.div_ceil(train.len() as u64));
-        let mut samples: Vec<Sample> = Vec::new();
-        for (k, inst) in train.iter_mut().enumerate() {
-            let steps = per_instance.min(cfg.train.frames - frames);
-            let mut obs_seq: Vec<Obs> = Vec::with_capacity(steps as usize);
-            let mut acts: Vec<(usize, f32)> = Vec::with_capacity(steps as usize);
-            let mut seq: Vec<GaeStep> = Vec::with_capacity(steps as usize);
-            for _ in 0..steps {
-                let obs = match inst.obs.take() {
-                    Some(o) => o,
-                    None => {
-                        inst.env.reset(episode_seed(cfg.run.seed, episodes_started));
-                        episodes_started += 1;
-                        inst.ep_return = 0.0;
-                        inst.source.reset(inst.env.as_ref())
-                    }
-                };
-                let (action, log_prob, value) = ppo.act(&obs, &mut rng)?;
-                let step = inst.env.step(action)?;
-                frames += 1;
-                inst.ep_return += f64::from(step.reward);
-                let done = step.done();
-                let next_obs = inst.source.observe(inst.env.as_ref());
-                let next_value = if step.terminated {
-                    0.0
-                } else if done {
-                    ppo.policy().logits_and_value(&next_obs)?.1 // truncated: bootstrap
-                } else {
-                    f32::NAN // filled below from the next step's value
-                };
-                if !done {
-                    inst.obs = Some(next_obs);
-                }
-                obs_seq.push(obs);
-                acts.push((action, log_prob));
-                seq.push(GaeStep {
-                    reward: step.reward,
-                    value,
-                    next_value,
-                    terminated: step.terminated,
-                    episode_end: done,
-                });
-                if done {
-                    let r = &mut recent[k];
-                    r.push_back(inst.ep_return);
-                    if r.len() > 10 {
-                        r.pop_front();
-                    }
-                    episodes += 1;
-                    observer(&progress(
-                        frames,
-                        cfg.train.frames,
-                        0.0,
-                        &train_names,
-                        &recent,
-                        &last_eval,
-                    ));
-                }
-
-                if frames >= next_log {
-                    next_log += cfg.train.log_every;
-                    let (t0, f0) = log_clock;
-                    let fps = (frames - f0) as f64 / t0.elapsed().as_secs_f64().max(1e-9);
-                    log_clock = (Instant::now(), frames);
-                    let mut line = serde_json::json!({
-                        "frames": frames, "episodes": episodes, "updates": ppo.updates(),
-                        "iterations": iterations, "charts/fps": fps,
-                    });
-                    if let Some(s) = last_stats {
-                        line["losses/policy"] = s.policy_loss.into();
-                        line["losses/value"] = s.value_loss.into();
-                        line["losses/entropy"] = s.entropy.into();
-                        line["charts/approx_kl"] = s.approx_kl.into();
-                        line["charts/clipfrac"] = s.clipfrac.into();
-                        line["charts/grad_norm"] = s.grad_norm.into();
-                    }
-                    for (i, r) in recent.iter().enumerate() {
-                        if !r.is_empty() {
-                            line[format!("charts/return/{}", train_names[i])] =
-                                (r.iter().sum::<f64>() / r.len() as f64).into();
-                        }
-                    }
-                    dir.metrics(&line)?;
-                }
-                if frames >= next_eval {
-                    next_eval += cfg.train.eval_every;
-                    last_eval = evaluate(ppo.policy(), &mut evals, frames)?;
-                    for r in &last_eval {
-                        dir.eval(r)?;
-                    }
-                    observer(&progress(
-                        frames,
-                        cfg.train.frames,
-                        0.0,
-                        &train_names,
-                        &recent,
-                        &last_eval,
-                    ));
-                }
-                if frames >= next_ckpt {
-                    next_ckpt += cfg.train.checkpoint_every;
-                    checkpoint(&ppo, frames, episodes, dir.path())?;
-                }
-            }
-            // Mid-episode steps bootstrap from the next step's value, the last from the state reached.
-            for t in 0..seq.len() {
-                if !seq[t].episode_end {
-                    seq[t].next_value = match seq.get(t + 1) {
-                        Some(next) => next.value,
-                        None => match &inst.obs {
-                            Some(o) => ppo.policy().logits_and_value(o)?.1,
-                            None => 0.0,
-                        },
-                    };
-                }
-            }
-
-            // 2. GAE on this instance's steps.
-            let adv = gae(&seq, p.gamma, p.gae_lambda);
-            for (((obs, (action, log_prob)), s), a) in obs_seq.into_iter().zip(acts).zip(&seq).zip(adv) {
-                samples.push(Sample {
-                    obs,
-                    action,
-                    log_prob,
-                    advantage: a,
-                    ret: a + s.value,
-                });
-            }
-        }
-
-        // 3. The update.
-        if !samples.is_empty() {
-            last_stats = Some(ppo.update(&samples, &mut rng)?);
-            iterations += 1;
-        }
-    }
-
-    if last_eval.first().map(|r| r.frames) != Some(frames) {
-        last_eval = evaluate(ppo.policy(), &mut evals, frames)?;
-        for r in &last_eval {
-            dir.eval(r)?;
-        }
-    }
-    checkpoint(&ppo, frames, episodes, dir.path())?;
-    observer(&progress(
-        frames,
-        cfg.train.frames,
-        0.0,
-        &train_names,
-        &recent,
-        &last_eval,
-    ));
-    Ok(RunSummary {
-        dir: dir.path().to_path_buf(),
-        final_eval: last_eval,
-        frames,
-        resumed_from: 0,
-        seconds: started.elapsed().as_secs_f64(),
-    })
-}
-
 #[cfg(test)]
 mod tests {
     use super::*;
     use crate::config::TrainConfig;
     use candle_core::Var;
+    use rand::SeedableRng;
 
     fn step(reward: f32, value: f32, next_value: f32, terminated: bool, episode_end: bool) -> GaeStep {
         GaeStep {
@@ -795,128 +419,12 @@ mod tests {
         }
     }
 
-    fn tiny(out: &std::path::Path, name: &str, frames: u64) -> Resolved {
-        let text = format!(
-            r#"
-[run]
-name = "{name}"
-out_dir = "{}"
-seed = 3
-[env]
-domain = "column-balls"
-train = ["column-balls:balls=1", "column-balls:balls=2"]
-test = ["column-balls:balls=4,columns=random"]
-[method]
-kind = "ggat"
-algo = "ppo"
-[train]
-frames = {frames}
-eval_every = 300
-eval_episodes = 1
-baseline_episodes = 1
-log_every = 150
-checkpoint_every = 100000
-[model]
-hidden = 16
-[ppo]
-rollout = 64
-minibatch = 32
-epochs = 2
-"#,
-            out.display()
-        );
-        TrainConfig::from_toml(&text, "tiny", &[]).unwrap()
-    }
-
-    fn scratch(name: &str) -> std::path::PathBuf {
-        let dir = std::env::temp_dir().join(format!("orla-ppo-{}-{name}", std::process::id()));
-        let _ = std::fs::remove_dir_all(&dir);
-        dir
-    }
-
-    #[test]
-    fn a_tiny_run_writes_metrics_eval_and_a_checkpoint_that_loads() {
-        let out = scratch("run");
-        let mut seen = 0;
-        let summary = run(&tiny(&out, "r", 600), &mut |_| seen += 1).unwrap();
-        assert_eq!(summary.frames, 600);
-        assert!(seen > 0);
-        let read = |f: &str| std::fs::read_to_string(summary.dir.join(f)).unwrap();
-        let metrics: Vec<serde_json::Value> = read("metrics.jsonl")
-            .lines()
-            .map(|l| serde_json::from_str(l).unwrap())
-            .collect();
-        assert_eq!(metrics.len(), 4);
-        let last = metrics.last().unwrap();
-        assert_eq!(last["frames"], 600);
-        assert!(last["updates"].as_u64().unwrap() > 0, "{last}");
-        for key in [
-            "losses/policy",
-            "losses/value",
-            "losses/entropy",
-            "charts/approx_kl",
-            "charts/clipfrac",
-        ] {
-            assert!(last[key].as_f64().unwrap().is_finite(), "{key}: {last}");
-        }
-        let evals: Vec<serde_json::Value> = read("eval.jsonl")
-            .lines()
-            .map(|l| serde_json::from_str(l).unwrap())
-            .collect();
-        assert_eq!(
-            evals.len(),
-            2 * 3,
-            "evaluations at 300 and 600 frames of 2 train + 1 test"
-        );
-        assert_eq!(evals[3]["frames"], 600);
-        let ckpt = summary.dir.join("checkpoints/frames-600");
-        assert!(ckpt.join("model.safetensors").is_file());
-        assert!(ckpt.join("optimizer.safetensors").is_file());
-        assert!(!ckpt.join("target.safetensors").exists());
-        let (net, meta) = crate::net::QNetwork::load_checkpoint(&summary.dir).unwrap();
-        assert_eq!((meta.frames, meta.method.as_str()), (600, "ggat"));
-        let policy = PolicyNetwork::new(meta.net, 0, &Device::Cpu).unwrap();
-        policy
-            .load_bytes(&std::fs::read(ckpt.join("model.safetensors")).unwrap())
-            .unwrap();
-        let mut env = orla_envs::make_str("column-balls:balls=2").unwrap();
-        let mut src = crate::serial::source_for(net.spec(), env.as_ref()).unwrap();
-        env.reset(5);
-        let obs = src.reset(env.as_ref());
-        assert_eq!(net.greedy(&obs).unwrap(), policy.greedy(&obs).unwrap());
-        std::fs::remove_dir_all(out).ok();
-    }
-
-    #[test]
-    fn tiny_runs_are_deterministic_and_end_on_the_frame_budget() {
-        let out = scratch("det");
-        // 260 frames on 2 instances, rollout 64: iterations of 128, 128, then 2 + 2 frames.
-        let a = run(&tiny(&out, "a", 260), &mut |_| {}).unwrap();
-        let b = run(&tiny(&out, "b", 260), &mut |_| {}).unwrap();
-        assert_eq!(a.frames, 260);
-        let read = |d: &std::path::Path, f: &str| std::fs::read(d.join(f)).unwrap();
-        assert_eq!(read(&a.dir, "eval.jsonl"), read(&b.dir, "eval.jsonl"));
-        let w = "checkpoints/frames-260/model.safetensors";
-        assert_eq!(read(&a.dir, w), read(&b.dir, w), "identical weights");
-        std::fs::remove_dir_all(out).ok();
-    }
-
-    #[test]
-    fn a_budget_below_one_rollout_is_shared_between_the_instances_and_learns() {
-        // 50 frames, 2 instances of rollout 64: one iteration of 25 + 25 steps, then the end.
-        let out = scratch("short");
-        let s = run(&tiny(&out, "s", 50), &mut |_| {}).unwrap();
-        assert_eq!(s.frames, 50);
-        let meta = crate::rundir::read_meta(&s.dir.join("checkpoints/frames-50")).unwrap();
-        assert_eq!(meta.updates, 2 * 2, "2 epochs of 2 minibatches of 32 + 18");
-        std::fs::remove_dir_all(out).ok();
-    }
-
     #[test]
     fn an_update_makes_the_advantaged_action_likelier() {
-        let r = tiny(&scratch("unused"), "u", 100);
+        let toml = "[run]\nname = \"u\"\n[env]\ndomain = \"column-balls\"\n[method]\nkind = \"ggat\"\nalgo = \"ppo\"\n[model]\nhidden = 16\n";
+        let r = TrainConfig::from_toml(toml, "u", &[]).unwrap();
         let env = orla_envs::make_str("column-balls:balls=2").unwrap();
-        let spec = net_spec(&r, env.as_ref()).unwrap();
+        let spec = crate::setup::net_spec(&r, env.as_ref()).unwrap();
         let cfg = PpoConfig {
             lr: 1e-2,
             minibatch: 4,
@@ -924,7 +432,7 @@ epochs = 2
         };
         let mut ppo = Ppo::new(spec, cfg, 1).unwrap();
         let mut env = env;
-        let mut src = crate::serial::source_for(&spec, env.as_ref()).unwrap();
+        let mut src = crate::setup::source_for(&spec, env.as_ref()).unwrap();
         env.reset(2);
         let obs = src.reset(env.as_ref());
         let prob = |ppo: &Ppo, a: usize| {
@@ -952,15 +460,5 @@ epochs = 2
         assert_eq!(ppo.updates(), 4 * 2);
         assert!(prob(&ppo, 0) > p0 && prob(&ppo, 1) < p1, "{stats:?}");
         assert!(stats.approx_kl >= 0.0 && (0.0..=1.0).contains(&stats.clipfrac));
-    }
-
-    #[test]
-    fn cnn_is_refused_with_a_clear_message() {
-        let out = scratch("cnn");
-        let mut r = tiny(&out, "c", 100);
-        r.config.method.kind = Method::Cnn;
-        let e = run(&r, &mut |_| {}).err().unwrap();
-        assert!(e.to_string().contains("cnn with ppo"), "{e}");
-        assert!(!out.exists(), "nothing written");
     }
 }

@@ -3,9 +3,10 @@
 //! ```text
 //! <out_dir>/<name>/
 //!   config.toml          the resolved configuration
-//!   baselines.json       oracle and random returns of every instance on the evaluation seeds
-//!   metrics.jsonl        one line per `train.log_every` frames: returns per instance, loss, mean Q, ε, frames
-//!   eval.jsonl           one line per instance per evaluation (see `eval::EvalRecord`)
+//!   baselines.json       oracle and random returns of every instance on the evaluation seeds (records::Baselines)
+//!   metrics.jsonl        one records::MetricsLine per `train.log_every` frames
+//!   events.out.tfevents.*  the same scalars for TensorBoard (step = frames)
+//!   eval.jsonl           one records::EvalRecord per instance per evaluation
 //!   checkpoints/
 //!     latest             the name of the newest checkpoint folder
 //!     frames-<N>/        model.safetensors, target.safetensors, optimizer.safetensors, checkpoint.json
@@ -16,16 +17,17 @@
 use std::io::Write;
 use std::path::{Path, PathBuf};
 
-use serde::{Deserialize, Serialize};
-
 use crate::error::{io_err, LearnerError, Result};
-use crate::net::NetSpec;
+use crate::net::{is_policy_weights, PolicyNetwork, QNetwork};
+use crate::records::{to_json_line, Baselines, CheckpointMeta, EvalRecord, MetricsLine};
+use crate::tensorboard::EventWriter;
 
 /// An open run directory.
 pub struct RunDir {
     path: PathBuf,
     metrics: std::fs::File,
     eval: std::fs::File,
+    events: EventWriter,
 }
 
 impl RunDir {
@@ -48,7 +50,7 @@ impl RunDir {
         Self::open(path)
     }
 
-    /// Open an existing run directory for appending.
+    /// Open an existing run directory for appending (a new TensorBoard event file each time).
     pub fn open(path: PathBuf) -> Result<Self> {
         let append = |name: &str| -> Result<std::fs::File> {
             let p = path.join(name);
@@ -61,7 +63,16 @@ impl RunDir {
         let metrics = append("metrics.jsonl")?;
         let eval = append("eval.jsonl")?;
         std::fs::create_dir_all(path.join("checkpoints")).map_err(io_err(&path))?;
-        Ok(Self { path, metrics, eval })
+        let events = EventWriter::create(&path).map_err(|e| LearnerError::Io {
+            path: path.clone(),
+            source: std::io::Error::other(e.to_string()),
+        })?;
+        Ok(Self {
+            path,
+            metrics,
+            eval,
+            events,
+        })
     }
 
     /// The directory.
@@ -75,40 +86,36 @@ impl RunDir {
         std::fs::write(&p, contents).map_err(io_err(&p))
     }
 
-    /// Append one JSON line to metrics.jsonl.
-    pub fn metrics(&mut self, line: &serde_json::Value) -> Result<()> {
+    /// Write `baselines.json`.
+    pub fn write_baselines(&self, baselines: &Baselines) -> Result<()> {
+        let text = serde_json::to_string_pretty(baselines)
+            .map_err(|e| LearnerError::Unsupported(format!("baselines did not serialise: {e}")))?;
+        self.write("baselines.json", text.as_bytes())
+    }
+
+    /// Append a line to metrics.jsonl and its scalars to the TensorBoard events (step = frames).
+    pub fn metrics(&mut self, line: &MetricsLine) -> Result<()> {
         let p = self.path.join("metrics.jsonl");
-        writeln!(self.metrics, "{line}").map_err(io_err(&p))
+        writeln!(self.metrics, "{}", to_json_line(line)?).map_err(io_err(&p))?;
+        let scalars = line.scalars();
+        let named: Vec<(&str, f64)> = scalars.iter().map(|(k, v)| (k.as_str(), *v)).collect();
+        let wall_time = std::time::SystemTime::now()
+            .duration_since(std::time::UNIX_EPOCH)
+            .map_or(0.0, |d| d.as_secs_f64());
+        self.events
+            .scalars(line.frames as i64, wall_time, &named)
+            .and_then(|()| self.events.flush())
+            .map_err(|e| LearnerError::Io {
+                path: self.events.path().to_path_buf(),
+                source: std::io::Error::other(e.to_string()),
+            })
     }
 
-    /// Append one JSON line to eval.jsonl.
-    pub fn eval(&mut self, line: &impl Serialize) -> Result<()> {
+    /// Append one record to eval.jsonl.
+    pub fn eval(&mut self, record: &EvalRecord) -> Result<()> {
         let p = self.path.join("eval.jsonl");
-        let text = serde_json::to_string(line).map_err(|e| LearnerError::Unsupported(e.to_string()))?;
-        writeln!(self.eval, "{text}").map_err(io_err(&p))
+        writeln!(self.eval, "{}", to_json_line(record)?).map_err(io_err(&p))
     }
-}
-
-/// The counters and network description saved with every checkpoint.
-#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
-pub struct CheckpointMeta {
-    /// The network (enough to rebuild it for evaluation).
-    pub net: NetSpec,
-    /// Method name (`ggat`, `cnn`...).
-    pub method: String,
-    /// Domain the run trained on.
-    pub domain: String,
-    /// Environment frames seen.
-    pub frames: u64,
-    /// Episodes finished.
-    pub episodes: u64,
-    /// Updates done.
-    pub updates: u64,
-    /// Exploration rate at the time.
-    pub epsilon: f64,
-    /// Weights versions published so far (distributed runs; 0 in serial mode).
-    #[serde(default)]
-    pub weights_version: u64,
 }
 
 /// The files of one checkpoint.
@@ -176,4 +183,25 @@ pub fn read_meta(dir: &Path) -> Result<CheckpointMeta> {
 pub fn read_file(dir: &Path, name: &str) -> Result<Vec<u8>> {
     let p = dir.join(name);
     std::fs::read(&p).map_err(io_err(&p))
+}
+
+/// Rebuild the online network of a checkpoint (a checkpoint folder or a run directory). A PPO
+/// checkpoint (told by its weight names, see [`is_policy_weights`]) loads as its policy, whose
+/// logits then stand for the Q-values: `greedy` is the policy's greedy action.
+pub fn load_network(path: &Path) -> Result<(QNetwork, CheckpointMeta)> {
+    let dir = find_checkpoint(path)?;
+    let meta = read_meta(&dir)?;
+    let bytes = read_file(&dir, "model.safetensors")?;
+    let bad = |e: LearnerError| LearnerError::Checkpoint {
+        path: dir.clone(),
+        reason: e.to_string(),
+    };
+    let device = candle_core::Device::Cpu;
+    let net = if is_policy_weights(&bytes).map_err(bad)? {
+        QNetwork::from_policy(PolicyNetwork::new(meta.net, 0, &device)?)
+    } else {
+        QNetwork::new(meta.net, 0, &device)?
+    };
+    net.load_bytes(&bytes).map_err(bad)?;
+    Ok((net, meta))
 }

@@ -3,7 +3,6 @@
 //!
 //! - [`GoldGraphSource`]: the symbolic graph of the gold objects (G-GAT).
 //! - [`PixelSource`]: the last `k` RGB frames stacked channel-wise (the Nature-CNN baseline).
-//!
 //! - [`ExtractorGraphSource`]: the symbolic graph of what the object extractor finds in the
 //!   rendered frame (ORLA), built by the same [`orla_envs::symbolic::GraphBuilder`] as the gold one.
 

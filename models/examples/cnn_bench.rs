@@ -1,6 +1,6 @@
 //! Times `orla_models::ops::conv2d` against candle's `conv2d` on the Nature-CNN layer shapes, and a
-//! full Nature-CNN dueling DQN update (batch 32), to hold against the PyTorch peer
-//! (`shared/peers/torch_gat_dqn_bench.py`).
+//! full Nature-CNN dueling DQN update (batch 32), to hold against the PyTorch peer that
+//! `orla bench learner --peer PYTHON` runs (`docs/performance.md`).
 //!
 //! Run with `RAYON_NUM_THREADS=1 cargo run --release -p orla-models --example cnn_bench` (and 2).
 //! Pass `quick` to skip the (slow) candle-conv reference update, `update` to skip the layer table,

@@ -1,4 +1,4 @@
-//! Times the GAT Dueling Double-DQN update the PyTorch peer times (`shared/peers/torch_gat_dqn_bench.py`):
+//! Times the GAT Dueling Double-DQN update the PyTorch peer of `orla bench learner --peer` times:
 //! batch 32 graphs of 6 nodes (the last two padded at random), 9 features, hidden 128, 3 actions;
 //! online forward on s, online argmax and target forward on s', Huber loss, backward, clip 10,
 //! Adam. Also one-graph greedy acting, and the optimiser step alone: fused [`Adam`] vs

@@ -21,10 +21,10 @@
 //!
 //! "Adapted to the frame size" is the first stride: Mnih's stride 4 is for 84×84 frames. On the
 //! 48×48 frames of our domains it left a 2×2 final map (flatten 256), too coarse to place a
-//! 2-pixel ball against the paddle: on Column-Balls with one ball the greedy policy collapsed to
-//! a single action (return −21, every ball missed) within 20k frames, its three Q-values within
-//! 0.01 of each other. Stride 2 there gives Nature's own 7×7×64 map. The flatten size follows the
-//! frame size; frames smaller than 22×22 would shrink a feature map below 1×1 and are refused by [`NatureCnnDueling::new`].
+//! 2-pixel ball against the paddle (the policy collapsed to a single action;
+//! `docs/results/column-balls.md`). Stride 2 there gives Nature's own 7×7×64 map. The flatten size
+//! follows the frame size; frames smaller than 22×22 would shrink a feature map below 1×1 and are
+//! refused by [`NatureCnnDueling::new`].
 //!
 //! Variable names (under the builder's prefix; these are the names in saved safetensors):
 //! `conv0.weight` (32, C, 8, 8), `conv0.bias`, `conv1.weight` (64, 32, 4, 4), `conv1.bias`,
@@ -193,6 +193,7 @@ impl Module for NatureCnnDueling {
 #[cfg(test)]
 mod tests {
     use super::*;
+    use crate::test_utils::max_abs_diff;
     use candle_core::{DType, Device, Var};
     use candle_nn::VarMap;
 
@@ -292,16 +293,7 @@ mod tests {
             .unwrap()
             .broadcast_add(&v)
             .unwrap();
-        let d = q
-            .sub(&reference)
-            .unwrap()
-            .abs()
-            .unwrap()
-            .flatten_all()
-            .unwrap()
-            .max(0)
-            .unwrap();
-        assert!(d.to_scalar::<f32>().unwrap() < 1e-4);
+        assert!(max_abs_diff(&q, &reference) < 1e-4);
     }
 
     #[test]

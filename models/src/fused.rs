@@ -2,11 +2,10 @@
 //!
 //! Why this file exists: at the GAT's sizes (32 graphs × 6 nodes × 128 channels) candle's CPU
 //! backend spends its time per op, not per flop, and its backward rules for broadcasts and
-//! non-last-dim reductions are slow. Measured on our 2-core machine (one thread), forward +
-//! backward: `elu` on (32, 6, 128) 0.7 ms, a bias `broadcast_add` 0.35 ms (the bias gradient
-//! is a strided reduction), the attention scores' `broadcast_mul + sum` 0.44 ms, a masked
-//! softmax 0.14 ms — together more than the matmuls. Each function here is one custom op with
-//! a host-loop forward and backward (matmuls stay candle's):
+//! non-last-dim reductions are slow: the elementwise ops, bias adds, attention scores and masked
+//! softmax of a plain-candle GAT update together cost more than its matmuls (timings in
+//! `docs/performance.md`). Each function here is one custom op with a host-loop forward and
+//! backward (matmuls stay candle's):
 //!
 //! - [`gat_attention`]: scores `a_dst·Wh_i + a_src·Wh_j`, LeakyReLU, masked softmax over the
 //!   neighbours j and the weighted sum of `Wh_j`, for all heads (concatenated or averaged);

@@ -13,8 +13,8 @@
 //! same values and gradients, and the plain one to PyTorch Geometric.
 //!
 //! Semantics follow PyTorch Geometric's `GATConv` on the complete graph with self loops
-//! (`add_self_loops=True`, dropout 0), which is also the dense form of the PyTorch peer
-//! (`shared/peers/torch_gat_dqn_bench.py`):
+//! (`add_self_loops=True`, dropout 0), which is also the dense form of the PyTorch peer benchmark
+//! that `orla bench learner --peer` runs:
 //!
 //! ```text
 //! Wh_i   = W x_i                                    (per head, no bias in the linear)
@@ -216,6 +216,7 @@ impl GatEncoder {
 #[cfg(test)]
 mod tests {
     use super::*;
+    use crate::test_utils::set_var;
     use candle_core::{DType, Device};
     use candle_nn::VarMap;
 
@@ -270,16 +271,6 @@ mod tests {
         0.008803472,
     ];
 
-    fn set(vm: &VarMap, name: &str, values: &[f32]) {
-        let vars = crate::init::sorted_vars(vm);
-        let (_, var) = vars
-            .iter()
-            .find(|(n, _)| n == name)
-            .unwrap_or_else(|| panic!("no {name}"));
-        var.set(&Tensor::from_slice(values, var.shape(), &Device::Cpu).unwrap())
-            .unwrap();
-    }
-
     #[test]
     fn layer_matches_pyg_gatconv() {
         type Case<'a> = (bool, [&'a [f32]; 4], &'a [f32]);
@@ -292,10 +283,10 @@ mod tests {
                 let vm = VarMap::new();
                 let layer =
                     GatLayer::new(4, 3, 2, concat, VarBuilder::from_varmap(&vm, DType::F32, &Device::Cpu)).unwrap();
-                set(&vm, "lin.weight", lin);
-                set(&vm, "att_src", att_src);
-                set(&vm, "att_dst", att_dst);
-                set(&vm, "bias", bias);
+                set_var(&vm, "lin.weight", lin);
+                set_var(&vm, "att_src", att_src);
+                set_var(&vm, "att_dst", att_dst);
+                set_var(&vm, "bias", bias);
                 // The 3 real nodes plus one padded node of garbage, which must not change anything.
                 let mut x = X.to_vec();
                 x.extend([9.0, -7.0, 5.0, 3.0]);

@@ -118,19 +118,9 @@ impl PpoHeads {
 #[cfg(test)]
 mod tests {
     use super::*;
+    use crate::test_utils::set_var;
     use candle_core::{DType, Device};
     use candle_nn::VarMap;
-
-    /// Sets a variable to `values`.
-    fn set(vm: &VarMap, name: &str, values: &[f32]) {
-        let vars = crate::init::sorted_vars(vm);
-        let (_, var) = vars
-            .iter()
-            .find(|(n, _)| n == name)
-            .unwrap_or_else(|| panic!("no {name}"));
-        var.set(&Tensor::from_slice(values, var.shape(), &Device::Cpu).unwrap())
-            .unwrap();
-    }
 
     #[test]
     fn dueling_head_matches_hand_computation() {
@@ -138,14 +128,14 @@ mod tests {
         let vm = VarMap::new();
         let vb = VarBuilder::from_varmap(&vm, DType::F32, &Device::Cpu);
         let head = DuelingHead::new(2, 2, 3, vb).unwrap();
-        set(&vm, "value.0.weight", &[1.0, 0.0, 0.0, 1.0]); // h = [1, -2]
-        set(&vm, "value.0.bias", &[0.0, 0.0]);
-        set(&vm, "value.2.weight", &[2.0, 1.0]); // leaky h = [1, -0.02] -> 2 - 0.02 + 0.5
-        set(&vm, "value.2.bias", &[0.5]);
-        set(&vm, "advantage.0.weight", &[1.0, 1.0, -1.0, 0.0]); // h = [-1, -1] + b
-        set(&vm, "advantage.0.bias", &[2.0, 0.0]); // h = [1, -1] -> leaky [1, -0.01]
-        set(&vm, "advantage.2.weight", &[1.0, 0.0, 0.0, 1.0, 1.0, 1.0]); // A = [1, -0.01, 0.99] + b
-        set(&vm, "advantage.2.bias", &[0.0, 0.0, 1.0]); // A = [1, -0.01, 1.99]
+        set_var(&vm, "value.0.weight", &[1.0, 0.0, 0.0, 1.0]); // h = [1, -2]
+        set_var(&vm, "value.0.bias", &[0.0, 0.0]);
+        set_var(&vm, "value.2.weight", &[2.0, 1.0]); // leaky h = [1, -0.02] -> 2 - 0.02 + 0.5
+        set_var(&vm, "value.2.bias", &[0.5]);
+        set_var(&vm, "advantage.0.weight", &[1.0, 1.0, -1.0, 0.0]); // h = [-1, -1] + b
+        set_var(&vm, "advantage.0.bias", &[2.0, 0.0]); // h = [1, -1] -> leaky [1, -0.01]
+        set_var(&vm, "advantage.2.weight", &[1.0, 0.0, 0.0, 1.0, 1.0, 1.0]); // A = [1, -0.01, 0.99] + b
+        set_var(&vm, "advantage.2.bias", &[0.0, 0.0, 1.0]); // A = [1, -0.01, 1.99]
         let ge = Tensor::from_slice(&[1f32, -2.0], (1, 2), &Device::Cpu).unwrap();
         let q = head.forward(&ge).unwrap().to_vec2::<f32>().unwrap();
         let v = 2.0 - 0.02 + 0.5;

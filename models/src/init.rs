@@ -111,6 +111,7 @@ pub fn reseed(varmap: &VarMap, seed: u64) -> Result<(), ModelError> {
 #[cfg(test)]
 mod tests {
     use super::*;
+    use crate::test_utils::var_values;
     use candle_core::{DType, Device};
     use candle_nn::{Init, VarBuilder};
 
@@ -127,28 +128,21 @@ mod tests {
         vm
     }
 
-    fn values(vm: &VarMap) -> Vec<(String, Vec<f32>)> {
-        sorted_vars(vm)
-            .into_iter()
-            .map(|(n, v)| (n, v.as_tensor().flatten_all().unwrap().to_vec1::<f32>().unwrap()))
-            .collect()
-    }
-
     #[test]
     fn same_seed_same_weights_different_seed_different() {
         let (a, b) = (map(), map());
         reseed(&a, 7).unwrap();
         reseed(&b, 7).unwrap();
-        assert_eq!(values(&a), values(&b));
+        assert_eq!(var_values(&a), var_values(&b));
         reseed(&b, 8).unwrap();
-        assert_ne!(values(&a), values(&b));
+        assert_ne!(var_values(&a), var_values(&b));
     }
 
     #[test]
     fn rules_bounds_and_constants() {
         let vm = map();
         reseed(&vm, 1).unwrap();
-        for (name, v) in values(&vm) {
+        for (name, v) in var_values(&vm) {
             let max = v.iter().fold(0f32, |m, x| m.max(x.abs()));
             match name.as_str() {
                 "gat0.bias" => assert!(v.iter().all(|&x| x == 0.0)),
@@ -165,11 +159,11 @@ mod tests {
         let vm = map();
         let vb = VarBuilder::from_varmap(&vm, DType::F32, &Device::Cpu);
         let _ = vb.get_with_hints(3, "mystery", Init::Const(0.25)).unwrap();
-        let before = values(&vm);
+        let before = var_values(&vm);
         match reseed(&vm, 0) {
             Err(ModelError::NoInitRule { name, .. }) => assert_eq!(name, "mystery"),
             other => panic!("{other:?}"),
         }
-        assert_eq!(before, values(&vm));
+        assert_eq!(before, var_values(&vm));
     }
 }

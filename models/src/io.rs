@@ -99,6 +99,7 @@ pub fn copy_varmap(from: &VarMap, to: &VarMap) -> Result<(), ModelError> {
 #[cfg(test)]
 mod tests {
     use super::*;
+    use crate::test_utils::var_values;
     use candle_core::DType;
     use candle_nn::VarBuilder;
 
@@ -111,22 +112,15 @@ mod tests {
         vm
     }
 
-    fn values(vm: &VarMap) -> Vec<(String, Vec<f32>)> {
-        sorted_vars(vm)
-            .into_iter()
-            .map(|(n, v)| (n, v.as_tensor().flatten_all().unwrap().to_vec1::<f32>().unwrap()))
-            .collect()
-    }
-
     #[test]
     fn round_trip_restores_every_value() {
         let a = model(4);
         let bytes = to_safetensors(&a).unwrap();
         let b = model(4);
         crate::init::reseed(&b, 99).unwrap();
-        assert_ne!(values(&a), values(&b));
+        assert_ne!(var_values(&a), var_values(&b));
         load_safetensors(&b, &bytes).unwrap();
-        assert_eq!(values(&a), values(&b));
+        assert_eq!(var_values(&a), var_values(&b));
         // Deterministic bytes: same weights, same file.
         assert_eq!(bytes, to_safetensors(&b).unwrap());
     }
@@ -135,7 +129,7 @@ mod tests {
     fn wrong_shape_names_the_tensor_and_changes_nothing() {
         let bytes = to_safetensors(&model(5)).unwrap();
         let b = model(4);
-        let before = values(&b);
+        let before = var_values(&b);
         match load_safetensors(&b, &bytes) {
             Err(ModelError::ShapeMismatch { name, expected, found }) => {
                 assert_eq!(name, "a.bias");
@@ -144,7 +138,7 @@ mod tests {
             }
             other => panic!("{other:?}"),
         }
-        assert_eq!(before, values(&b));
+        assert_eq!(before, var_values(&b));
     }
 
     #[test]
@@ -185,10 +179,10 @@ mod tests {
         let (a, b) = (model(4), model(4));
         crate::init::reseed(&b, 42).unwrap();
         copy_varmap(&a, &b).unwrap();
-        assert_eq!(values(&a), values(&b));
+        assert_eq!(var_values(&a), var_values(&b));
         // A later change to the source must not show through the copy.
         crate::init::reseed(&a, 43).unwrap();
-        assert_ne!(values(&a), values(&b));
+        assert_ne!(var_values(&a), var_values(&b));
         assert!(matches!(
             copy_varmap(&model(5), &b),
             Err(ModelError::ShapeMismatch { .. })

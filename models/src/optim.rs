@@ -5,10 +5,9 @@
 //! DQN has 16 variables) is dominated by that overhead, a large one by the extra passes over
 //! memory. Here the moments `m` and `v` are plain `Vec<f32>` per variable; each step updates the
 //! parameter's storage in place (a candle in-place op reading the gradient's storage), in one loop
-//! over parameter, gradient and moments, parallel in chunks for large variables. Copying both into
-//! host vectors and back (`to_vec1`, `Var::set`) had cost three extra passes over memory: for the
-//! Nature CNN's 1.7M parameters, most of a 4.3 ms step. The update is PyTorch's `torch.optim.Adam`
-//! (no weight decay, no amsgrad), including where `eps` sits:
+//! over parameter, gradient and moments, parallel in chunks for large variables, with no copy into
+//! host vectors and back (`to_vec1`, `Var::set`: three extra passes over memory). The update is
+//! PyTorch's `torch.optim.Adam` (no weight decay, no amsgrad), including where `eps` sits:
 //!
 //! ```text
 //! m ← β1·m + (1−β1)·g        v ← β2·v + (1−β2)·g²

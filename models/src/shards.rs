@@ -3,11 +3,10 @@
 //!
 //! Why this file exists: on candle's CPU backend every op parallelises on its own, so one training
 //! step of a convolutional network is hundreds of short parallel sections, each waking and then
-//! parking the thread pool. On the 2-core machine we measure on, the Attention U-Net step at batch 16
-//! ran 1.03 s on one thread and only 0.85 s on two (futex wake-ups and parked threads took ~15% of
-//! its cycles). Giving each thread a whole shard of the batch instead (one-thread rayon pool per
-//! shard, so the ops inside run serially) removes that synchronisation: the threads meet once per
-//! step, where the gradients are summed.
+//! parking the thread pool, so two threads barely beat one (figures in `docs/performance.md`).
+//! Giving each thread a whole shard of the batch instead (one-thread rayon pool per shard, so the
+//! ops inside run serially) removes that synchronisation: the threads meet once per step, where the
+//! gradients are summed.
 //!
 //! The caller's loss for a shard must be that shard's share of the batch loss (normalised by the
 //! whole batch's counts, not the shard's), so that the shard losses add up to the batch loss and
@@ -18,13 +17,11 @@
 //!
 //! - candle's elementwise ops run on a thread pool of candle's own (`CANDLE_NUM_THREADS` workers,
 //!   spinning between calls), separate from rayon's. With one shard per core those workers only
-//!   compete with the shards: it turns that pool off (expert step 0.51 s with it, 0.44 s without,
-//!   back to back; no change measured on the learner benches).
+//!   compete with the shards: it turns that pool off.
 //! - Unless `RAYON_NUM_THREADS` is set, candle counts the physical cores (reading `/proc/cpuinfo`)
 //!   at every matrix product to choose the GEMM's threads. Setting the variable once to that count
-//!   keeps the choice and drops the cost: detector frames/s at batch 1 went from 1,384-1,607 to
-//!   1,874-2,210 (three sittings each, alternating). Rayon's global pool then has one thread per
-//!   physical core too (rather than per logical one).
+//!   keeps the choice and drops the cost. Rayon's global pool then has one thread per physical
+//!   core too (rather than per logical one).
 
 use candle_core::backprop::GradStore;
 use candle_core::{Result, Tensor, Var};

@@ -1,9 +1,9 @@
 //! Run-time SIMD dispatch for the hand-written loops (fused GAT kernels, Adam, gradient sums).
 //!
 //! Why this file exists: our crates compile for baseline x86-64, so LLVM vectorises their loops
-//! with 4-wide SSE only; perf showed the fused bias + ELU of the GAT update at 13% of its cycles in
-//! SSE code. [`vectorized`] runs a [`Kernel`] compiled for the widest instruction set this CPU has
-//! (AVX-512, AVX2 + FMA, or the baseline), chosen at run time by `pulp` (the SIMD layer under the
+//! with 4-wide SSE only, which perf showed in the GAT update's hot loops. [`vectorized`] runs a
+//! [`Kernel`] compiled for the widest instruction set this CPU has (AVX-512, AVX2 + FMA, or the
+//! baseline), chosen at run time by `pulp` (the SIMD layer under the
 //! `gemm` crate candle uses), so one binary still runs on any x86-64 machine and needs no `unsafe`.
 //!
 //! Only code inlined into the kernel is compiled for the wider target: [`Kernel::run`] and the

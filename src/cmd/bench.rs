@@ -6,7 +6,7 @@
 
 use std::time::{Duration, Instant};
 
-use anyhow::Result;
+use anyhow::{Context, Result};
 use clap::Subcommand;
 use orla_envs::Frame;
 
@@ -33,7 +33,7 @@ pub enum BenchCommand {
         /// Seconds to measure each figure.
         #[arg(long, default_value_t = 3.0)]
         seconds: f64,
-        /// A Python with torch 2.15 (see shared/peers/README.md) to run the peer in the same sitting.
+        /// A Python with torch 2.15 (see docs/performance.md) to run the peer in the same sitting.
         #[arg(long)]
         peer: Option<String>,
         /// Sittings, one after another (ours, then the peer's, each time): each figure is the
@@ -61,7 +61,7 @@ pub enum BenchCommand {
         /// Seconds to measure each detector figure.
         #[arg(long, default_value_t = 3.0)]
         seconds: f64,
-        /// A Python with torch 2.15 (see shared/peers/README.md) to run the peer in the same sitting.
+        /// A Python with torch 2.15 (see docs/performance.md) to run the peer in the same sitting.
         #[arg(long)]
         peer: Option<String>,
     },
@@ -99,13 +99,14 @@ impl Report {
     }
 
     /// Print one figure measured once or more: the median, and with several values their range
-    /// (JSON: every value under `values`).
-    pub fn summary(&self, bench: &str, values: &[f64], unit: &str) {
+    /// (JSON: every value under `values`). An error naming `bench` when there are no values.
+    pub fn summary(&self, bench: &str, values: &[f64], unit: &str) -> Result<()> {
+        let median = median_of(values, bench)?;
         let mut sorted = values.to_vec();
         sorted.sort_by(f64::total_cmp);
-        let Some(median) = median(&sorted) else { return };
         if sorted.len() == 1 {
-            return self.figure(bench, median, unit);
+            self.figure(bench, median, unit);
+            return Ok(());
         }
         let (lo, hi) = (sorted[0], sorted[sorted.len() - 1]);
         if self.json {
@@ -120,17 +121,14 @@ impl Report {
                 sorted.len()
             );
         }
+        Ok(())
     }
 }
 
-/// The median of sorted values (the mean of the middle two for an even count).
-fn median(sorted: &[f64]) -> Option<f64> {
-    let n = sorted.len();
-    match n {
-        0 => None,
-        _ if n % 2 == 1 => Some(sorted[n / 2]),
-        _ => Some((sorted[n / 2 - 1] + sorted[n / 2]) / 2.0),
-    }
+/// The median of a bench's samples ([`orla_envs::stats::median`]); an error naming `what` when it
+/// has none, so an empty measurement is reported rather than printed as a figure.
+pub(super) fn median_of(values: &[f64], what: &str) -> Result<f64> {
+    orla_envs::stats::median(values).with_context(|| format!("{what}: no samples to take the median of"))
 }
 
 /// Run a `bench` subcommand.
@@ -179,9 +177,8 @@ fn envs(report: &Report, seconds: f64, repeats: usize) -> Result<()> {
             for _ in 0..repeats {
                 runs.push(steps_per_second(env.as_mut(), &mut frame, render, budget)?);
             }
-            runs.sort_by(f64::total_cmp);
             let name = format!("envs/{spec}/{}", if render { "step+render" } else { "step" });
-            report.figure(&name, runs[runs.len() / 2], "steps/s");
+            report.figure(&name, median_of(&runs, &name)?, "steps/s");
         }
     }
     Ok(())
@@ -221,13 +218,17 @@ fn steps_per_second(env: &mut dyn orla_envs::Env, frame: &mut Frame, render: boo
 
 #[cfg(test)]
 mod tests {
-    use super::median;
+    use super::{median_of, Report};
 
     #[test]
-    fn median_of_odd_and_even_counts() {
-        assert_eq!(median(&[]), None);
-        assert_eq!(median(&[3.0]), Some(3.0));
-        assert_eq!(median(&[1.0, 2.0, 10.0]), Some(2.0));
-        assert_eq!(median(&[1.0, 2.0, 4.0, 10.0]), Some(3.0));
+    fn median_of_no_samples_is_an_error_that_names_the_bench() {
+        assert_eq!(median_of(&[2.0, 1.0, 10.0], "envs/x").unwrap(), 2.0);
+        let e = median_of(&[], "envs/x/step").unwrap_err().to_string();
+        assert!(e.contains("envs/x/step") && e.contains("no samples"), "{e}");
+        let e = Report::new(true)
+            .summary("learner/y", &[], "acts/s")
+            .unwrap_err()
+            .to_string();
+        assert!(e.contains("learner/y"), "{e}");
     }
 }

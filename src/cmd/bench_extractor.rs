@@ -1,8 +1,8 @@
 //! `orla bench extractor`: the extractor's hot paths beside the PyTorch peer.
 //!
 //! - the expert's training step: the paper's Attention U-Net (32..256 channels, K = 4 masks),
-//!   batch 16 of 48×48 frames, forward + backward + Adam, the shapes of
-//!   `shared/peers/torch_unet_bench.py` (median of the timed steps, and where the time goes);
+//!   batch 16 of 48×48 frames, forward + backward + Adam, the shapes of the PyTorch peer script
+//!   `torch_unet_bench.py` (median of the timed steps, and where the time goes);
 //! - the detector's inference, frames/s at batch 1 and 16 (u8 frames in, decoded detections out).
 //!
 //! With `--peer PYTHON` the peer script runs right after, in the same sitting, on 2 threads.
@@ -13,14 +13,9 @@ use anyhow::Result;
 use orla_envs::EnvSpec;
 use orla_extractor::dataset::collect_frames;
 use orla_extractor::detector::{Detector, DetectorConfig};
-use orla_extractor::expert::{estimate_background, Expert, ExpertConfig};
+use orla_extractor::expert::{estimate_background, Expert, ExpertConfig, StepTimes};
 
-use super::bench::Report;
-
-fn median(mut v: Vec<f64>) -> f64 {
-    v.sort_by(f64::total_cmp);
-    v[v.len() / 2]
-}
+use super::bench::{median_of, Report};
 
 /// Run the extractor benches (and the peer when asked).
 pub fn run(report: &Report, json: bool, steps: usize, seconds: f64, peer: Option<&str>) -> Result<()> {
@@ -36,19 +31,16 @@ pub fn run(report: &Report, json: bool, steps: usize, seconds: f64, peer: Option
     let times: Vec<_> = (0..steps.max(1))
         .map(|_| expert.timed_step(&set, 16, &mut adam))
         .collect::<Result<_, _>>()?;
-    let ours_step = median(times.iter().map(|t| t.total).collect());
-    report.figure("extractor/expert-step/batch=16", ours_step, "s");
-    report.figure(
-        "extractor/expert-step/gradients",
-        median(times.iter().map(|t| t.gradients).collect()),
-        "s",
-    );
+    // Report the median over the timed steps of one part of a step's time.
+    let step_figure = |name: &str, part: fn(&StepTimes) -> f64| -> Result<f64> {
+        let seconds = median_of(&times.iter().map(part).collect::<Vec<_>>(), name)?;
+        report.figure(name, seconds, "s");
+        Ok(seconds)
+    };
+    let ours_step = step_figure("extractor/expert-step/batch=16", |t| t.total)?;
+    step_figure("extractor/expert-step/gradients", |t| t.gradients)?;
     report.figure("extractor/expert-step/shards", times[0].shards as f64, "threads");
-    report.figure(
-        "extractor/expert-step/adam",
-        median(times.iter().map(|t| t.optimiser).collect()),
-        "s",
-    );
+    step_figure("extractor/expert-step/adam", |t| t.optimiser)?;
 
     let det = Detector::new(DetectorConfig::default(), 4)?;
     let mut ours_det = 0.0;
@@ -65,11 +57,12 @@ pub fn run(report: &Report, json: bool, steps: usize, seconds: f64, peer: Option
             }
             runs.push(frames as f64 / t.elapsed().as_secs_f64());
         }
-        let fps = median(runs);
+        let name = format!("extractor/detector/batch={batch}");
+        let fps = median_of(&runs, &name)?;
         if batch == 16 {
             ours_det = fps;
         }
-        report.figure(&format!("extractor/detector/batch={batch}"), fps, "frames/s");
+        report.figure(&name, fps, "frames/s");
     }
 
     let Some(python) = peer else {

@@ -3,7 +3,7 @@
 //! Figures (each the median of repeated timed windows):
 //! - `learner/gat-dqn-update`: one Double-DQN update through `orla_learner::dqn::Dqn::update`
 //!   (batch 32 graphs of up to 6 nodes with 9 features, hidden 128, Huber loss, clip 10, Adam) —
-//!   the shapes of `shared/peers/torch_gat_dqn_bench.py`;
+//!   the shapes of the PyTorch peer script `torch_gat_dqn_bench.py` (found by `peer_script` below);
 //! - `learner/gat-act`: one greedy action on one graph;
 //! - `learner/cnn-dqn-update`: one Nature-CNN dueling DQN update, batch 32 of 4×84×84.
 //!
@@ -44,8 +44,7 @@ fn rate(mut f: impl FnMut() -> Result<()>, seconds: f64, windows: usize) -> Resu
         }
         rates.push(n as f64 / start.elapsed().as_secs_f64());
     }
-    rates.sort_by(f64::total_cmp);
-    Ok(rates[rates.len() / 2])
+    super::bench::median_of(&rates, "timed windows")
 }
 
 fn random_graph(rng: &mut impl Rng, nodes: usize) -> Obs {
@@ -175,7 +174,7 @@ pub fn run(report: &Report, json: bool, seconds: f64, peer: Option<&str>, sittin
         }
     }
     for (name, values, unit) in &figures.0 {
-        report.summary(name, values, unit);
+        report.summary(name, values, unit)?;
     }
     if peer.is_none() && !json {
         println!("(add --peer /path/to/python with torch installed to run the PyTorch peer beside these)");

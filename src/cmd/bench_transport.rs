@@ -25,7 +25,7 @@ use orla_transport::{router, Counters, Mode, ZenohArgs};
 use rand::{Rng, SeedableRng};
 use zenoh::{Session, Wait};
 
-use super::bench::Report;
+use super::bench::{median_of, Report};
 
 const CHUNK: usize = 64;
 const ACTORS: usize = 3;
@@ -91,11 +91,6 @@ fn sample_chunk(seq: u64) -> Result<ExperienceChunk> {
         transitions,
         episode_returns: Vec::new(),
     })
-}
-
-fn median(mut v: Vec<f64>) -> f64 {
-    v.sort_by(f64::total_cmp);
-    v[v.len() / 2]
 }
 
 /// Run the transport benches.
@@ -301,14 +296,11 @@ fn broadcast(
         }
         drop(publisher);
         drop(keep);
-        report.figure(
-            &format!(
-                "transport/weights_{name}_broadcast_{}_p50",
-                if orla { "orla" } else { "raw_zenoh" }
-            ),
-            median(lat),
-            "µs to 3 actors",
+        let figure = format!(
+            "transport/weights_{name}_broadcast_{}_p50",
+            if orla { "orla" } else { "raw_zenoh" }
         );
+        report.figure(&figure, median_of(&lat, &figure)?, "µs to 3 actors");
         // The appliers end when their inbox has been quiet for 10 s; do not wait for that.
         drop(appliers);
     }
@@ -349,7 +341,7 @@ fn query(report: &Report, learner: &Session, actor: &Session, seconds: f64) -> R
             let _ = r.result().map_err(|e| anyhow::anyhow!("{e:?}"))?.payload().to_bytes();
             lat.push(t0.elapsed().as_secs_f64() * 1e6);
         }
-        Ok(median(lat))
+        median_of(&lat, &format!("raw zenoh queries on {key}"))
     };
     let raw8 = raw("orla/bench/raw/small")?;
     let raw_same = raw("orla/bench/raw/same")?;
@@ -367,7 +359,7 @@ fn query(report: &Report, learner: &Session, actor: &Session, seconds: f64) -> R
         std::hint::black_box(w);
         lat.push(t0.elapsed().as_secs_f64() * 1e6);
     }
-    let ours = median(lat);
+    let ours = median_of(&lat, "orla weights queries")?;
     report.figure("transport/query_raw_zenoh_8B_p50", raw8, "µs");
     report.figure("transport/query_raw_zenoh_weights_size_p50", raw_same, "µs");
     report.figure("transport/query_orla_weights_p50", ours, "µs (decoded)");

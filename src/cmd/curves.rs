@@ -7,6 +7,7 @@ use std::path::PathBuf;
 
 use anyhow::{Context, Result};
 use clap::Args;
+use orla_learner::records::{read_jsonl, EvalRecord, Split};
 
 /// Arguments of `orla curves`.
 #[derive(Args)]
@@ -20,7 +21,7 @@ pub struct CurvesArgs {
 }
 
 struct Series {
-    split: String,
+    split: Split,
     oracle: f64,
     random: f64,
     points: Vec<(u64, f64, f64)>, // frames, mean return, normalised
@@ -29,29 +30,16 @@ struct Series {
 /// Run `orla curves`.
 pub fn run(a: CurvesArgs) -> Result<()> {
     let path = a.run.join("eval.jsonl");
-    let text = std::fs::read_to_string(&path).with_context(|| format!("reading {}", path.display()))?;
+    let records: Vec<EvalRecord> = read_jsonl(&path)?;
     let mut series: BTreeMap<String, Series> = BTreeMap::new();
-    for (i, line) in text.lines().enumerate() {
-        let v: serde_json::Value =
-            serde_json::from_str(line).with_context(|| format!("{}:{}: not JSON", path.display(), i + 1))?;
-        let field = |k: &str| {
-            v[k].as_f64()
-                .with_context(|| format!("{}:{}: no number `{k}`", path.display(), i + 1))
-        };
-        let env = v["env"]
-            .as_str()
-            .with_context(|| format!("{}:{}: no `env`", path.display(), i + 1))?;
-        let s = series.entry(env.to_string()).or_insert_with(|| Series {
-            split: v["split"].as_str().unwrap_or("").to_string(),
-            oracle: v["oracle"].as_f64().unwrap_or(f64::NAN),
-            random: v["random"].as_f64().unwrap_or(f64::NAN),
+    for r in records {
+        let s = series.entry(r.env.clone()).or_insert_with(|| Series {
+            split: r.split,
+            oracle: r.oracle,
+            random: r.random,
             points: Vec::new(),
         });
-        s.points.push((
-            field("frames")? as u64,
-            field("mean")?,
-            v["normalised"].as_f64().unwrap_or(f64::NAN),
-        ));
+        s.points.push((r.frames, r.mean, r.normalised.unwrap_or(f64::NAN)));
     }
     anyhow::ensure!(!series.is_empty(), "{} has no evaluations yet", path.display());
 
@@ -156,7 +144,7 @@ fn svg(series: &BTreeMap<String, Series>, max_frames: u64) -> String {
     );
     for (i, (name, ser)) in series.iter().enumerate() {
         let c = COLORS[i % COLORS.len()];
-        let dash = if ser.split == "train" {
+        let dash = if ser.split == Split::Train {
             r#" stroke-dasharray="6 3""#
         } else {
             ""

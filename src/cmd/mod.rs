@@ -8,5 +8,8 @@ pub mod cluster;
 pub mod curves;
 pub mod envs;
 pub mod extractor;
+mod flags;
 mod images;
+mod print;
+mod signals;
 pub mod train;

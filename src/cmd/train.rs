@@ -2,16 +2,19 @@
 
 use std::path::PathBuf;
 
-use anyhow::{Context, Result};
+use anyhow::Result;
 use clap::Args;
 use indicatif::{ProgressBar, ProgressDrawTarget, ProgressStyle};
 use orla_envs::baseline::Stats;
-use orla_envs::{Domain, EnvSpec, Frame, FrameSize, Rgb, Shape, Sprite};
-use orla_learner::eval::{ends, episode_returns, EvalRecord, EVAL_SEED_BASE};
-use orla_learner::net::QNetwork;
-use orla_learner::serial::{self, source_with, Progress};
+use orla_envs::{EnvSpec, Frame, FrameSize, Rgb, Shape, Sprite};
+use orla_learner::harness::Progress;
+use orla_learner::inspect;
+use orla_learner::serial;
 
+use super::flags::learner_settings;
 use super::images;
+use super::print::{print_records, report};
+use super::signals::stop_on_signals;
 
 /// Arguments of `orla train`.
 #[derive(Args)]
@@ -24,7 +27,7 @@ pub struct TrainArgs {
     /// Without `--config`, the built-in copy of configs/column-balls/ggat-dqn.toml runs (G-GAT
     /// DQN on Column-Balls 1-3, tested on 4 and 5).
     #[command(flatten)]
-    run: super::cluster::RunFlags,
+    run: super::flags::RunFlags,
     /// Continue the distributed run in this directory from its latest checkpoint.
     #[arg(long, value_name = "RUN_DIR", conflicts_with_all = ["config", "serial"])]
     resume: Option<PathBuf>,
@@ -39,7 +42,7 @@ pub struct TrainArgs {
     /// Zenoh flags for the embedded router (distributed mode), e.g. `--listen tcp/0.0.0.0:7447`
     /// so that actors on other machines can join the run.
     #[command(flatten)]
-    zenoh: super::cluster::ZenohFlags,
+    zenoh: super::flags::ZenohFlags,
 }
 
 impl TrainArgs {
@@ -67,12 +70,10 @@ pub fn train(a: TrainArgs) -> Result<()> {
     let local = if a.serial {
         None
     } else {
-        Some(super::cluster::local_settings(
-            &a.run,
-            a.resume.clone(),
-            &a.zenoh,
-            default,
-        )?)
+        Some(orla_cluster::LocalRun {
+            learner: learner_settings(&a.run, None, a.resume.clone(), Some(default))?,
+            zenoh: a.zenoh.args(),
+        })
     };
     let resolved = match &local {
         Some(l) => l.learner.resolved.clone(),
@@ -106,10 +107,9 @@ pub fn train(a: TrainArgs) -> Result<()> {
             msg.push_str(&format!(" {}: {r:.1}", short(name)));
         }
         let test: Vec<String> = p
-            .last_eval
-            .iter()
-            .filter(|r| r.split == "test")
-            .map(|r| format!("{} {:.2}", short(&r.env), r.normalised.unwrap_or(f64::NAN)))
+            .test_scores()
+            .into_iter()
+            .map(|(env, score)| format!("{} {:.2}", short(env), score.unwrap_or(f64::NAN)))
             .collect();
         if !test.is_empty() {
             msg.push_str(&format!(" | test norm: {}", test.join(", ")));
@@ -117,42 +117,21 @@ pub fn train(a: TrainArgs) -> Result<()> {
         shown.set_message(msg);
     };
     let summary = match local {
-        Some(l) => super::cluster::run_local(l, observer)?,
+        Some(l) => {
+            let shutdown = orla_transport::Shutdown::new();
+            stop_on_signals(&shutdown);
+            orla_cluster::run_local(l, &shutdown, observer)?
+        }
         None => serial::run(&resolved, &mut observer)?,
     };
     bar.finish_and_clear();
-    super::cluster::report(&summary);
+    report(&summary);
     Ok(())
 }
 
 /// The part of a spec after the domain, for compact display.
 fn short(spec: &str) -> &str {
     spec.split_once(':').map(|(_, p)| p).unwrap_or(spec)
-}
-
-pub(crate) fn print_records(records: &[EvalRecord], json: bool) {
-    if !json {
-        println!(
-            "{:<40} {:<5} {:>9} {:>7} {:>9} {:>9} {:>10}",
-            "env", "split", "mean", "±sem", "oracle", "random", "normalised"
-        );
-    }
-    for r in records {
-        if json {
-            println!("{}", serde_json::to_string(r).unwrap_or_default());
-        } else {
-            println!(
-                "{:<40} {:<5} {:>9.2} {:>7.2} {:>9.2} {:>9.2} {:>10}",
-                r.env,
-                r.split,
-                r.mean,
-                r.sem,
-                r.oracle,
-                r.random,
-                r.normalised.map(|v| format!("{v:.3}")).unwrap_or_else(|| "-".into())
-            );
-        }
-    }
 }
 
 /// Arguments of `orla eval`.
@@ -178,27 +157,11 @@ pub struct EvalArgs {
 
 /// Run `orla eval`.
 pub fn eval(a: EvalArgs) -> Result<()> {
-    anyhow::ensure!(a.episodes > 0, "--episodes must be at least 1");
-    let (net, meta) = QNetwork::load_checkpoint(&a.checkpoint)?;
-    let specs: Vec<EnvSpec> = if a.env.is_empty() {
-        let d = Domain::from_name(&meta.domain)
-            .with_context(|| format!("checkpoint names an unknown domain `{}`", meta.domain))?;
-        d.test_suite()
-    } else {
-        a.env.iter().map(|s| EnvSpec::parse(s)).collect::<Result<_, _>>()?
-    };
-    let extractor = serial::checkpoint_extractor(&a.checkpoint, &meta, a.extractor.as_deref())?;
-    let mut records = Vec::new();
-    for spec in &specs {
-        let mut env = orla_envs::make(spec)?;
-        let mut source = source_with(net.spec(), env.as_ref(), extractor.as_ref())?;
-        let mut policy = |o: &orla_learner::state::Obs| net.greedy(o);
-        let r = episode_returns(env.as_mut(), source.as_mut(), &mut policy, a.episodes, EVAL_SEED_BASE)?;
-        records.push(EvalRecord::new(meta.frames, spec, "eval", &r, ends(spec, a.episodes)?));
-    }
+    let specs: Vec<EnvSpec> = a.env.iter().map(|s| EnvSpec::parse(s)).collect::<Result<_, _>>()?;
+    let (meta, records) = inspect::evaluate_checkpoint(&a.checkpoint, &specs, a.episodes, a.extractor.as_deref())?;
     if !a.json {
         println!(
-            "checkpoint at {} frames ({} on {})",
+            "checkpoint at {} frames ({:?} on {})",
             meta.frames, meta.method, meta.domain
         );
     }
@@ -226,24 +189,10 @@ pub struct CoverageArgs {
 
 /// Run `orla coverage`: the goal-coverage map of the paper's Figure 4.
 pub fn coverage(a: CoverageArgs) -> Result<()> {
-    let (net, meta) = QNetwork::load_checkpoint(&a.checkpoint)?;
-    let extractor = serial::checkpoint_extractor(&a.checkpoint, &meta, a.extractor.as_deref())?;
     let base = EnvSpec::parse(&a.env)?;
-    let cells = orla_envs::navigation::coverage_specs(&base)?;
-    let grid = orla_envs::navigation::Navigation::new(&base)?.grid();
-    let mut reached = vec![None; (grid * grid) as usize];
-    let mut lengths = Vec::new();
-    for ((x, y), spec) in &cells {
-        let mut env = orla_envs::make(spec)?;
-        let mut source = source_with(net.spec(), env.as_ref(), extractor.as_ref())?;
-        env.reset(EVAL_SEED_BASE);
-        let (ok, steps) = reached_goal(env.as_mut(), source.as_mut(), &net)?;
-        if ok {
-            lengths.push(f64::from(steps));
-        }
-        reached[(y * grid + x) as usize] = Some(ok);
-    }
-    let n_ok = reached.iter().filter(|c| **c == Some(true)).count();
+    let (_, map) = inspect::coverage(&a.checkpoint, &base, a.extractor.as_deref())?;
+    let (grid, reached) = (map.grid as i32, &map.reached);
+    let n_ok = map.reached_count();
     let c = grid / 2;
     for y in 0..grid {
         let row: String = (0..grid)
@@ -257,9 +206,9 @@ pub fn coverage(a: CoverageArgs) -> Result<()> {
     }
     println!(
         "goal coverage: {n_ok}/{} cells ({:.1}%), mean steps to the reached goals {:.2}",
-        cells.len(),
-        100.0 * n_ok as f64 / cells.len() as f64,
-        Stats::of(&lengths).mean
+        map.goal_count(),
+        100.0 * n_ok as f64 / map.goal_count().max(1) as f64,
+        Stats::of(&map.steps_to_reached).mean
     );
     let cell = 24u32;
     let size = FrameSize {
@@ -293,21 +242,4 @@ pub fn coverage(a: CoverageArgs) -> Result<()> {
     images::save_png(&a.out, &frame)?;
     println!("wrote {}", a.out.display());
     Ok(())
-}
-
-/// Run one greedy episode from the current reset; whether it ended at the goal (terminated, not
-/// truncated by the step limit), and after how many steps.
-fn reached_goal(
-    env: &mut dyn orla_envs::Env,
-    source: &mut dyn orla_learner::state::StateSource,
-    net: &QNetwork,
-) -> Result<(bool, u32)> {
-    let mut obs = source.reset(env);
-    loop {
-        let step = env.step(net.greedy(&obs)?)?;
-        if step.done() {
-            return Ok((step.terminated, env.steps()));
-        }
-        obs = source.observe(env);
-    }
 }

@@ -2,8 +2,8 @@
 //!
 //! Why this file exists: candle 0.11's CPU `conv2d` computes the input gradient with
 //! `conv_transpose2d`, a direct loop without GEMM, so a training step of a convolutional network is
-//! several times slower than its forward pass (see `shared/notes/candle-cpu.md`). Here both passes
-//! are matrix products. With `K = Cin·kh·kw`, `L = Ho·Wo` and `W` viewed as `(Cout, K)`:
+//! several times slower than its forward pass. Here both passes are matrix products. With
+//! `K = Cin·kh·kw`, `L = Ho·Wo` and `W` viewed as `(Cout, K)`:
 //!
 //! - forward: `cols = im2col(x)` as a `(K, B·L)` matrix, `out = W · cols`, permuted to
 //!   `(B, Cout, Ho, Wo)`;
@@ -20,8 +20,8 @@
 //! im2col reads from a phase ("space-to-depth") copy of each zero-padded input block, in which every
 //! kernel tap reads a contiguous run along an output row (see `Phases`): one pass over the input
 //! instead of a strided gather per column-matrix element (`K·L` of them per image, 3.6× the input
-//! for the first Nature-CNN layer); col2im is its adjoint. Together with the blocking this took
-//! im2col from ~21% to ~10% of a single-thread Nature-CNN update.
+//! for the first Nature-CNN layer); col2im is its adjoint. What the phases and the blocking save is
+//! measured in `docs/performance.md`.
 //!
 //! [`conv2d_fused`] (used by the [`Conv2d`] layer) also folds the bias and an optional ReLU into the
 //! same op: on candle's CPU backend each separate full-size op costs a pass over memory plus, in the
@@ -838,6 +838,7 @@ impl Module for Conv2d {
 #[cfg(test)]
 mod tests {
     use super::*;
+    use crate::test_utils::{max_abs, max_abs_diff};
     use candle_core::{Device, Var};
 
     /// A deterministic pseudo-random tensor (the CPU device cannot be seeded).
@@ -853,30 +854,6 @@ mod tests {
             })
             .collect();
         Tensor::from_vec(v, shape, &Device::Cpu).unwrap()
-    }
-
-    fn max_abs_diff(a: &Tensor, b: &Tensor) -> f32 {
-        a.sub(b)
-            .unwrap()
-            .abs()
-            .unwrap()
-            .flatten_all()
-            .unwrap()
-            .max(0)
-            .unwrap()
-            .to_scalar()
-            .unwrap()
-    }
-
-    fn max_abs(a: &Tensor) -> f32 {
-        a.abs()
-            .unwrap()
-            .flatten_all()
-            .unwrap()
-            .max(0)
-            .unwrap()
-            .to_scalar()
-            .unwrap()
     }
 
     /// (x shape, w shape, stride, padding): the Nature-CNN layers (shrunk) and a padded 3x3.

@@ -3,8 +3,8 @@
 //!
 //! Why this file exists: candle's backprop starts every gradient as a zero tensor and adds each
 //! contribution to it. For the Nature CNN's fc weight (512 × 3136) that is a 6.4 MB zero-fill and a
-//! 6.4 MB add in every shard (0.87 ms per shard on one thread, measured), and the shards' weight
-//! gradients are then summed once more ([`crate::shards`]). Yet that gradient is one product,
+//! 6.4 MB add in every shard, and the shards' weight gradients are then summed once more
+//! ([`crate::shards`]). Yet that gradient is one product,
 //! `grad_W = Gᵀ · x` over the batch, of two small matrices each shard already has: its output
 //! gradient `G` (B_s × 512) and its input `x` (B_s × 3136). So while a [`Tape`] is installed on
 //! the thread (by [`crate::shards::sharded_gradients`], around each shard's backward pass), the

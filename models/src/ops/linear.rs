@@ -39,6 +39,7 @@ pub fn linear_fused(x: &Tensor, w: &Tensor, bias: &Tensor, activation: Activatio
 #[cfg(test)]
 mod tests {
     use super::*;
+    use crate::test_utils::max_abs_diff;
     use candle_core::{Device, Var};
 
     fn ramp(shape: &[usize], k: f32) -> Tensor {
@@ -58,15 +59,7 @@ mod tests {
             if act == Activation::Relu {
                 theirs = theirs.relu().unwrap();
             }
-            let d = ours
-                .sub(&theirs)
-                .unwrap()
-                .abs()
-                .unwrap()
-                .max_all()
-                .unwrap()
-                .to_scalar::<f32>()
-                .unwrap();
+            let d = max_abs_diff(&ours, &theirs);
             assert!(d < 1e-5, "{act:?} forward differs by {d}");
             let probe = ramp(&[5, 3], 0.9);
             let g1 = ours.mul(&probe).unwrap().sum_all().unwrap().backward().unwrap();
@@ -74,15 +67,7 @@ mod tests {
             for v in [&x, &w, &b] {
                 let (a, e) = (g1.get(v).unwrap(), g2.get(v).unwrap());
                 assert!(a.is_contiguous());
-                let d = a
-                    .sub(e)
-                    .unwrap()
-                    .abs()
-                    .unwrap()
-                    .max_all()
-                    .unwrap()
-                    .to_scalar::<f32>()
-                    .unwrap();
+                let d = max_abs_diff(a, e);
                 assert!(d < 1e-5, "{act:?} gradient differs by {d}");
             }
         }

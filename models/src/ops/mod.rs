@@ -2,7 +2,7 @@
 //!
 //! Why this module exists: the convolutional models (Nature CNN baseline, expert U-Net, detector)
 //! spend their time in convolutions, whose candle CPU backward is a direct loop, and candle's
-//! pooling/upsampling gradients are wrong or slow (`shared/notes/candle-cpu.md`). Each op here is a
+//! pooling/upsampling gradients are wrong or slow (see the crate doc). Each op here is a
 //! candle custom op with its own backward, tested against candle's formulation for values and
 //! gradients.
 //!

@@ -1,8 +1,8 @@
 //! Exact 2×2 max-pooling and 2× nearest upsampling, with backward passes, for the U-Net paths.
 //!
 //! Why this file exists: candle 0.11's `max_pool2d` scales its gradient by 1/(k·k) and misplaces it
-//! on odd sizes, and `upsample_nearest2d` has a slow, partial backward (see
-//! `shared/notes/candle-cpu.md`). Both ops here are one pass over memory forward and backward:
+//! on odd sizes, and `upsample_nearest2d` has a slow, partial backward (see the crate doc). Both ops
+//! here are one pass over memory forward and backward:
 //!
 //! - [`max_pool2x2`]: (B, C, H, W) → (B, C, H/2, W/2); H and W must be even. The gradient of each
 //!   window goes to its maximum. **Ties:** the whole gradient goes to the first maximal element in
@@ -190,6 +190,7 @@ pub fn upsample_nearest2x(x: &Tensor) -> Result<Tensor> {
 #[cfg(test)]
 mod tests {
     use super::*;
+    use crate::test_utils::max_abs_diff;
     use candle_core::{Device, Var};
 
     /// Distinct pseudo-random values (a permutation of 0..n, scaled), so pooling has no ties.
@@ -207,19 +208,6 @@ mod tests {
         } else {
             gcd(b, a % b)
         }
-    }
-
-    fn max_abs_diff(a: &Tensor, b: &Tensor) -> f32 {
-        a.sub(b)
-            .unwrap()
-            .abs()
-            .unwrap()
-            .flatten_all()
-            .unwrap()
-            .max(0)
-            .unwrap()
-            .to_scalar()
-            .unwrap()
     }
 
     #[test]

@@ -1,0 +1,122 @@
+//! Every stage in order, skipping those whose artefact exists, then the model measured on every
+//! training and test instance of the domain.
+
+use std::path::Path;
+
+use orla_envs::Domain;
+
+use super::{
+    collect, dataset, evaluate, fit_types, label, train_detector, train_expert, CollectStage, DetectorStage, EnvReport,
+    EvaluateStage, ExpertStage, LabelStage, StageProgress, TypesStage,
+};
+use crate::layout::Layout;
+use crate::ExtractorError;
+
+/// Options of [`pipeline`]; the stages it does not name run with their defaults.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct PipelineStage {
+    /// Time budget of each expert, in seconds.
+    pub expert_seconds: f64,
+    /// Step budget of each expert (whichever budget ends first; `None`: time only).
+    pub expert_steps: Option<u64>,
+    /// Time budget of the detector, in seconds.
+    pub detector_seconds: f64,
+    /// Step budget of the detector (whichever budget ends first; `None`: time only).
+    pub detector_steps: Option<usize>,
+    /// Channels of the experts' four down blocks.
+    pub channels: [usize; 4],
+    /// Seed of every stage.
+    pub seed: u64,
+}
+
+impl Default for PipelineStage {
+    /// Experts of 600 s with the paper's channels, a detector of 90 s, seed 4.
+    fn default() -> Self {
+        let expert = ExpertStage::default();
+        Self {
+            expert_seconds: expert.seconds,
+            expert_steps: None,
+            detector_seconds: DetectorStage::default().seconds,
+            detector_steps: None,
+            channels: expert.channels,
+            seed: 4,
+        }
+    }
+}
+
+/// Run collect, every instance's expert, labels, detector and types, each unless its artefact
+/// exists (reporting [`StageProgress::Skipped`]), then evaluate the model on the domain's training
+/// and test suites.
+pub fn pipeline(
+    domain: Domain,
+    layout: &Layout,
+    stage: &PipelineStage,
+    on: &mut dyn FnMut(StageProgress<'_>),
+) -> Result<Vec<EnvReport>, ExtractorError> {
+    let seed = stage.seed;
+    if !skip("collect", &layout.data().join("dataset.json"), on) {
+        collect(
+            domain,
+            layout,
+            &CollectStage {
+                seed,
+                ..Default::default()
+            },
+            on,
+        )?;
+    }
+    let meta = dataset(layout)?;
+    let expert = ExpertStage {
+        seconds: stage.expert_seconds,
+        steps: stage.expert_steps,
+        channels: stage.channels,
+        seed,
+        ..Default::default()
+    };
+    for instance in &meta.instances {
+        if !skip("train-expert", &layout.expert(&instance.slug).join("expert.json"), on) {
+            train_expert(layout, &instance.slug, &expert, on)?;
+        }
+    }
+    if meta.instances.iter().any(|i| !layout.labels(&i.slug).exists()) {
+        label(layout, &LabelStage::default(), on)?;
+    } else {
+        on(StageProgress::Skipped {
+            stage: "label",
+            path: None,
+        });
+    }
+    if !skip("train-detector", &layout.model().join("detector.json"), on) {
+        let detector = DetectorStage {
+            seconds: stage.detector_seconds,
+            steps: stage.detector_steps.unwrap_or(usize::MAX),
+            seed,
+        };
+        train_detector(layout, &detector, on)?;
+    }
+    if !skip("fit-types", &layout.model().join("types.json"), on) {
+        fit_types(domain, layout, &TypesStage { seed }, on)?;
+    }
+    let mut envs: Vec<String> = domain.train_suite().iter().map(|s| s.to_string()).collect();
+    envs.extend(domain.test_suite().iter().map(|s| s.to_string()));
+    evaluate(
+        &EvaluateStage {
+            model: layout.model(),
+            envs,
+            ..Default::default()
+        },
+        on,
+    )
+}
+
+/// Whether `path` exists; if so, report that `stage` is skipped.
+fn skip(stage: &'static str, path: &Path, on: &mut dyn FnMut(StageProgress<'_>)) -> bool {
+    let exists = path.exists();
+    if exists {
+        on(StageProgress::Skipped {
+            stage,
+            path: Some(path),
+        });
+    }
+    exists
+}

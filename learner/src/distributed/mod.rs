@@ -1,0 +1,524 @@
+//! The learner role of the distributed runtime: replay fed from the network, updates at the
+//! replay ratio, weights published back.
+//!
+//! One loop on one thread; each pass runs the [`Learner`]'s duties in turn:
+//!
+//! 1. **Ingest** ([`intake`]): experience chunks from `orla/<run>/experience/**`, decoded and
+//!    validated on Zenoh's thread (`orla_transport::wire`), checked and fed into the replay.
+//! 2. **Membership**: liveliness tokens `orla/<run>/alive/<role>/<id>` say who is up; an instance
+//!    is *alive* while one of the actors that fed it is. Updates take the alive instances
+//!    round-robin, so a dead instance's stale buffer stops being replayed.
+//! 3. **Updates** while fewer have been done than the frames ingested pay for (the serial
+//!    [`UpdateSchedule`]). Every `weights_every` updates the online weights are published
+//!    (versions only increase) and kept for the `weights/latest` queryable, so a late or
+//!    restarted actor starts at once.
+//! 4. **Credit** (backpressure): `orla/<run>/credit` tells actors how many frames the run may have
+//!    produced (the schedule's `frames_allowed`); actors that reach it wait, so the replay ratio
+//!    holds whatever the number of actors.
+//! 5. **Evaluations** from the eval actor are written to `eval.jsonl` with the same normalised
+//!    score as serial mode.
+//! 6. **Metrics** go to `metrics.jsonl` (and TensorBoard) and, as JSON, to
+//!    `orla/<run>/metrics/learner/0`; **checkpoints** every `checkpoint_every` frames.
+//!
+//! ε falls by `eps_decay` per episode of the whole run (the learner counts them from the chunks and
+//! sends ε with the weights), as in serial mode.
+
+pub mod intake;
+
+use std::collections::{HashMap, HashSet};
+use std::path::PathBuf;
+use std::sync::{Arc, Mutex};
+use std::time::{Duration, Instant};
+
+use orla_proto::{Credit, EvalResult, ExperienceChunk, Role, RunId, Weights};
+use orla_transport::wire::{self, Inbox, LatestBytes, Membership};
+use orla_transport::{Counters, Shutdown, TypedPublisher};
+use rand::rngs::SmallRng;
+use zenoh::Session;
+
+use crate::config::{Algo, Method, Resolved};
+use crate::dqn::{Dqn, UpdateStats};
+use crate::error::{LearnerError, Result};
+use crate::harness::cadence::{Cadence, RateClock};
+use crate::harness::UpdateSchedule;
+use crate::harness::{checkpoint_meta, Counters as RunCounters, EvalTarget, Placement, Progress, RunStart, RunSummary};
+use crate::records::{DistributedFields, EvalRecord, MetricsLine};
+use crate::rundir::{find_checkpoint, read_meta};
+use crate::serial::dqn::loop_rng;
+
+pub use intake::Intake;
+
+/// What the learner role is asked to do.
+#[derive(Debug, Clone)]
+pub struct LearnerSettings {
+    /// The configuration.
+    pub resolved: Resolved,
+    /// The run's key chunk (every role of the run uses the same).
+    pub run_id: RunId,
+    /// The exact run directory; `None` picks `<out_dir>/<name>` as serial mode does.
+    pub run_dir: Option<PathBuf>,
+    /// Continue the run in `run_dir` from its latest checkpoint: counters, weights, optimiser
+    /// state, weights version; metrics and evaluations are appended, nothing is overwritten.
+    pub resume: bool,
+}
+
+/// Train as `settings` say, over `session`, until the frame budget is spent or `shutdown` is set.
+/// `observer` is told the progress after every metrics line and evaluation.
+pub fn run(
+    settings: &LearnerSettings,
+    session: &Session,
+    shutdown: &Shutdown,
+    observer: &mut dyn FnMut(&Progress),
+) -> Result<RunSummary> {
+    let mut learner = Learner::start(settings, session)?;
+    let interrupted = loop {
+        if shutdown.is_triggered() {
+            break true;
+        }
+        let mut worked = learner.ingest();
+        learner.membership();
+        worked |= learner.updates()?;
+        learner.credit()?;
+        learner.evaluations(observer)?;
+        learner.metrics(observer)?;
+        learner.checkpoint_if_due()?;
+        if learner.finished() {
+            break false;
+        }
+        if !worked {
+            learner.wait_for_experience();
+        }
+    };
+    learner.finish(interrupted, shutdown, observer)
+}
+
+/// The Zenoh side of the learner: what it subscribes to, publishes and answers.
+struct Links {
+    experience: Inbox<ExperienceChunk>,
+    evals: Inbox<EvalResult>,
+    members: std::sync::mpsc::Receiver<Membership>,
+    _members_sub: zenoh::pubsub::Subscriber<()>,
+    weights: TypedPublisher<Weights>,
+    credit: TypedPublisher<Credit>,
+    latest: LatestBytes,
+    _queryable: zenoh::query::Queryable<()>,
+    _token: zenoh::liveliness::LivelinessToken,
+    metrics_key: String,
+    counters: Arc<Counters>,
+}
+
+impl Links {
+    fn declare(session: &Session, run: &RunId, queue: usize) -> Result<Self> {
+        let counters = Counters::new();
+        let experience = wire::subscribe::<ExperienceChunk>(session, &run.experience_all(), queue, counters.clone())?;
+        let evals = wire::subscribe::<EvalResult>(session, &run.eval_all(), 1024, counters.clone())?;
+        let (members, members_sub) = wire::watch_members(session, &run.alive_all())?;
+        let latest: LatestBytes = Arc::new(Mutex::new(None));
+        Ok(Self {
+            experience,
+            evals,
+            members,
+            _members_sub: members_sub,
+            weights: TypedPublisher::<Weights>::new(session, &run.weights())?,
+            credit: TypedPublisher::<Credit>::new(session, &run.credit())?,
+            _queryable: wire::serve_latest(session, &run.weights_latest(), latest.clone())?,
+            latest,
+            _token: wire::declare_token(session, &run.alive(Role::Learner, 0))?,
+            metrics_key: run.metrics(Role::Learner, 0),
+            counters,
+        })
+    }
+}
+
+/// The learner role's state: one field per thing it keeps, one method per duty.
+struct Learner<'a> {
+    resolved: &'a Resolved,
+    run: RunId,
+    session: Session,
+    start: RunStart,
+    links: Links,
+    dqn: Dqn,
+    rng: SmallRng,
+    intake: Intake,
+    schedule: UpdateSchedule,
+    learn: bool,
+    /// Frames the run had when this process started it (the checkpoint's on resume).
+    frames0: u64,
+    version: u64,
+    eval_alive: HashMap<u32, bool>,
+    actor_tokens: HashSet<u32>,
+    last_stats: Option<UpdateStats>,
+    last_eval: Vec<EvalRecord>,
+    log: Cadence,
+    checkpoint: Cadence,
+    rate: RateClock,
+    credit_seq: u64,
+    last_credit: (Instant, u64),
+}
+
+impl<'a> Learner<'a> {
+    /// Open (or resume) the run directory, restore a checkpoint, declare the Zenoh side and
+    /// publish the first weights.
+    fn start(settings: &'a LearnerSettings, session: &Session) -> Result<Self> {
+        let resolved = &settings.resolved;
+        let cfg = &resolved.config;
+        if cfg.method.algo == Algo::Ppo {
+            return Err(LearnerError::Unsupported(
+                "the distributed runtime trains DQN; run PPO configs with `orla train --serial`".into(),
+            ));
+        }
+        let placement = match (&settings.run_dir, settings.resume) {
+            (Some(p), true) => Placement::Resume(p.clone()),
+            (None, true) => return Err(LearnerError::Unsupported("--resume needs the run directory".into())),
+            (Some(p), false) => Placement::At(p.clone()),
+            (None, false) => Placement::Fresh,
+        };
+        let start = RunStart::open(resolved, &placement)?;
+        let learn = cfg.method.kind != Method::Random;
+        let mut dqn = Dqn::new(start.spec, cfg.dqn.clone(), cfg.run.seed)?;
+        let (mut frames, mut episodes, mut version) = (0, 0, 0);
+        if settings.resume {
+            let ckpt = find_checkpoint(start.dir.path())?;
+            let meta = read_meta(&ckpt)?;
+            dqn.restore(&ckpt, &meta)?;
+            (frames, episodes, version) = (meta.frames, meta.episodes, meta.weights_version);
+            tracing::info!(checkpoint = %ckpt.display(), frames, updates = meta.updates, version, "resumed");
+        }
+        let schedule = UpdateSchedule::new(&cfg.dqn, learn).resumed(frames, dqn.updates());
+        let links = Links::declare(session, &settings.run_id, cfg.distributed.queue)?;
+        let mut intake = Intake::new(start.spec, start.train_names.clone(), learn, &cfg.dqn);
+        intake.resume_counts(frames, episodes);
+        let mut learner = Self {
+            resolved,
+            run: settings.run_id.clone(),
+            session: session.clone(),
+            links,
+            rng: loop_rng(cfg.run.seed),
+            intake,
+            schedule,
+            learn,
+            frames0: frames,
+            version,
+            eval_alive: HashMap::new(),
+            actor_tokens: HashSet::new(),
+            last_stats: None,
+            last_eval: Vec::new(),
+            log: Cadence::new(cfg.train.log_every, frames),
+            checkpoint: Cadence::new(cfg.train.checkpoint_every, frames),
+            rate: RateClock::new(frames),
+            credit_seq: 0,
+            last_credit: (Instant::now(), u64::MAX),
+            dqn,
+            start,
+        };
+        learner.publish_weights(false)?;
+        tracing::info!(run = %learner.run, dir = %learner.start.dir.path().display(),
+            instances = learner.start.train_names.len(), "learner up");
+        Ok(learner)
+    }
+
+    fn epsilon(&self) -> f64 {
+        let d = &self.resolved.config.dqn;
+        (d.eps_start - d.eps_decay * self.intake.episodes() as f64).max(d.eps_min)
+    }
+
+    /// Ingest up to 256 waiting chunks; whether there were any.
+    fn ingest(&mut self) -> bool {
+        let mut worked = false;
+        for _ in 0..256 {
+            let Some(r) = self.links.experience.try_recv() else {
+                break;
+            };
+            self.intake.ingest(r.msg, self.version);
+            worked = true;
+        }
+        worked
+    }
+
+    /// Wait briefly for a chunk when a pass found nothing to do.
+    fn wait_for_experience(&mut self) {
+        if let Some(r) = self.links.experience.recv_timeout(Duration::from_millis(2)) {
+            self.intake.ingest(r.msg, self.version);
+        }
+    }
+
+    /// Take in every join and leave of a liveliness token.
+    fn membership(&mut self) {
+        while let Ok(m) = self.links.members.try_recv() {
+            let (key, joined) = match &m {
+                Membership::Joined(k) => (k, true),
+                Membership::Left(k) => (k, false),
+            };
+            let verb = if joined { "joined" } else { "left" };
+            match self.run.parse_alive(key) {
+                Some((Role::Actor, id)) => {
+                    self.intake.set_alive(id, joined);
+                    if joined {
+                        self.actor_tokens.insert(id);
+                    } else {
+                        self.actor_tokens.remove(&id);
+                    }
+                    tracing::info!(actor = id, "actor {verb}");
+                }
+                Some((Role::EvalActor, id)) => {
+                    self.eval_alive.insert(id, joined);
+                    tracing::info!(eval_actor = id, "eval actor {verb}");
+                }
+                _ => {}
+            }
+        }
+    }
+
+    /// The updates the ingested frames pay for, at most 8 a pass so that ingest keeps up; whether
+    /// any was done.
+    fn updates(&mut self) -> Result<bool> {
+        let batch_size = self.resolved.config.dqn.batch_size;
+        let weights_every = self.resolved.config.distributed.weights_every;
+        let mut done_now = 0;
+        while self.dqn.updates() < self.schedule.due(self.intake.frames()) && done_now < 8 {
+            let alive = self.intake.alive_instances();
+            let Some(i) = self.intake.replays_mut().next_instance(batch_size, |i| alive[i]) else {
+                break;
+            };
+            let batch = self.intake.replays().buffer(i).sample(batch_size, &mut self.rng);
+            self.last_stats = Some(self.dqn.update(&batch)?);
+            done_now += 1;
+            self.intake.count_update();
+            if self.dqn.updates() % weights_every == 0 {
+                self.publish_weights(false)?;
+            }
+        }
+        Ok(done_now > 0)
+    }
+
+    /// Publish the online weights as the next version (and keep them for `weights/latest`).
+    fn publish_weights(&mut self, last: bool) -> Result<()> {
+        self.version += 1;
+        let w = Weights {
+            version: self.version,
+            model: self.start.spec.model_name().to_string(),
+            frames: self.intake.frames(),
+            episodes: self.intake.episodes(),
+            epsilon: if self.learn { self.epsilon() as f32 } else { 1.0 },
+            last,
+            safetensors: self.dqn.online().to_bytes()?,
+        };
+        let bytes = orla_proto::encode(&w).map_err(orla_transport::TransportError::from)?;
+        *self.links.latest.lock().unwrap_or_else(|e| e.into_inner()) = Some(Arc::new(bytes.clone()));
+        self.links.weights.put_encoded(bytes)?;
+        Ok(())
+    }
+
+    /// Tell the actors how many frames the run may have produced, when it changed or every 20 ms.
+    fn credit(&mut self) -> Result<()> {
+        let x = &self.resolved.config.distributed;
+        let allowed =
+            self.schedule
+                .frames_allowed(self.dqn.updates(), x.ahead_frames, self.resolved.config.train.frames);
+        if allowed == self.last_credit.1 && self.last_credit.0.elapsed() <= Duration::from_millis(20) {
+            return Ok(());
+        }
+        self.credit_seq += 1;
+        self.links.credit.put(&Credit {
+            seq: self.credit_seq,
+            frames_allowed: allowed,
+            frames_ingested: self.intake.frames(),
+            actors: self.actor_tokens.len().max(self.intake.live_streams()) as u32,
+            per_actor: self.intake.acknowledged(orla_proto::MAX_ACTORS),
+            done: false,
+        })?;
+        self.last_credit = (Instant::now(), allowed);
+        Ok(())
+    }
+
+    /// Write every evaluation result waiting; results for no instance of the run are refused.
+    fn evaluations(&mut self, observer: &mut dyn FnMut(&Progress)) -> Result<()> {
+        while let Some(r) = self.links.evals.try_recv() {
+            if self.record_eval(&r.msg)?.is_some() {
+                observer(&self.progress());
+            }
+        }
+        Ok(())
+    }
+
+    /// Write one eval actor's result as an eval.jsonl record, if it is for one of the run's
+    /// instances (else count it refused).
+    fn record_eval(&mut self, r: &EvalResult) -> Result<Option<EvalRecord>> {
+        let Some(target) = self.start.targets.iter().find(|t| t.spec.to_string() == r.env_spec) else {
+            self.intake.reject();
+            return Ok(None);
+        };
+        let returns: Vec<f64> = r.returns.iter().map(|v| f64::from(*v)).collect();
+        let rec = EvalTarget::record(target, r.frames_seen, r.weights_version, &returns);
+        self.start.dir.eval(&rec)?;
+        self.last_eval.retain(|e| e.env != rec.env);
+        self.last_eval.push(rec.clone());
+        Ok(Some(rec))
+    }
+
+    /// A metrics line every `log_every` frames.
+    fn metrics(&mut self, observer: &mut dyn FnMut(&Progress)) -> Result<()> {
+        if !self.log.due(self.intake.frames()) {
+            return Ok(());
+        }
+        self.write_metrics_line()?;
+        if let Some(g) = self.links.counters.take_last_garbage() {
+            tracing::warn!(garbage = self.links.counters.garbage(), last = %g, "undecodable messages dropped");
+        }
+        observer(&self.progress());
+        Ok(())
+    }
+
+    fn write_metrics_line(&mut self) -> Result<()> {
+        let lap = self.rate.lap(self.intake.frames());
+        let iv = *self.intake.interval();
+        let mut line = MetricsLine::new(
+            self.intake.frames(),
+            self.intake.episodes(),
+            self.dqn.updates(),
+            &self.start.clock,
+            iv.transitions as f64 / lap.seconds,
+        );
+        line.epsilon = Some(self.epsilon());
+        line.distributed = Some(DistributedFields {
+            weights_version: self.version,
+            updates_per_s: iv.updates as f64 / lap.seconds,
+            policy_lag: iv.policy_lag(),
+            actors: self.intake.live_streams() as u64,
+            eval_actors: self.eval_alive.values().filter(|a| **a).count() as u64,
+            garbage: self.links.counters.garbage(),
+            overflow: self.links.counters.overflow(),
+            rejected: self.intake.rejected(),
+            lost_chunks: self.intake.lost_chunks(),
+        });
+        if let Some(s) = self.last_stats {
+            line.update = s.into();
+        }
+        for (i, name) in self.intake.train_names().iter().enumerate() {
+            let b = self.intake.replays().buffer(i);
+            let p = &mut line.per_instance;
+            p.buffer_fill.insert(name.clone(), b.len() as f64 / b.capacity() as f64);
+            p.buffer_len.insert(name.clone(), b.len() as u64);
+        }
+        line.per_instance.returns = self.intake.recent().by_instance();
+        self.start.dir.metrics(&line)?;
+        let json = serde_json::to_value(&line).unwrap_or_default();
+        if let Err(e) = wire::put_json(&self.session, &self.links.metrics_key, &json) {
+            tracing::warn!(error = %e, "metrics not published");
+        }
+        self.intake.reset_interval();
+        Ok(())
+    }
+
+    fn checkpoint_if_due(&mut self) -> Result<()> {
+        if self.checkpoint.due(self.intake.frames()) {
+            self.write_checkpoint()?;
+        }
+        Ok(())
+    }
+
+    fn write_checkpoint(&self) -> Result<()> {
+        let counters = RunCounters {
+            frames: self.intake.frames(),
+            episodes: self.intake.episodes(),
+            updates: self.dqn.updates(),
+            epsilon: self.epsilon(),
+            weights_version: self.version,
+        };
+        let meta = checkpoint_meta(self.resolved, self.start.spec, counters);
+        self.dqn.write_checkpoint(self.start.dir.path(), &meta)?;
+        Ok(())
+    }
+
+    /// The budget is spent and every update it pays for is done (or none can be: no alive
+    /// instance has a batch).
+    fn finished(&self) -> bool {
+        if self.intake.frames() < self.resolved.config.train.frames {
+            return false;
+        }
+        let alive = self.intake.alive_instances();
+        let batch_size = self.resolved.config.dqn.batch_size;
+        let stuck = !self.intake.replays().has_ready(batch_size, |i| alive[i]);
+        self.dqn.updates() >= self.schedule.due(self.intake.frames()) || stuck
+    }
+
+    fn progress(&self) -> Progress {
+        let total = self.resolved.config.train.frames;
+        Progress::new(
+            self.intake.frames(),
+            total,
+            self.epsilon(),
+            self.intake.recent(),
+            &self.last_eval,
+        )
+    }
+
+    /// The end: a last metrics line, the last weights for the eval actor, actors told to stop, a
+    /// checkpoint, the final evaluations (unless interrupted).
+    fn finish(
+        mut self,
+        interrupted: bool,
+        shutdown: &Shutdown,
+        observer: &mut dyn FnMut(&Progress),
+    ) -> Result<RunSummary> {
+        let frames = self.intake.frames();
+        self.write_metrics_line()?;
+        self.publish_weights(!interrupted)?;
+        self.links.credit.put(&Credit {
+            seq: self.credit_seq + 1,
+            frames_allowed: frames,
+            frames_ingested: frames,
+            actors: 0,
+            per_actor: Vec::new(),
+            done: true,
+        })?;
+        self.write_checkpoint()?;
+        if !interrupted {
+            self.final_evaluations(shutdown)?;
+        }
+        observer(&self.progress());
+        tracing::info!(
+            frames,
+            updates = self.dqn.updates(),
+            version = self.version,
+            interrupted,
+            "learner done"
+        );
+        let final_eval = self.last_eval.iter().filter(|e| e.frames == frames).cloned().collect();
+        Ok(RunSummary {
+            dir: self.start.dir.path().to_path_buf(),
+            final_eval,
+            frames,
+            resumed_from: self.frames0,
+            seconds: self.start.clock.seconds(),
+        })
+    }
+
+    /// Wait (at most `final_eval_timeout_s`) for the eval actor's results on the last weights, one
+    /// per target; give up after 5 s without an eval actor.
+    fn final_evaluations(&mut self, shutdown: &Shutdown) -> Result<()> {
+        let frames = self.intake.frames();
+        let timeout = Duration::from_secs(self.resolved.config.distributed.final_eval_timeout_s);
+        let deadline = Instant::now() + timeout;
+        let mut got: Vec<String> = Vec::new();
+        let mut no_eval_since: Option<Instant> = None;
+        while got.len() < self.start.targets.len() && Instant::now() < deadline && !shutdown.is_triggered() {
+            self.membership();
+            if self.eval_alive.values().any(|a| *a) {
+                no_eval_since = None;
+            } else if no_eval_since.get_or_insert_with(Instant::now).elapsed() > Duration::from_secs(5) {
+                tracing::warn!("no eval actor is up: the run ends without a final evaluation");
+                break;
+            }
+            let Some(r) = self.links.evals.recv_timeout(Duration::from_millis(50)) else {
+                continue;
+            };
+            if let Some(rec) = self.record_eval(&r.msg)? {
+                if r.msg.frames_seen == frames && !got.contains(&rec.env) {
+                    got.push(rec.env.clone());
+                }
+            }
+        }
+        Ok(())
+    }
+}

@@ -1,0 +1,115 @@
+//! Evaluating a saved checkpoint outside its run: the greedy evaluation of `orla eval` on any
+//! instances, and the Navigation goal-coverage map of `orla coverage` (paper Figure 4). Both read
+//! a method-`orla` checkpoint through the extractor its run used.
+
+use std::path::Path;
+
+use orla_envs::{Env, EnvSpec};
+
+use crate::error::{LearnerError, Result};
+use crate::eval::{ends, episode_returns, EVAL_SEED_BASE};
+use crate::net::QNetwork;
+use crate::records::{CheckpointMeta, EvalRecord, Split};
+use crate::rundir::load_network;
+use crate::setup::{checkpoint_extractor, source_with};
+use crate::state::StateSource;
+
+/// Greedy `episodes` episodes of the checkpoint at `checkpoint` on each of `specs` (the domain's
+/// test suite when empty), with the ends of the normalised score on the same seeds.
+pub fn evaluate_checkpoint(
+    checkpoint: &Path,
+    specs: &[EnvSpec],
+    episodes: usize,
+    extractor: Option<&Path>,
+) -> Result<(CheckpointMeta, Vec<EvalRecord>)> {
+    if episodes == 0 {
+        return Err(LearnerError::Unsupported("--episodes must be at least 1".into()));
+    }
+    let (net, meta) = load_network(checkpoint)?;
+    let specs = if specs.is_empty() {
+        orla_envs::Domain::from_name(&meta.domain)
+            .ok_or_else(|| LearnerError::Unsupported(format!("checkpoint names an unknown domain `{}`", meta.domain)))?
+            .test_suite()
+    } else {
+        specs.to_vec()
+    };
+    let extractor = checkpoint_extractor(checkpoint, &meta, extractor)?;
+    let mut records = Vec::with_capacity(specs.len());
+    for spec in &specs {
+        let mut env = orla_envs::make(spec)?;
+        let mut source = source_with(net.spec(), env.as_ref(), extractor.as_ref())?;
+        let mut policy = |o: &crate::state::Obs| net.greedy(o);
+        let r = episode_returns(env.as_mut(), source.as_mut(), &mut policy, episodes, EVAL_SEED_BASE)?;
+        records.push(EvalRecord::new(
+            meta.frames,
+            meta.weights_version,
+            spec,
+            Split::Eval,
+            &r,
+            ends(spec, episodes)?,
+        ));
+    }
+    Ok((meta, records))
+}
+
+/// Which goal cells of a Navigation grid a checkpoint's greedy policy reaches.
+#[derive(Debug, Clone, PartialEq)]
+pub struct CoverageMap {
+    /// Cells per side.
+    pub grid: usize,
+    /// Row-major, `grid × grid`: `Some(reached)` for every goal cell, `None` where no goal is
+    /// placed (the agent's start).
+    pub reached: Vec<Option<bool>>,
+    /// Steps taken to each reached goal.
+    pub steps_to_reached: Vec<f64>,
+}
+
+impl CoverageMap {
+    /// Goal cells reached.
+    pub fn reached_count(&self) -> usize {
+        self.reached.iter().filter(|c| **c == Some(true)).count()
+    }
+
+    /// Goal cells tried.
+    pub fn goal_count(&self) -> usize {
+        self.reached.iter().filter(|c| c.is_some()).count()
+    }
+}
+
+/// The coverage map of the checkpoint at `checkpoint` on every goal cell of the Navigation
+/// instance `base`: one greedy episode per cell from the first evaluation seed.
+pub fn coverage(checkpoint: &Path, base: &EnvSpec, extractor: Option<&Path>) -> Result<(CheckpointMeta, CoverageMap)> {
+    let (net, meta) = load_network(checkpoint)?;
+    let extractor = checkpoint_extractor(checkpoint, &meta, extractor)?;
+    let cells = orla_envs::navigation::coverage_specs(base)?;
+    let grid = orla_envs::navigation::Navigation::new(base)?.grid() as usize;
+    let mut map = CoverageMap {
+        grid,
+        reached: vec![None; grid * grid],
+        steps_to_reached: Vec::new(),
+    };
+    for ((x, y), spec) in &cells {
+        let mut env = orla_envs::make(spec)?;
+        let mut source = source_with(net.spec(), env.as_ref(), extractor.as_ref())?;
+        env.reset(EVAL_SEED_BASE);
+        let (ok, steps) = reached_goal(env.as_mut(), source.as_mut(), &net)?;
+        if ok {
+            map.steps_to_reached.push(f64::from(steps));
+        }
+        map.reached[*y as usize * grid + *x as usize] = Some(ok);
+    }
+    Ok((meta, map))
+}
+
+/// Run one greedy episode from the current reset; whether it ended at the goal (terminated, not
+/// truncated by the step limit), and after how many steps.
+fn reached_goal(env: &mut dyn Env, source: &mut dyn StateSource, net: &QNetwork) -> Result<(bool, u32)> {
+    let mut obs = source.reset(env);
+    loop {
+        let step = env.step(net.greedy(&obs)?)?;
+        if step.done() {
+            return Ok((step.terminated, env.steps()));
+        }
+        obs = source.observe(env);
+    }
+}

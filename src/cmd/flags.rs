@@ -1,0 +1,126 @@
+//! The command-line flags several subcommands share: where a run's configuration comes from
+//! ([`RunFlags`]), the Zenoh flags of every distributed role ([`ZenohFlags`]), and the learner
+//! settings they resolve to.
+
+use std::path::PathBuf;
+
+use anyhow::{bail, Context, Result};
+use clap::Args;
+use orla_learner::config::{Resolved, TrainConfig};
+use orla_learner::distributed::LearnerSettings;
+use orla_proto::RunId;
+use orla_transport::{Mode, ZenohArgs};
+
+/// The Zenoh flags every distributed subcommand takes.
+#[derive(Args, Clone, Debug, Default)]
+pub struct ZenohFlags {
+    /// Zenoh mode: `client` (the default for learner and actors: talk through a router), `peer`
+    /// or `router`.
+    #[arg(long, value_name = "MODE")]
+    mode: Option<Mode>,
+    /// Endpoint to connect to (repeatable), e.g. `tcp/10.0.0.2:7447`. Learner and actors default
+    /// to `tcp/127.0.0.1:7447`.
+    #[arg(long, value_name = "ENDPOINT")]
+    connect: Vec<String>,
+    /// Endpoint to listen on (repeatable), e.g. `tcp/0.0.0.0:7447`.
+    #[arg(long, value_name = "ENDPOINT")]
+    listen: Vec<String>,
+    /// A Zenoh JSON5 configuration file (TLS, user/password, access control...), applied before
+    /// the flags above.
+    #[arg(long, value_name = "FILE")]
+    zenoh_config: Option<PathBuf>,
+    /// Turn multicast scouting on (off by default: explicit endpoints only).
+    #[arg(long)]
+    multicast_scouting: bool,
+}
+
+impl ZenohFlags {
+    /// The flags as the transport takes them.
+    pub fn args(&self) -> ZenohArgs {
+        ZenohArgs {
+            mode: self.mode,
+            connect: self.connect.clone(),
+            listen: self.listen.clone(),
+            config_file: self.zenoh_config.clone(),
+            multicast_scouting: self.multicast_scouting,
+        }
+    }
+
+    /// The flags of a role that talks through a router (learner, actors).
+    pub(crate) fn role_args(&self) -> ZenohArgs {
+        let mut a = self.args();
+        if a.connect.is_empty() && a.config_file.is_none() && a.mode.unwrap_or(Mode::Client) == Mode::Client {
+            a.connect.push("tcp/127.0.0.1:7447".into());
+        }
+        a
+    }
+}
+
+/// Where a role's configuration comes from.
+#[derive(Args, Clone)]
+pub struct RunFlags {
+    /// The run's configuration (the same file for every role of the run).
+    #[arg(long)]
+    pub(crate) config: Option<PathBuf>,
+    /// Override a field: `section.key=value` (repeatable).
+    #[arg(long = "set", value_name = "KEY=VALUE")]
+    pub(crate) set: Vec<String>,
+    /// The run's id on the network: every role of one run must use the same. Default: the
+    /// config's `run.name`.
+    #[arg(long)]
+    run_id: Option<String>,
+}
+
+impl RunFlags {
+    /// The config of `--config` (or `default`, `(text, origin)`) with `--set` applied.
+    pub fn resolve(&self, default: Option<(&str, &str)>) -> Result<Resolved> {
+        Ok(match (&self.config, default) {
+            (Some(path), _) => TrainConfig::load(path, &self.set)?,
+            (None, Some((text, origin))) => TrainConfig::from_toml(text, origin, &self.set)?,
+            (None, None) => bail!("--config FILE is required"),
+        })
+    }
+
+    /// `--run-id`, else the config's `run.name`.
+    pub fn run_id(&self, resolved: &Resolved) -> Result<RunId> {
+        self.run_id_of(Some(resolved))
+    }
+
+    /// Whether `--config` was given.
+    pub fn config_given(&self) -> bool {
+        self.config.is_some()
+    }
+
+    /// `--run-id`, else the config's `run.name`; an error if neither is there.
+    pub fn run_id_of(&self, resolved: Option<&Resolved>) -> Result<RunId> {
+        let id = match (&self.run_id, resolved) {
+            (Some(id), _) => id.as_str(),
+            (None, Some(r)) => r.config.run.name.as_str(),
+            (None, None) => bail!("--run-id ID (or --config FILE) is required"),
+        };
+        RunId::new(id).with_context(|| "--run-id")
+    }
+}
+
+/// The resolved config and learner settings of `--resume DIR` or a fresh run.
+pub fn learner_settings(
+    run: &RunFlags,
+    run_dir: Option<PathBuf>,
+    resume: Option<PathBuf>,
+    default: Option<(&str, &str)>,
+) -> Result<LearnerSettings> {
+    let resolved = match &resume {
+        Some(dir) => {
+            let path = dir.join("config.toml");
+            TrainConfig::load(&path, &run.set).with_context(|| format!("--resume {}", dir.display()))?
+        }
+        None => run.resolve(default)?,
+    };
+    let run_id = run.run_id(&resolved)?;
+    Ok(LearnerSettings {
+        resolved,
+        run_id,
+        run_dir: resume.clone().or(run_dir),
+        resume: resume.is_some(),
+    })
+}

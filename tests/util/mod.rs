@@ -1,0 +1,50 @@
+//! Helpers the integration tests share: running the `orla` binary, reading what it printed, and a
+//! scratch directory per test.
+//!
+//! Each test file includes this with `mod util;` (Cargo builds `tests/util/mod.rs` as a module of
+//! the file that names it, not as a test crate of its own). A test file uses only some of these, so
+//! the unused ones are allowed rather than warned about in each.
+
+#![allow(dead_code)]
+
+use std::path::PathBuf;
+use std::process::{Command, Output};
+
+/// Run the `orla` binary built for these tests with `args` (logging at `warn`) and wait for it;
+/// panics only when the binary cannot be started.
+pub fn orla(args: &[&str]) -> Output {
+    Command::new(env!("CARGO_BIN_EXE_orla"))
+        .args(args)
+        .env("RUST_LOG", "warn")
+        .output()
+        .expect("the orla binary runs")
+}
+
+/// What the process printed on stdout (lossy UTF-8).
+pub fn stdout(o: &Output) -> String {
+    String::from_utf8_lossy(&o.stdout).into_owned()
+}
+
+/// What the process printed on stderr (lossy UTF-8).
+pub fn stderr(o: &Output) -> String {
+    String::from_utf8_lossy(&o.stderr).into_owned()
+}
+
+/// Assert that the process succeeded (showing its stdout and stderr when it did not); its stdout.
+pub fn ok(o: &Output) -> String {
+    assert!(o.status.success(), "stdout:\n{}\nstderr:\n{}", stdout(o), stderr(o));
+    stdout(o)
+}
+
+/// An empty directory `orla-<test file>-<pid>-<name>` under the system's temporary directory (one
+/// left by an earlier process with the same id is removed first). The test removes it when done.
+pub fn scratch(name: &str) -> PathBuf {
+    let dir = std::env::temp_dir().join(format!(
+        "orla-{}-{}-{name}",
+        env!("CARGO_CRATE_NAME"),
+        std::process::id()
+    ));
+    let _ = std::fs::remove_dir_all(&dir);
+    std::fs::create_dir_all(&dir).unwrap();
+    dir
+}
