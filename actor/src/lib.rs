@@ -538,7 +538,11 @@ mod tests {
         );
         // Once the learner has ingested 400 of this actor's frames they no longer count.
         let c = credit(1400, 400, 2, vec![(3, 400)]);
-        assert_eq!(credit_decision(Some(&c), 3, 836, 64), Go::Send, "436 outstanding + 64 = 500");
+        assert_eq!(
+            credit_decision(Some(&c), 3, 836, 64),
+            Go::Send,
+            "436 outstanding + 64 = 500"
+        );
         assert_eq!(credit_decision(Some(&c), 3, 837, 64), Go::Wait);
     }
 
