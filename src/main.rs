@@ -39,6 +39,9 @@ enum Command {
     Coverage(cmd::train::CoverageArgs),
     /// A run's evaluation curves: a table of normalised scores and an SVG chart.
     Curves(cmd::curves::CurvesArgs),
+    /// Run an experiment campaign: every cell and seed without results, records committed as
+    /// they finish.
+    Sweep(cmd::sweep::SweepArgs),
     /// Benchmarks (`--json` prints one `{"bench", "value", "unit"}` object a line).
     #[command(subcommand)]
     Bench(cmd::bench::BenchCommand),
@@ -95,6 +98,7 @@ fn main() -> std::process::ExitCode {
         Command::Eval(a) => cmd::train::eval(a),
         Command::Coverage(a) => cmd::train::coverage(a),
         Command::Curves(a) => cmd::curves::run(a),
+        Command::Sweep(a) => cmd::sweep::run(a),
     };
     match result {
         Ok(()) => std::process::ExitCode::SUCCESS,

@@ -541,6 +541,26 @@ fn a_resumed_run_continues_counters_weights_and_files_without_overwriting() {
         meta["weights_version"].as_u64().unwrap(),
     );
 
+    // As if the learner had gone on past its checkpoint and crashed: a metrics and an eval line
+    // past the checkpoint's frames (resuming sets them aside), and an unfinished checkpoint folder
+    // (never read, removed by the next checkpoint).
+    let past = |text: &str| -> String {
+        let mut v: serde_json::Value = serde_json::from_str(text.lines().last().unwrap()).unwrap();
+        v["frames"] = (frames_before + 1).into();
+        format!("{v}\n")
+    };
+    let (metrics_past, eval_past) = (past(&metrics_before), past(&eval_before));
+    for (file, line) in [("metrics.jsonl", &metrics_past), ("eval.jsonl", &eval_past)] {
+        let mut f = std::fs::OpenOptions::new()
+            .append(true)
+            .open(run.dir.join(file))
+            .unwrap();
+        std::io::Write::write_all(&mut f, line.as_bytes()).unwrap();
+    }
+    let unfinished = run.dir.join(format!("checkpoints/.frames-{}.tmp", frames_before + 1));
+    std::fs::create_dir(&unfinished).unwrap();
+    std::fs::write(unfinished.join("checkpoint.json"), b"{").unwrap();
+
     // Resume with a larger budget; the actors read the run's own config.toml.
     let resumed = Run {
         sets: vec!["train.frames=4000".into()],
@@ -586,6 +606,14 @@ fn a_resumed_run_continues_counters_weights_and_files_without_overwriting() {
         config_before,
         "config.toml kept"
     );
+    // The lines past the checkpoint were set aside, as they were; the history goes on from it.
+    for (file, line) in [
+        ("metrics.discarded.jsonl", &metrics_past),
+        ("eval.discarded.jsonl", &eval_past),
+    ] {
+        assert_eq!(&std::fs::read_to_string(run.dir.join(file)).unwrap(), line, "{file}");
+    }
+    assert!(!unfinished.exists(), "the unfinished checkpoint is cleared");
     let metrics_after = std::fs::read_to_string(run.dir.join("metrics.jsonl")).unwrap();
     assert!(metrics_after.starts_with(&metrics_before) && metrics_after.len() > metrics_before.len());
     let eval_after = std::fs::read_to_string(run.dir.join("eval.jsonl")).unwrap();

@@ -346,3 +346,88 @@ fn tensorboard_events_carry_every_metrics_line() {
     }
     std::fs::remove_dir_all(out).ok();
 }
+
+#[test]
+fn a_sweep_runs_every_job_once_writes_its_records_and_skips_finished_jobs() {
+    let out = scratch("sweep");
+    let campaign = out.join("tiny.toml");
+    let text = format!(
+        r#"
+[campaign]
+name = "tiny"
+results = "{results}"
+runs = "{runs}"
+final_episodes = 2
+[[cell]]
+name = "column-balls/ggat-dqn"
+config = "configs/column-balls/ggat-dqn.toml"
+set = ["train.frames=600", "train.eval_every=300", "train.eval_episodes=1", "train.baseline_episodes=1",
+       "train.log_every=300", "dqn.learning_starts=200", "env.train=[\"column-balls:balls=1\"]",
+       "env.test=[\"column-balls:balls=2\"]"]
+seeds = [0, 1]
+"#,
+        results = out.join("results").display(),
+        runs = out.join("runs").display()
+    );
+    std::fs::write(&campaign, text).unwrap();
+    let c = campaign.to_str().unwrap();
+    let o = orla(&["sweep", c, "--jobs", "2", "--cores", "2"]);
+    ok(&o);
+    let err = stderr(&o);
+    assert_eq!(err.matches("finished ").count(), 2, "{err}");
+    for seed in [0, 1] {
+        let dir = out.join(format!("results/column-balls/ggat-dqn/seed{seed}"));
+        for f in [
+            "eval.jsonl",
+            "metrics.jsonl",
+            "config.toml",
+            "baselines.json",
+            "final.jsonl",
+            "job.json",
+        ] {
+            assert!(dir.join(f).is_file(), "{f} missing in {}", dir.display());
+        }
+        let finals: Vec<orla_learner::records::EvalRecord> =
+            orla_learner::records::read_jsonl(&dir.join("final.jsonl")).unwrap();
+        let splits: Vec<(String, String)> = finals.iter().map(|r| (r.env.clone(), r.split.to_string())).collect();
+        assert_eq!(
+            splits,
+            [
+                ("column-balls:balls=1".into(), "train".into()),
+                ("column-balls:balls=2".into(), "test".into())
+            ]
+        );
+        assert!(finals.iter().all(|r| r.episodes == 2 && r.frames == 600));
+        let job: serde_json::Value =
+            serde_json::from_str(&std::fs::read_to_string(dir.join("job.json")).unwrap()).unwrap();
+        assert_eq!((job["seed"].as_u64(), job["threads"].as_u64()), (Some(seed), Some(1)));
+        let config = std::fs::read_to_string(dir.join("config.toml")).unwrap();
+        assert!(config.contains(&format!("seed = {seed}")), "{config}");
+    }
+    // Different seeds, different runs.
+    let w = |s: u32| {
+        std::fs::read(out.join(format!(
+            "runs/column-balls/ggat-dqn/seed{s}/checkpoints/frames-600/model.safetensors"
+        )))
+        .unwrap()
+    };
+    assert_ne!(w(0), w(1));
+
+    // Again: nothing left to run. A job whose results go missing (stopped half-way) runs again.
+    std::fs::remove_dir_all(out.join("results/column-balls/ggat-dqn/seed1")).unwrap();
+    let o = orla(&["sweep", c, "--list"]);
+    let listed = ok(&o);
+    assert!(
+        listed.contains("seed0") && listed.contains("done") && listed.contains("to run"),
+        "{listed}"
+    );
+    let o = orla(&["sweep", c]);
+    ok(&o);
+    let err = stderr(&o);
+    assert_eq!(
+        (err.matches("skipped ").count(), err.matches("finished ").count()),
+        (1, 1),
+        "{err}"
+    );
+    std::fs::remove_dir_all(out).ok();
+}

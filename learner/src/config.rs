@@ -166,6 +166,11 @@ pub struct TrainLoopConfig {
     pub eval_episodes: usize,
     /// Write a checkpoint after every this many frames (and at the end).
     pub checkpoint_every: u64,
+    /// Also write a checkpoint when this many seconds of wall clock have passed since the last one
+    /// and the run has moved on (frames or updates) since; 0 turns it off. The distributed learner
+    /// only (serial loops checkpoint by frames): it bounds the work a learner crash loses when
+    /// frames come slowly.
+    pub checkpoint_every_s: f64,
     /// Episodes per instance used to measure the oracle and random returns for normalising.
     pub baseline_episodes: usize,
     /// Write a metrics line after every this many frames.
@@ -179,6 +184,7 @@ impl Default for TrainLoopConfig {
             eval_every: 25_000,
             eval_episodes: 20,
             checkpoint_every: 100_000,
+            checkpoint_every_s: 0.0,
             baseline_episodes: 100,
             log_every: 5_000,
         }
@@ -465,6 +471,12 @@ impl TrainConfig {
             t.checkpoint_every,
             "must be at least 1",
         )?;
+        check(
+            t.checkpoint_every_s.is_finite() && t.checkpoint_every_s >= 0.0,
+            "train.checkpoint_every_s",
+            t.checkpoint_every_s,
+            "must be a number of seconds, at least 0 (0 turns it off)",
+        )?;
         check(t.log_every > 0, "train.log_every", t.log_every, "must be at least 1")?;
         Ok(())
     }
@@ -699,6 +711,26 @@ kind = "ggat"
         // The resolved form parses back to the same thing.
         let again = TrainConfig::from_toml(&r.config.to_toml(), "resolved", &[]).unwrap();
         assert_eq!(again.config, r.config);
+    }
+
+    #[test]
+    fn the_wall_clock_checkpoint_interval_is_off_by_default_checked_and_kept() {
+        let r = TrainConfig::from_toml(MINIMAL, "t.toml", &[]).unwrap();
+        assert_eq!(r.config.train.checkpoint_every_s, 0.0);
+        for (set, want) in [
+            ("train.checkpoint_every_s=600", 600.0),
+            ("train.checkpoint_every_s=1.5", 1.5),
+        ] {
+            let r = TrainConfig::from_toml(MINIMAL, "t.toml", &[set.to_string()]).unwrap();
+            assert_eq!(r.config.train.checkpoint_every_s, want);
+            let again = TrainConfig::from_toml(&r.config.to_toml(), "resolved", &[]).unwrap();
+            assert_eq!(again.config, r.config);
+        }
+        for bad in ["-1", "nan", "inf"] {
+            let e =
+                TrainConfig::from_toml(MINIMAL, "t.toml", &[format!("train.checkpoint_every_s={bad}")]).unwrap_err();
+            assert!(e.to_string().contains("train.checkpoint_every_s"), "{bad}: {e}");
+        }
     }
 
     #[test]

@@ -5,7 +5,9 @@
 use std::path::Path;
 
 use orla_envs::{Env, EnvSpec};
+use rand::{Rng, SeedableRng};
 
+use crate::config::Method;
 use crate::error::{LearnerError, Result};
 use crate::eval::{ends, episode_returns, EVAL_SEED_BASE};
 use crate::net::QNetwork;
@@ -14,11 +16,23 @@ use crate::rundir::load_network;
 use crate::setup::{checkpoint_extractor, source_with};
 use crate::state::StateSource;
 
-/// Greedy `episodes` episodes of the checkpoint at `checkpoint` on each of `specs` (the domain's
-/// test suite when empty), with the ends of the normalised score on the same seeds.
+/// Which instances `orla eval` plays.
+#[derive(Debug, Clone, PartialEq)]
+pub enum EvalSuite {
+    /// These instances (split `eval`).
+    Specs(Vec<EnvSpec>),
+    /// The test suite of the checkpoint's domain (split `eval`).
+    DomainTests,
+    /// The train and test instances of the checkpoint's run, from its `config.toml` two folders
+    /// above the checkpoint, with their splits: a run's final evaluation.
+    RunInstances,
+}
+
+/// Greedy `episodes` episodes of the checkpoint at `checkpoint` on each instance of `suite`, with
+/// the ends of the normalised score on the same seeds.
 pub fn evaluate_checkpoint(
     checkpoint: &Path,
-    specs: &[EnvSpec],
+    suite: &EvalSuite,
     episodes: usize,
     extractor: Option<&Path>,
 ) -> Result<(CheckpointMeta, Vec<EvalRecord>)> {
@@ -26,27 +40,48 @@ pub fn evaluate_checkpoint(
         return Err(LearnerError::Unsupported("--episodes must be at least 1".into()));
     }
     let (net, meta) = load_network(checkpoint)?;
-    let specs = if specs.is_empty() {
-        orla_envs::Domain::from_name(&meta.domain)
+    let targets: Vec<(EnvSpec, Split)> = match suite {
+        EvalSuite::Specs(specs) => specs.iter().map(|s| (s.clone(), Split::Eval)).collect(),
+        EvalSuite::DomainTests => orla_envs::Domain::from_name(&meta.domain)
             .ok_or_else(|| LearnerError::Unsupported(format!("checkpoint names an unknown domain `{}`", meta.domain)))?
             .test_suite()
-    } else {
-        specs.to_vec()
+            .into_iter()
+            .map(|s| (s, Split::Eval))
+            .collect(),
+        EvalSuite::RunInstances => {
+            let resolved = crate::setup::run_config(checkpoint)?;
+            let train = resolved.train.iter().map(|s| (s.clone(), Split::Train));
+            train
+                .chain(resolved.test.iter().map(|s| (s.clone(), Split::Test)))
+                .collect()
+        }
     };
     let extractor = checkpoint_extractor(checkpoint, &meta, extractor)?;
-    let mut records = Vec::with_capacity(specs.len());
-    for spec in &specs {
+    // Method `random` never learnt: its policy is uniform actions (from a fixed seed), not its
+    // untrained network's greedy action.
+    let mut rng = rand::rngs::SmallRng::seed_from_u64(EVAL_SEED_BASE);
+    let num_actions = net.spec().num_actions;
+    let random = meta.method == Method::Random;
+    let mut records = Vec::with_capacity(targets.len());
+    for (spec, split) in &targets {
         let mut env = orla_envs::make(spec)?;
         let mut source = source_with(net.spec(), env.as_ref(), extractor.as_ref())?;
-        let mut policy = |o: &crate::state::Obs| net.greedy(o);
+        let mut policy = |o: &crate::state::Obs| {
+            if random {
+                Ok(rng.random_range(0..num_actions))
+            } else {
+                net.greedy(o)
+            }
+        };
         let r = episode_returns(env.as_mut(), source.as_mut(), &mut policy, episodes, EVAL_SEED_BASE)?;
+        let ends = ends(spec, episodes)?;
         records.push(EvalRecord::new(
             meta.frames,
             meta.weights_version,
             spec,
-            Split::Eval,
+            *split,
             &r,
-            ends(spec, episodes)?,
+            ends,
         ));
     }
     Ok((meta, records))

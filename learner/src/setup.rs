@@ -144,20 +144,28 @@ pub fn checkpoint_extractor(
             .map_err(|e| LearnerError::Unsupported(format!("--extractor {}: {e}", dir.display())))?;
         return Ok(Some(ExtractorHandle::Local(Arc::new(model))));
     }
+    let resolved = run_config(checkpoint).map_err(|e| {
+        LearnerError::Unsupported(format!(
+            "a method-`orla` checkpoint reads its run's extractor: {e}; pass --extractor DIR"
+        ))
+    })?;
+    load_extractor(&resolved)
+}
+
+/// The configuration of the run a checkpoint belongs to (`config.toml` two folders above the
+/// checkpoint folder).
+pub fn run_config(checkpoint: &std::path::Path) -> Result<Resolved> {
     let found = crate::rundir::find_checkpoint(checkpoint)?;
     let config = found
         .parent()
         .and_then(|c| c.parent())
         .map(|run| run.join("config.toml"))
         .filter(|c| c.is_file())
-        .ok_or_else(|| {
-            LearnerError::Unsupported(format!(
-                "{} is a method-`orla` checkpoint without its run's config.toml two folders up: pass --extractor DIR",
-                found.display()
-            ))
+        .ok_or_else(|| LearnerError::Checkpoint {
+            path: found.clone(),
+            reason: "no config.toml of its run two folders up".into(),
         })?;
-    let resolved = crate::config::TrainConfig::load(&config, &[])?;
-    load_extractor(&resolved)
+    Ok(crate::config::TrainConfig::load(&config, &[])?)
 }
 
 /// [`source_for`], except that graphs come from `extractor` when one is given (method `orla`).

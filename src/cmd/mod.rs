@@ -12,4 +12,5 @@ mod flags;
 mod images;
 mod print;
 mod signals;
+pub mod sweep;
 pub mod train;

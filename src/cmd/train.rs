@@ -141,8 +141,12 @@ pub struct EvalArgs {
     #[arg(long)]
     checkpoint: PathBuf,
     /// Instance to evaluate (repeatable). Default: the trained domain's test suite.
-    #[arg(long)]
+    #[arg(long, conflicts_with = "run_instances")]
     env: Vec<String>,
+    /// Evaluate on the train and test instances of the checkpoint's run (its config.toml), each
+    /// record with its split: the run's final evaluation.
+    #[arg(long)]
+    run_instances: bool,
     /// Greedy episodes per instance (fixed seeds, the same for the oracle and random ends).
     #[arg(long, default_value_t = 100)]
     episodes: usize,
@@ -157,8 +161,14 @@ pub struct EvalArgs {
 
 /// Run `orla eval`.
 pub fn eval(a: EvalArgs) -> Result<()> {
-    let specs: Vec<EnvSpec> = a.env.iter().map(|s| EnvSpec::parse(s)).collect::<Result<_, _>>()?;
-    let (meta, records) = inspect::evaluate_checkpoint(&a.checkpoint, &specs, a.episodes, a.extractor.as_deref())?;
+    let suite = if a.run_instances {
+        inspect::EvalSuite::RunInstances
+    } else if a.env.is_empty() {
+        inspect::EvalSuite::DomainTests
+    } else {
+        inspect::EvalSuite::Specs(a.env.iter().map(|s| EnvSpec::parse(s)).collect::<Result<_, _>>()?)
+    };
+    let (meta, records) = inspect::evaluate_checkpoint(&a.checkpoint, &suite, a.episodes, a.extractor.as_deref())?;
     if !a.json {
         println!(
             "checkpoint at {} frames ({:?} on {})",

@@ -18,7 +18,10 @@
 //! 5. **Evaluations** from the eval actor are written to `eval.jsonl` with the same normalised
 //!    score as serial mode.
 //! 6. **Metrics** go to `metrics.jsonl` (and TensorBoard) and, as JSON, to
-//!    `orla/<run>/metrics/learner/0`; **checkpoints** every `checkpoint_every` frames.
+//!    `orla/<run>/metrics/learner/0`; **checkpoints** every `checkpoint_every` frames and, if
+//!    `checkpoint_every_s` is set, whenever that many seconds have passed since the last one
+//!    (`CheckpointClock`); `--resume` continues from the latest (the records past it set aside,
+//!    see `rundir`).
 //!
 //! ε falls by `eps_decay` per episode of the whole run (the learner counts them from the chunks and
 //! sends ε with the weights), as in serial mode.
@@ -36,14 +39,13 @@ use orla_transport::{Counters, Shutdown, TypedPublisher};
 use rand::rngs::SmallRng;
 use zenoh::Session;
 
-use crate::config::{Algo, Method, Resolved};
+use crate::config::{Algo, Method, Resolved, TrainLoopConfig};
 use crate::dqn::{Dqn, UpdateStats};
 use crate::error::{LearnerError, Result};
 use crate::harness::cadence::{Cadence, RateClock};
 use crate::harness::UpdateSchedule;
 use crate::harness::{checkpoint_meta, Counters as RunCounters, EvalTarget, Placement, Progress, RunStart, RunSummary};
 use crate::records::{DistributedFields, EvalRecord, MetricsLine};
-use crate::rundir::{find_checkpoint, read_meta};
 use crate::serial::dqn::loop_rng;
 
 pub use intake::Intake;
@@ -150,7 +152,7 @@ struct Learner<'a> {
     last_stats: Option<UpdateStats>,
     last_eval: Vec<EvalRecord>,
     log: Cadence,
-    checkpoint: Cadence,
+    checkpoint: CheckpointClock,
     rate: RateClock,
     credit_seq: u64,
     last_credit: (Instant, u64),
@@ -177,12 +179,11 @@ impl<'a> Learner<'a> {
         let learn = cfg.method.kind != Method::Random;
         let mut dqn = Dqn::new(start.spec, cfg.dqn.clone(), cfg.run.seed)?;
         let (mut frames, mut episodes, mut version) = (0, 0, 0);
-        if settings.resume {
-            let ckpt = find_checkpoint(start.dir.path())?;
-            let meta = read_meta(&ckpt)?;
-            dqn.restore(&ckpt, &meta)?;
+        if let Some(r) = &start.resumed {
+            let meta = &r.meta;
+            dqn.restore(&r.checkpoint, meta)?;
             (frames, episodes, version) = (meta.frames, meta.episodes, meta.weights_version);
-            tracing::info!(checkpoint = %ckpt.display(), frames, updates = meta.updates, version, "resumed");
+            tracing::info!(checkpoint = %r.checkpoint.display(), frames, updates = meta.updates, version, "resumed");
         }
         let schedule = UpdateSchedule::new(&cfg.dqn, learn).resumed(frames, dqn.updates());
         let links = Links::declare(session, &settings.run_id, cfg.distributed.queue)?;
@@ -204,7 +205,7 @@ impl<'a> Learner<'a> {
             last_stats: None,
             last_eval: Vec::new(),
             log: Cadence::new(cfg.train.log_every, frames),
-            checkpoint: Cadence::new(cfg.train.checkpoint_every, frames),
+            checkpoint: CheckpointClock::new(&cfg.train, frames, dqn.updates(), Instant::now()),
             rate: RateClock::new(frames),
             credit_seq: 0,
             last_credit: (Instant::now(), u64::MAX),
@@ -411,13 +412,16 @@ impl<'a> Learner<'a> {
     }
 
     fn checkpoint_if_due(&mut self) -> Result<()> {
-        if self.checkpoint.due(self.intake.frames()) {
+        if self
+            .checkpoint
+            .due(self.intake.frames(), self.dqn.updates(), Instant::now())
+        {
             self.write_checkpoint()?;
         }
         Ok(())
     }
 
-    fn write_checkpoint(&self) -> Result<()> {
+    fn write_checkpoint(&mut self) -> Result<()> {
         let counters = RunCounters {
             frames: self.intake.frames(),
             episodes: self.intake.episodes(),
@@ -427,6 +431,8 @@ impl<'a> Learner<'a> {
         };
         let meta = checkpoint_meta(self.resolved, self.start.spec, counters);
         self.dqn.write_checkpoint(self.start.dir.path(), &meta)?;
+        self.checkpoint
+            .written(counters.frames, counters.updates, Instant::now());
         Ok(())
     }
 
@@ -520,5 +526,124 @@ impl<'a> Learner<'a> {
             }
         }
         Ok(())
+    }
+}
+
+/// When the learner checkpoints: at every `train.checkpoint_every` frames, and also once
+/// `train.checkpoint_every_s` seconds (if not 0) have passed since the last checkpoint, provided
+/// the run moved on (frames or updates) since: an idle learner does not rewrite the same one.
+#[derive(Debug, Clone)]
+struct CheckpointClock {
+    frames: Cadence,
+    every: Option<Duration>,
+    last_at: Instant,
+    /// `(frames, updates)` of the last checkpoint (or of the start).
+    last: (u64, u64),
+}
+
+impl CheckpointClock {
+    /// For a run at `frames` and `updates` at `now`.
+    fn new(train: &TrainLoopConfig, frames: u64, updates: u64, now: Instant) -> Self {
+        let every = Some(train.checkpoint_every_s)
+            .filter(|s| *s > 0.0)
+            .and_then(|s| Duration::try_from_secs_f64(s).ok());
+        Self {
+            frames: Cadence::new(train.checkpoint_every, frames),
+            every,
+            last_at: now,
+            last: (frames, updates),
+        }
+    }
+
+    /// Whether a checkpoint is due at `frames` and `updates`, at `now` (the frame cadence moves on
+    /// when it fires).
+    fn due(&mut self, frames: u64, updates: u64, now: Instant) -> bool {
+        let by_frames = self.frames.due(frames);
+        let by_time = self
+            .every
+            .is_some_and(|every| now.saturating_duration_since(self.last_at) >= every)
+            && (frames, updates) != self.last;
+        by_frames || by_time
+    }
+
+    /// A checkpoint was written at `frames` and `updates`, at `now`.
+    fn written(&mut self, frames: u64, updates: u64, now: Instant) {
+        self.last_at = now;
+        self.last = (frames, updates);
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn train(checkpoint_every: u64, checkpoint_every_s: f64) -> TrainLoopConfig {
+        TrainLoopConfig {
+            checkpoint_every,
+            checkpoint_every_s,
+            ..TrainLoopConfig::default()
+        }
+    }
+
+    #[test]
+    fn checkpoints_come_by_frames_and_by_wall_clock_when_the_run_moved_on() {
+        let t0 = Instant::now();
+        let s = Duration::from_secs;
+        // Off: only the frame interval.
+        let mut c = CheckpointClock::new(&train(1000, 0.0), 0, 0, t0);
+        assert!(!c.due(999, 10, t0 + s(3600)));
+        assert!(c.due(1000, 10, t0 + s(3600)));
+        // Every 60 s, from a resumed run at 500 frames and 40 updates.
+        let mut c = CheckpointClock::new(&train(1000, 60.0), 500, 40, t0);
+        assert!(!c.due(600, 41, t0 + s(59)), "not yet");
+        assert!(!c.due(500, 40, t0 + s(61)), "nothing new since the start");
+        assert!(c.due(500, 41, t0 + s(61)), "an update since");
+        c.written(500, 41, t0 + s(61));
+        assert!(!c.due(900, 60, t0 + s(100)), "60 s after the last, not after the start");
+        assert!(c.due(1000, 60, t0 + s(100)), "the frame interval still holds");
+        c.written(1000, 60, t0 + s(100));
+        assert!(!c.due(1100, 61, t0 + s(159)));
+        assert!(c.due(1100, 61, t0 + s(160)));
+    }
+
+    /// The time of one checkpoint of the default G-GAT config (column-balls/ggat-dqn.toml):
+    /// `cargo test -p orla-learner --lib checkpoint_write_time -- --ignored --nocapture`.
+    #[test]
+    #[ignore = "a timing, not a check"]
+    fn checkpoint_write_time() {
+        let path = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("../configs/column-balls/ggat-dqn.toml");
+        let resolved = crate::config::TrainConfig::load(&path, &[]).unwrap();
+        let first = orla_envs::make(&resolved.train[0]).unwrap();
+        let spec = crate::setup::net_spec(&resolved, first.as_ref()).unwrap();
+        let dqn = Dqn::new(spec, resolved.config.dqn.clone(), 0).unwrap();
+        let run = std::env::temp_dir().join(format!("orla-ckpt-time-{}", std::process::id()));
+        std::fs::create_dir_all(run.join("checkpoints")).unwrap();
+        let mut times = Vec::new();
+        for k in 0..20u64 {
+            let counters = RunCounters {
+                frames: 1000 * (k + 1),
+                episodes: 0,
+                updates: 0,
+                epsilon: 1.0,
+                weights_version: 0,
+            };
+            let meta = checkpoint_meta(&resolved, spec, counters);
+            let t0 = Instant::now();
+            dqn.write_checkpoint(&run, &meta).unwrap();
+            times.push(t0.elapsed().as_secs_f64() * 1e3);
+        }
+        let bytes: u64 = std::fs::read_dir(run.join("checkpoints/frames-1000"))
+            .unwrap()
+            .map(|e| e.unwrap().metadata().unwrap().len())
+            .sum();
+        times.sort_by(f64::total_cmp);
+        println!(
+            "checkpoint of {bytes} bytes: median {:.2} ms, min {:.2} ms, max {:.2} ms over {}",
+            times[times.len() / 2],
+            times[0],
+            times[times.len() - 1],
+            times.len()
+        );
+        std::fs::remove_dir_all(&run).ok();
     }
 }

@@ -1,8 +1,9 @@
 //! The run harness: everything a training loop does around its algorithm, written once for the
 //! serial DQN loop, the serial PPO loop and the distributed learner.
 //!
-//! - [`RunStart`]: the preamble — the run directory (fresh, at a given path, or resumed),
-//!   `config.toml`, the network spec, the evaluation targets and `baselines.json`.
+//! - [`RunStart`]: the preamble — the run directory (fresh, at a given path, or resumed: its
+//!   checkpoint found and the records past it set aside), `config.toml`, the network spec, the
+//!   evaluation targets and `baselines.json`.
 //! - [`evaluator`]: the evaluation targets and the in-process evaluator.
 //! - [`schedule`]: when updates are due (the replay ratio), for serial and distributed alike.
 //! - [`cadence`]: metrics, evaluation and checkpoint intervals; the frame-rate clock.
@@ -22,7 +23,7 @@ use crate::config::Resolved;
 use crate::error::{LearnerError, Result};
 use crate::net::NetSpec;
 use crate::records::{CheckpointMeta, EvalRecord, RunClock, Split};
-use crate::rundir::RunDir;
+use crate::rundir::{find_checkpoint, read_meta, set_aside_after, RunDir};
 use crate::setup::net_spec;
 
 pub use evaluator::{EvalTarget, Evaluator};
@@ -36,8 +37,17 @@ pub enum Placement {
     Fresh,
     /// Exactly this directory, which must not hold a run yet.
     At(PathBuf),
-    /// Continue the run in this directory.
+    /// Continue the run in this directory, from its latest checkpoint.
     Resume(PathBuf),
+}
+
+/// The checkpoint a resumed run continues from.
+#[derive(Debug, Clone)]
+pub struct Resumed {
+    /// Its folder.
+    pub checkpoint: PathBuf,
+    /// Its `checkpoint.json`.
+    pub meta: CheckpointMeta,
 }
 
 /// What every loop has before its first frame.
@@ -52,14 +62,20 @@ pub struct RunStart {
     pub train_names: Vec<String>,
     /// When the process started the run.
     pub clock: RunClock,
+    /// The checkpoint to continue from ([`Placement::Resume`] only).
+    pub resumed: Option<Resumed>,
 }
 
 impl RunStart {
     /// Open the run directory as `placement` says and, unless resuming, write `config.toml` and
-    /// `baselines.json` into it.
+    /// `baselines.json` into it. Resuming finds the run's checkpoint (`rundir::find_checkpoint`)
+    /// and first moves the metrics and evaluation lines written after it (frames past the
+    /// checkpoint's) to `metrics.discarded.jsonl` / `eval.discarded.jsonl`, so the run's history
+    /// stays monotonic.
     pub fn open(resolved: &Resolved, placement: &Placement) -> Result<Self> {
         let clock = RunClock::start();
         let cfg = &resolved.config;
+        let mut resumed = None;
         let dir = match placement {
             Placement::Fresh => RunDir::create(&cfg.run.out_dir, &cfg.run.name)?,
             Placement::At(p) => {
@@ -79,6 +95,12 @@ impl RunStart {
                         reason: "--resume needs a run directory (no config.toml here)".into(),
                     });
                 }
+                let checkpoint = find_checkpoint(p)?;
+                let meta = read_meta(&checkpoint)?;
+                // Before RunDir::open, whose append handles would keep the replaced files. It logs
+                // what it set aside.
+                set_aside_after(p, meta.frames)?;
+                resumed = Some(Resumed { checkpoint, meta });
                 RunDir::open(p.clone())?
             }
         };
@@ -99,6 +121,7 @@ impl RunStart {
             targets,
             train_names: resolved.train.iter().map(ToString::to_string).collect(),
             clock,
+            resumed,
         })
     }
 }

@@ -1,0 +1,133 @@
+//! A campaign's records read back: every finished job's final evaluation and in-run curve, grouped
+//! by domain and cell, through the run-record types of `orla_learner::records`.
+//!
+//! A cell is named `<domain>/<method…>`; its jobs are the `seed<k>` folders under it that hold a
+//! `job.json` (a job's folder is complete or absent, see `sweep`).
+
+use std::collections::BTreeMap;
+use std::path::{Path, PathBuf};
+
+use orla_learner::records::{read_jsonl, EvalRecord, Split};
+
+use crate::sweep::JobRecord;
+use crate::CampaignError;
+
+/// One finished job's records.
+#[derive(Debug, Clone, PartialEq)]
+pub struct JobResults {
+    /// What the sweep recorded about the job.
+    pub job: JobRecord,
+    /// The final evaluation: one record per train and test instance.
+    pub last: Vec<EvalRecord>,
+    /// The in-run evaluations, in order.
+    pub curve: Vec<EvalRecord>,
+}
+
+impl JobResults {
+    /// The final normalised score of `instance`, if it was evaluated and its ends differ.
+    pub fn final_score(&self, instance: &str) -> Option<f64> {
+        self.last.iter().find(|r| r.env == instance).and_then(|r| r.normalised)
+    }
+
+    /// The test instances of the final evaluation, in order.
+    pub fn test_instances(&self) -> Vec<String> {
+        self.last
+            .iter()
+            .filter(|r| r.split == Split::Test)
+            .map(|r| r.env.clone())
+            .collect()
+    }
+}
+
+/// A cell's finished jobs, by seed.
+#[derive(Debug, Clone, PartialEq, Default)]
+pub struct CellResults {
+    /// The cell's name.
+    pub name: String,
+    /// Its finished jobs, in seed order.
+    pub jobs: Vec<JobResults>,
+}
+
+impl CellResults {
+    /// The domain (the first chunk of the cell's name).
+    pub fn domain(&self) -> &str {
+        self.name.split('/').next().unwrap_or(&self.name)
+    }
+
+    /// The method part of the name (after the domain).
+    pub fn method(&self) -> &str {
+        self.name.split_once('/').map_or(self.name.as_str(), |(_, m)| m)
+    }
+
+    /// `scores[seed][instance]`: the final normalised scores of `instances`, for the jobs that
+    /// have all of them.
+    pub fn score_matrix(&self, instances: &[String]) -> Vec<Vec<f64>> {
+        self.jobs
+            .iter()
+            .filter_map(|j| instances.iter().map(|i| j.final_score(i)).collect::<Option<Vec<f64>>>())
+            .collect()
+    }
+
+    /// The test instances every job of the cell was evaluated on (the first job's order).
+    pub fn test_instances(&self) -> Vec<String> {
+        let Some(first) = self.jobs.first() else {
+            return Vec::new();
+        };
+        first
+            .test_instances()
+            .into_iter()
+            .filter(|i| self.jobs.iter().all(|j| j.final_score(i).is_some()))
+            .collect()
+    }
+}
+
+/// Every cell with at least one finished job under `results`, by name.
+pub fn load(results: &Path) -> Result<BTreeMap<String, CellResults>, CampaignError> {
+    let mut cells: BTreeMap<String, CellResults> = BTreeMap::new();
+    for job_json in find_jobs(results)? {
+        let dir = job_json.parent().unwrap_or(results).to_path_buf();
+        let text = std::fs::read_to_string(&job_json).map_err(|source| CampaignError::Io {
+            path: job_json.clone(),
+            source,
+        })?;
+        let job: JobRecord = serde_json::from_str(&text).map_err(|e| CampaignError::Parse {
+            origin: job_json.display().to_string(),
+            message: e.to_string(),
+        })?;
+        let results = JobResults {
+            last: read_jsonl(&dir.join("final.jsonl"))?,
+            curve: read_jsonl(&dir.join("eval.jsonl"))?,
+            job,
+        };
+        let cell = cells.entry(results.job.cell.clone()).or_insert_with(|| CellResults {
+            name: results.job.cell.clone(),
+            jobs: Vec::new(),
+        });
+        cell.jobs.push(results);
+    }
+    for c in cells.values_mut() {
+        c.jobs.sort_by_key(|j| j.job.seed);
+    }
+    Ok(cells)
+}
+
+/// Every `job.json` below `dir` (sorted, so reports are stable).
+fn find_jobs(dir: &Path) -> Result<Vec<PathBuf>, CampaignError> {
+    let mut out = Vec::new();
+    let mut stack = vec![dir.to_path_buf()];
+    while let Some(d) = stack.pop() {
+        let entries = std::fs::read_dir(&d).map_err(|source| CampaignError::Io { path: d.clone(), source })?;
+        for e in entries {
+            let path = e
+                .map_err(|source| CampaignError::Io { path: d.clone(), source })?
+                .path();
+            if path.is_dir() && !path.extension().is_some_and(|x| x == "tmp") {
+                stack.push(path);
+            } else if path.file_name().is_some_and(|n| n == "job.json") {
+                out.push(path);
+            }
+        }
+    }
+    out.sort();
+    Ok(out)
+}

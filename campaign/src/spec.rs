@@ -1,0 +1,272 @@
+//! A campaign file: the cells of an experiment (a config, its overrides, the seeds to run) and
+//! where their records go. Parsed strictly (unknown keys refused), validated, and expanded into
+//! one job per cell and seed.
+//!
+//! ```toml
+//! [campaign]
+//! name = "paper"                       # records under docs/results/<name>/ unless `results` says
+//! final_episodes = 100                 # the final evaluation of every finished job
+//!
+//! [[cell]]
+//! name = "column-balls/ggat-dqn"       # unique; `/` makes folders
+//! config = "configs/column-balls/ggat-dqn.toml"
+//! set = ["model.agent_relative=false"] # `--set` overrides, applied in order
+//! seeds = [0, 1, 2, 3, 4]
+//! ```
+
+use std::path::{Path, PathBuf};
+
+use serde::Deserialize;
+
+use crate::CampaignError;
+
+/// The `[campaign]` table.
+#[derive(Debug, Clone, PartialEq, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct CampaignInfo {
+    /// The campaign's name: one path chunk of `[A-Za-z0-9_.-]`.
+    pub name: String,
+    /// Where the records go (committed). Default: `docs/results/<name>`.
+    #[serde(default)]
+    pub results: Option<PathBuf>,
+    /// Where the run directories go (not committed). Default: `runs/campaigns/<name>`.
+    #[serde(default)]
+    pub runs: Option<PathBuf>,
+    /// Episodes of the final evaluation on every train and test instance (paired seeds).
+    #[serde(default = "default_final_episodes")]
+    pub final_episodes: usize,
+}
+
+fn default_final_episodes() -> usize {
+    100
+}
+
+/// One cell: a config with overrides, run once per seed.
+#[derive(Debug, Clone, PartialEq, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct Cell {
+    /// Unique within the campaign; may contain `/` (folders), otherwise `[A-Za-z0-9_.-]`.
+    pub name: String,
+    /// The config file, relative to the campaign file's folder's repository root (the working
+    /// directory of `orla sweep`) or absolute.
+    pub config: PathBuf,
+    /// `section.key=value` overrides, applied after the file.
+    #[serde(default)]
+    pub set: Vec<String>,
+    /// The seeds (`run.seed`) to run.
+    pub seeds: Vec<u64>,
+}
+
+/// A campaign file.
+#[derive(Debug, Clone, PartialEq, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct Campaign {
+    /// The campaign's settings.
+    pub campaign: CampaignInfo,
+    /// Its cells, in the order they run.
+    #[serde(rename = "cell")]
+    pub cells: Vec<Cell>,
+}
+
+/// One run of one cell with one seed.
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub struct Job {
+    /// The cell's name.
+    pub cell: String,
+    /// The config file.
+    pub config: PathBuf,
+    /// The cell's overrides, then `run.seed`.
+    pub set: Vec<String>,
+    /// The seed.
+    pub seed: u64,
+}
+
+impl Job {
+    /// `<cell>/seed<k>`: the job's folder under the results and the runs directories.
+    pub fn slug(&self) -> PathBuf {
+        Path::new(&self.cell).join(format!("seed{}", self.seed))
+    }
+}
+
+fn valid_chunk(s: &str) -> bool {
+    !s.is_empty()
+        && s != "."
+        && s != ".."
+        && s.chars()
+            .all(|c| c.is_ascii_alphanumeric() || matches!(c, '_' | '.' | '-'))
+}
+
+impl Campaign {
+    /// Read and validate a campaign file.
+    pub fn load(path: &Path) -> Result<Self, CampaignError> {
+        let text = std::fs::read_to_string(path).map_err(|source| CampaignError::Io {
+            path: path.to_path_buf(),
+            source,
+        })?;
+        Self::parse(&text, &path.display().to_string())
+    }
+
+    /// Parse and validate campaign text (`origin` names it in errors).
+    pub fn parse(text: &str, origin: &str) -> Result<Self, CampaignError> {
+        let c: Campaign = toml::from_str(text).map_err(|e| CampaignError::Parse {
+            origin: origin.to_string(),
+            message: e.to_string(),
+        })?;
+        c.validate(origin)?;
+        Ok(c)
+    }
+
+    fn validate(&self, origin: &str) -> Result<(), CampaignError> {
+        let bad = |what: String| CampaignError::Invalid {
+            origin: origin.to_string(),
+            what,
+        };
+        if !valid_chunk(&self.campaign.name) {
+            return Err(bad(format!(
+                "campaign.name `{}` must be one chunk of [A-Za-z0-9_.-]",
+                self.campaign.name
+            )));
+        }
+        if self.campaign.final_episodes == 0 {
+            return Err(bad("campaign.final_episodes must be at least 1".into()));
+        }
+        if self.cells.is_empty() {
+            return Err(bad("no [[cell]]".into()));
+        }
+        let mut names = std::collections::HashSet::new();
+        for c in &self.cells {
+            if !c.name.split('/').all(valid_chunk) {
+                return Err(bad(format!(
+                    "cell name `{}`: `/`-separated chunks of [A-Za-z0-9_.-]",
+                    c.name
+                )));
+            }
+            if !names.insert(c.name.as_str()) {
+                return Err(bad(format!("cell `{}` appears twice", c.name)));
+            }
+            if c.seeds.is_empty() {
+                return Err(bad(format!("cell `{}` has no seeds", c.name)));
+            }
+            let mut seen = std::collections::HashSet::new();
+            if let Some(s) = c.seeds.iter().find(|s| !seen.insert(**s)) {
+                return Err(bad(format!("cell `{}` lists seed {s} twice", c.name)));
+            }
+            if let Some(s) = c.set.iter().find(|s| s.starts_with("run.")) {
+                return Err(bad(format!(
+                    "cell `{}`: `{s}`: the sweep sets run.seed, run.name and run.out_dir itself",
+                    c.name
+                )));
+            }
+        }
+        Ok(())
+    }
+
+    /// Resolve every cell's config with its overrides (and a seed), relative to `root` unless
+    /// absolute: a campaign whose cells cannot start is refused before anything runs.
+    pub fn check_configs(&self, root: &Path) -> Result<(), CampaignError> {
+        for c in &self.cells {
+            let mut set = c.set.clone();
+            set.push(format!("run.seed={}", c.seeds[0]));
+            orla_learner::config::TrainConfig::load(&root.join(&c.config), &set).map_err(|e| CampaignError::Job {
+                job: c.name.clone(),
+                reason: e.to_string(),
+            })?;
+        }
+        Ok(())
+    }
+
+    /// Where the records go.
+    pub fn results_dir(&self) -> PathBuf {
+        self.campaign
+            .results
+            .clone()
+            .unwrap_or_else(|| Path::new("docs/results").join(&self.campaign.name))
+    }
+
+    /// Where the run directories go.
+    pub fn runs_dir(&self) -> PathBuf {
+        self.campaign
+            .runs
+            .clone()
+            .unwrap_or_else(|| Path::new("runs/campaigns").join(&self.campaign.name))
+    }
+
+    /// Every job, cell by cell, seeds in the order listed.
+    pub fn jobs(&self) -> Vec<Job> {
+        self.cells
+            .iter()
+            .flat_map(|c| {
+                c.seeds.iter().map(move |&seed| Job {
+                    cell: c.name.clone(),
+                    config: c.config.clone(),
+                    set: c.set.clone(),
+                    seed,
+                })
+            })
+            .collect()
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    const OK: &str = r#"
+[campaign]
+name = "t"
+[[cell]]
+name = "column-balls/ggat-dqn"
+config = "configs/column-balls/ggat-dqn.toml"
+set = ["train.frames=1000"]
+seeds = [0, 1]
+[[cell]]
+name = "column-balls/random"
+config = "configs/column-balls/random.toml"
+seeds = [3]
+"#;
+
+    #[test]
+    fn a_campaign_expands_to_one_job_per_cell_and_seed() {
+        let c = Campaign::parse(OK, "t.toml").unwrap();
+        let jobs = c.jobs();
+        assert_eq!(jobs.len(), 3);
+        assert_eq!(jobs[1].slug(), Path::new("column-balls/ggat-dqn/seed1"));
+        assert_eq!(jobs[2].seed, 3);
+        assert_eq!(c.results_dir(), Path::new("docs/results/t"));
+        assert_eq!(c.campaign.final_episodes, 100);
+    }
+
+    #[test]
+    fn the_shipped_campaigns_parse_and_every_cell_resolves() {
+        let root = Path::new(env!("CARGO_MANIFEST_DIR")).join("..");
+        let dir = root.join("configs/campaigns");
+        let mut n = 0;
+        for entry in std::fs::read_dir(&dir).unwrap() {
+            let path = entry.unwrap().path();
+            let c = Campaign::load(&path).unwrap();
+            c.check_configs(&root)
+                .unwrap_or_else(|e| panic!("{}: {e}", path.display()));
+            n += 1;
+        }
+        assert!(n >= 1);
+        let bad = Campaign::parse(&OK.replace("ggat-dqn.toml", "nope.toml"), "t").unwrap();
+        let e = bad.check_configs(&root).unwrap_err().to_string();
+        assert!(e.contains("nope.toml"), "{e}");
+    }
+
+    #[test]
+    fn bad_campaigns_are_refused_by_what_is_wrong() {
+        for (text, want) in [
+            (OK.replace("name = \"t\"", "name = \"a b\""), "campaign.name"),
+            (OK.replace("seeds = [3]", "seeds = []"), "no seeds"),
+            (OK.replace("seeds = [0, 1]", "seeds = [0, 0]"), "seed 0 twice"),
+            (OK.replace("column-balls/random\"", "column-balls/ggat-dqn\""), "twice"),
+            (OK.replace("train.frames=1000", "run.seed=4"), "sets run.seed"),
+            (OK.replace("seeds = [3]", "seeds = [3]\nfoo = 1"), "unknown field"),
+            (OK.replace("column-balls/random\"", "../escape\""), "cell name"),
+        ] {
+            let e = Campaign::parse(&text, "t.toml").unwrap_err().to_string();
+            assert!(e.contains(want), "{want}: {e}");
+        }
+    }
+}

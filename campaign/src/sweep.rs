@@ -1,0 +1,320 @@
+//! `orla sweep`: run every job of a campaign that has no results yet, a few at a time, and write
+//! each finished job's records where they are committed.
+//!
+//! A job is two child processes of the `orla` binary, each with `--threads` set so that the jobs
+//! running together use the cores without oversubscribing them: `orla train --serial` into the
+//! job's run directory, then `orla eval --run-instances` (the final evaluation on every train and
+//! test instance, paired seeds) of its final checkpoint. Then the job's records — the in-run
+//! `eval.jsonl` curve, `metrics.jsonl`, `config.toml`, `baselines.json`, `final.jsonl` and
+//! `job.json` — are written to `<results>/<cell>/seed<k>.tmp/` and renamed into place, so a job's
+//! results folder is complete or absent. A job whose results exist is skipped; a job stopped
+//! half-way (its run directory without results) starts again from scratch, so a sweep survives
+//! being stopped and restarted. With `commit`, each finished job's records are committed with git
+//! at once, so no finished job is ever lost.
+
+use std::path::{Path, PathBuf};
+use std::process::Command;
+use std::sync::mpsc;
+use std::time::Instant;
+
+use serde::{Deserialize, Serialize};
+
+use crate::spec::{Campaign, Job};
+use crate::CampaignError;
+
+/// How to sweep.
+#[derive(Debug, Clone, PartialEq)]
+pub struct SweepOptions {
+    /// The `orla` binary the jobs run.
+    pub program: PathBuf,
+    /// Jobs run at once (at least 1).
+    pub jobs: usize,
+    /// Cores to share between the jobs (each job gets `max(1, cores / jobs)` threads).
+    pub cores: usize,
+    /// Commit each finished job's records with git.
+    pub commit: bool,
+}
+
+/// What a finished job's `job.json` says.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct JobRecord {
+    /// The cell.
+    pub cell: String,
+    /// The seed.
+    pub seed: u64,
+    /// The config file.
+    pub config: PathBuf,
+    /// The overrides, `run.seed` last.
+    pub set: Vec<String>,
+    /// Frames trained.
+    pub frames: u64,
+    /// Threads the job ran with.
+    pub threads: usize,
+    /// Wall-clock seconds of training.
+    pub train_s: f64,
+    /// Wall-clock seconds of the final evaluation.
+    pub eval_s: f64,
+    /// Episodes of the final evaluation per instance.
+    pub final_episodes: usize,
+}
+
+/// What happened to one job.
+#[derive(Debug, Clone, PartialEq)]
+pub enum JobOutcome {
+    /// Its results were already there.
+    Skipped,
+    /// It ran and its results were written.
+    Finished(JobRecord),
+    /// It failed (the message names the step and the log).
+    Failed(String),
+}
+
+/// What the sweep tells its caller as it goes.
+#[derive(Debug, Clone, PartialEq)]
+pub enum SweepEvent {
+    /// A job started.
+    Started(PathBuf),
+    /// A job ended.
+    Ended(PathBuf, JobOutcome),
+}
+
+/// The folder of a job's results.
+pub fn results_of(campaign: &Campaign, job: &Job) -> PathBuf {
+    campaign.results_dir().join(job.slug())
+}
+
+/// Whether a job's results are complete (`final.jsonl` and `job.json` there).
+pub fn is_done(campaign: &Campaign, job: &Job) -> bool {
+    let dir = results_of(campaign, job);
+    dir.join("final.jsonl").is_file() && dir.join("job.json").is_file()
+}
+
+/// Run every job of `campaign` without results, `options.jobs` at a time; `on` sees every start
+/// and end. Returns each job's outcome in campaign order.
+pub fn sweep(
+    campaign: &Campaign,
+    options: &SweepOptions,
+    on: &mut dyn FnMut(&SweepEvent),
+) -> Result<Vec<(Job, JobOutcome)>, CampaignError> {
+    let jobs = campaign.jobs();
+    let threads = (options.cores / options.jobs.max(1)).max(1);
+    let mut outcomes: Vec<Option<JobOutcome>> = vec![None; jobs.len()];
+    let mut pending: std::collections::VecDeque<usize> = (0..jobs.len()).collect();
+    let (tx, rx) = mpsc::channel::<(usize, JobOutcome)>();
+    let mut running = 0;
+    loop {
+        while running < options.jobs.max(1) {
+            let Some(i) = pending.pop_front() else { break };
+            if is_done(campaign, &jobs[i]) {
+                on(&SweepEvent::Ended(jobs[i].slug(), JobOutcome::Skipped));
+                outcomes[i] = Some(JobOutcome::Skipped);
+                continue;
+            }
+            on(&SweepEvent::Started(jobs[i].slug()));
+            let (campaign, job, options, tx) = (campaign.clone(), jobs[i].clone(), options.clone(), tx.clone());
+            std::thread::spawn(move || {
+                let outcome = match run_job(&campaign, &job, &options, threads) {
+                    Ok(r) => JobOutcome::Finished(r),
+                    Err(e) => JobOutcome::Failed(e.to_string()),
+                };
+                let _ = tx.send((i, outcome));
+            });
+            running += 1;
+        }
+        if running == 0 {
+            break;
+        }
+        let (i, outcome) = rx.recv().map_err(|_| CampaignError::Job {
+            job: "?".into(),
+            reason: "a job thread vanished".into(),
+        })?;
+        running -= 1;
+        if let (JobOutcome::Finished(_), true) = (&outcome, options.commit) {
+            // The records are on disk either way; a commit that fails (another git process held
+            // the index) is retried, then reported, and the sweep goes on.
+            if let Err(e) = commit_with_retries(campaign, &jobs[i]) {
+                tracing::warn!(job = %jobs[i].slug().display(), error = %e, "records written but not committed");
+            }
+        }
+        on(&SweepEvent::Ended(jobs[i].slug(), outcome.clone()));
+        outcomes[i] = Some(outcome);
+    }
+    Ok(jobs
+        .into_iter()
+        .zip(outcomes)
+        .map(|(j, o)| (j, o.unwrap_or(JobOutcome::Skipped)))
+        .collect())
+}
+
+/// Run one job: train, evaluate, write its records.
+fn run_job(campaign: &Campaign, job: &Job, options: &SweepOptions, threads: usize) -> Result<JobRecord, CampaignError> {
+    let fail = |reason: String| CampaignError::Job {
+        job: job.slug().display().to_string(),
+        reason,
+    };
+    let runs = campaign.runs_dir().join(&job.cell);
+    let name = format!("seed{}", job.seed);
+    let run_dir = runs.join(&name);
+    if run_dir.exists() {
+        // A job stopped before its results were written starts again.
+        std::fs::remove_dir_all(&run_dir).map_err(|e| fail(format!("removing {}: {e}", run_dir.display())))?;
+    }
+    std::fs::create_dir_all(&runs).map_err(|e| fail(format!("{}: {e}", runs.display())))?;
+    let log = runs.join(format!("{name}.log"));
+    let mut set = job.set.clone();
+    set.push(format!("run.seed={}", job.seed));
+    set.push(format!("run.name={name}"));
+    set.push(format!("run.out_dir={}", runs.display()));
+
+    let t0 = Instant::now();
+    let mut train = vec!["train".to_string(), "--serial".into(), "--quiet".into()];
+    train.extend(["--threads".into(), threads.to_string(), "--config".into()]);
+    train.push(job.config.display().to_string());
+    for s in &set {
+        train.extend(["--set".into(), s.clone()]);
+    }
+    run_child(&options.program, &train, threads, &log, None).map_err(|e| fail(format!("training: {e}")))?;
+    let train_s = t0.elapsed().as_secs_f64();
+
+    let t1 = Instant::now();
+    let final_path = run_dir.join("final.jsonl");
+    let episodes = campaign.campaign.final_episodes.to_string();
+    let eval = [
+        "eval",
+        "--checkpoint",
+        &run_dir.display().to_string(),
+        "--run-instances",
+        "--episodes",
+        &episodes,
+        "--json",
+    ]
+    .map(String::from);
+    run_child(&options.program, &eval, threads, &log, Some(&final_path))
+        .map_err(|e| fail(format!("final evaluation: {e}")))?;
+    let eval_s = t1.elapsed().as_secs_f64();
+
+    let meta = orla_learner::rundir::read_meta(&orla_learner::rundir::find_checkpoint(&run_dir)?)?;
+    let record = JobRecord {
+        cell: job.cell.clone(),
+        seed: job.seed,
+        config: job.config.clone(),
+        set: set[..set.len() - 2].to_vec(),
+        frames: meta.frames,
+        threads,
+        train_s,
+        eval_s,
+        final_episodes: campaign.campaign.final_episodes,
+    };
+    write_results(&results_of(campaign, job), &run_dir, &record).map_err(|e| fail(e.to_string()))?;
+    Ok(record)
+}
+
+/// Run `program args` with `threads` tensor threads, appending its stderr (and stdout, unless
+/// `stdout_to` takes it) to `log`.
+fn run_child(
+    program: &Path,
+    args: &[String],
+    threads: usize,
+    log: &Path,
+    stdout_to: Option<&Path>,
+) -> Result<(), String> {
+    let open = |p: &Path, append: bool| {
+        std::fs::OpenOptions::new()
+            .create(true)
+            .append(append)
+            .write(true)
+            .truncate(!append)
+            .open(p)
+            .map_err(|e| format!("{}: {e}", p.display()))
+    };
+    let err = open(log, true)?;
+    let out = match stdout_to {
+        Some(p) => open(p, false)?,
+        None => err.try_clone().map_err(|e| e.to_string())?,
+    };
+    let status = Command::new(program)
+        .args(args)
+        .env("RAYON_NUM_THREADS", threads.to_string())
+        .stdout(out)
+        .stderr(err)
+        .status()
+        .map_err(|e| format!("{}: {e}", program.display()))?;
+    if status.success() {
+        Ok(())
+    } else {
+        Err(format!(
+            "`orla {}` exited with {status}; see {}",
+            args[0],
+            log.display()
+        ))
+    }
+}
+
+/// Copy a finished run's records into `dest`, through `dest.tmp` and a rename.
+fn write_results(dest: &Path, run_dir: &Path, record: &JobRecord) -> std::io::Result<()> {
+    let tmp = dest.with_extension("tmp");
+    if tmp.exists() {
+        std::fs::remove_dir_all(&tmp)?;
+    }
+    std::fs::create_dir_all(&tmp)?;
+    for f in [
+        "eval.jsonl",
+        "metrics.jsonl",
+        "config.toml",
+        "baselines.json",
+        "final.jsonl",
+    ] {
+        std::fs::copy(run_dir.join(f), tmp.join(f))?;
+    }
+    let json = serde_json::to_string_pretty(record).map_err(std::io::Error::other)?;
+    std::fs::write(tmp.join("job.json"), json)?;
+    if dest.exists() {
+        std::fs::remove_dir_all(dest)?;
+    }
+    std::fs::rename(&tmp, dest)
+}
+
+/// [`commit`], tried up to five times a second apart.
+fn commit_with_retries(campaign: &Campaign, job: &Job) -> Result<(), CampaignError> {
+    let mut last = None;
+    for _ in 0..5 {
+        match commit(campaign, job) {
+            Ok(()) => return Ok(()),
+            Err(e) => last = Some(e),
+        }
+        std::thread::sleep(std::time::Duration::from_secs(1));
+    }
+    Err(last.unwrap_or(CampaignError::Job {
+        job: job.slug().display().to_string(),
+        reason: "commit failed".into(),
+    }))
+}
+
+/// Commit one job's results folder with git (in the repository holding it).
+fn commit(campaign: &Campaign, job: &Job) -> Result<(), CampaignError> {
+    let dir = results_of(campaign, job);
+    let git = |args: &[&str]| -> Result<(), CampaignError> {
+        let o = Command::new("git")
+            .args(args)
+            .output()
+            .map_err(|e| CampaignError::Job {
+                job: job.slug().display().to_string(),
+                reason: format!("git: {e}"),
+            })?;
+        if o.status.success() {
+            Ok(())
+        } else {
+            Err(CampaignError::Job {
+                job: job.slug().display().to_string(),
+                reason: format!("git {}: {}", args.join(" "), String::from_utf8_lossy(&o.stderr).trim()),
+            })
+        }
+    };
+    let path = dir.display().to_string();
+    git(&["add", "--", &path])?;
+    let msg = format!(
+        "campaign {}: {} seed {} finished",
+        campaign.campaign.name, job.cell, job.seed
+    );
+    git(&["commit", "--quiet", "-m", &msg, "--", &path])
+}
