@@ -85,7 +85,7 @@
 use rand::rngs::SmallRng;
 use rand::{Rng, SeedableRng};
 
-use crate::domain::FRAME_PARAMS;
+use crate::info::FRAME_PARAMS;
 use crate::{
     BBox, Domain, DomainInfo, Env, EnvError, EnvSpec, FrameSize, GoldObject, ParamDoc, Rgb, Shape, SpecError, Sprite,
     Step,

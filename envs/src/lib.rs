@@ -20,13 +20,15 @@ pub mod baseline;
 mod domain;
 mod env;
 mod frame;
+mod info;
 pub mod navigation;
 pub mod pizza;
 mod spec;
 pub mod stats;
 pub mod symbolic;
 
-pub use domain::{make, make_str, Domain, DomainInfo, ParamDoc};
+pub use domain::{make, make_str, Domain};
 pub use env::{Env, EnvError, Step};
 pub use frame::{draw_objects, BBox, Frame, FrameSize, GoldObject, Rgb, Shape, Sprite};
+pub use info::{DomainInfo, ParamDoc};
 pub use spec::{EnvSpec, Params, SpecError};

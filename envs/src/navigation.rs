@@ -18,7 +18,7 @@
 
 use rand::{Rng, SeedableRng};
 
-use crate::domain::FRAME_PARAMS;
+use crate::info::FRAME_PARAMS;
 use crate::{
     BBox, DomainInfo, Env, EnvError, EnvSpec, FrameSize, GoldObject, ParamDoc, Rgb, Shape, SpecError, Sprite, Step,
 };

@@ -27,8 +27,12 @@ use std::cell::Cell;
 
 use candle_core::{bail, CpuStorage, CustomOp1, CustomOp2, CustomOp3, Layout, Result, Shape, Tensor, D};
 
-use crate::gat::PAD_NEG;
 use crate::simd::{vectorized, Kernel};
+
+/// Additive mask value for padded nodes where plain candle ops implement the masking (off-CPU):
+/// large enough that `exp` underflows to exactly 0 and a max never picks a pad, small enough to
+/// stay finite in f32 after additions. The fused CPU kernels skip padded nodes instead.
+pub const PAD_NEG: f64 = -1e9;
 
 thread_local! {
     /// Tests switch the fused kernels off to compare against the plain candle composition.

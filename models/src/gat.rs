@@ -39,10 +39,7 @@ use candle_nn::VarBuilder;
 use crate::error::ModelError;
 use crate::fused::{self, Act};
 
-/// Additive mask value for padded nodes where plain candle ops implement the masking (off-CPU):
-/// large enough that `exp` underflows to exactly 0 and a max never picks a pad, small enough to
-/// stay finite in f32 after additions. The fused CPU kernels skip padded nodes instead.
-pub const PAD_NEG: f64 = -1e9;
+pub use crate::fused::PAD_NEG;
 
 /// Slope of the attention LeakyReLU (PyG's `negative_slope` default).
 pub const ATTENTION_SLOPE: f64 = 0.2;

@@ -1,9 +1,6 @@
 //! The subcommands of `orla`, one module each.
 
 pub mod bench;
-mod bench_extractor;
-mod bench_learner;
-mod bench_transport;
 pub mod cluster;
 pub mod curves;
 pub mod envs;

@@ -15,7 +15,7 @@ use orla_extractor::dataset::collect_frames;
 use orla_extractor::detector::{Detector, DetectorConfig};
 use orla_extractor::expert::{estimate_background, Expert, ExpertConfig, StepTimes};
 
-use super::bench::{median_of, Report};
+use super::report::{median_of, Report};
 
 /// Run the extractor benches (and the peer when asked).
 pub fn run(report: &Report, json: bool, steps: usize, seconds: f64, peer: Option<&str>) -> Result<()> {
@@ -71,7 +71,7 @@ pub fn run(report: &Report, json: bool, steps: usize, seconds: f64, peer: Option
         }
         return Ok(());
     };
-    for (key, val) in super::bench_learner::run_peer(python, "torch_unet_bench.py", 2)? {
+    for (key, val) in super::learner::run_peer(python, "torch_unet_bench.py", 2)? {
         match key.as_str() {
             "unet_expert_step_s" => {
                 report.figure("peer/extractor/expert-step/batch=16", val, "s");

@@ -6,9 +6,16 @@
 
 use std::time::{Duration, Instant};
 
-use anyhow::{Context, Result};
+use anyhow::Result;
 use clap::Subcommand;
 use orla_envs::Frame;
+
+mod extractor;
+mod learner;
+mod report;
+mod transport;
+
+pub use report::{median_of, Report};
 
 /// The `bench` subcommands.
 #[derive(Subcommand)]
@@ -77,80 +84,24 @@ pub enum BenchCommand {
     },
 }
 
-/// Prints bench results as a table or as JSON lines.
-pub struct Report {
-    json: bool,
-}
-
-impl Report {
-    /// A report in the chosen format.
-    pub fn new(json: bool) -> Self {
-        Self { json }
-    }
-
-    /// Print one figure.
-    pub fn figure(&self, bench: &str, value: f64, unit: &str) {
-        if self.json {
-            println!("{}", serde_json::json!({"bench": bench, "value": value, "unit": unit}));
-        } else {
-            let digits = if value.abs() < 100.0 { 2 } else { 0 };
-            println!("{bench:<58} {value:>14.digits$} {unit}");
-        }
-    }
-
-    /// Print one figure measured once or more: the median, and with several values their range
-    /// (JSON: every value under `values`). An error naming `bench` when there are no values.
-    pub fn summary(&self, bench: &str, values: &[f64], unit: &str) -> Result<()> {
-        let median = median_of(values, bench)?;
-        let mut sorted = values.to_vec();
-        sorted.sort_by(f64::total_cmp);
-        if sorted.len() == 1 {
-            self.figure(bench, median, unit);
-            return Ok(());
-        }
-        let (lo, hi) = (sorted[0], sorted[sorted.len() - 1]);
-        if self.json {
-            println!(
-                "{}",
-                serde_json::json!({"bench": bench, "value": median, "unit": unit, "values": values})
-            );
-        } else {
-            let digits = if median.abs() < 100.0 { 2 } else { 0 };
-            println!(
-                "{bench:<58} {median:>14.digits$} {unit}  (median of {}; {lo:.digits$}-{hi:.digits$})",
-                sorted.len()
-            );
-        }
-        Ok(())
-    }
-}
-
-/// The median of a bench's samples ([`orla_envs::stats::median`]); an error naming `what` when it
-/// has none, so an empty measurement is reported rather than printed as a figure.
-pub(super) fn median_of(values: &[f64], what: &str) -> Result<f64> {
-    orla_envs::stats::median(values).with_context(|| format!("{what}: no samples to take the median of"))
-}
-
 /// Run a `bench` subcommand.
 pub fn run(cmd: BenchCommand) -> Result<()> {
     match cmd {
         BenchCommand::Envs { json, seconds, repeats } => envs(&Report::new(json), seconds, repeats.max(1)),
-        BenchCommand::Transport { json, seconds } => super::bench_transport::run(&Report::new(json), seconds),
+        BenchCommand::Transport { json, seconds } => transport::run(&Report::new(json), seconds),
         BenchCommand::Learner {
             json,
             seconds,
             peer,
             sittings,
-        } => super::bench_learner::run(&Report::new(json), json, seconds, peer.as_deref(), sittings as usize),
+        } => learner::run(&Report::new(json), json, seconds, peer.as_deref(), sittings as usize),
         BenchCommand::Extractor {
             json,
             steps,
             seconds,
             peer,
-        } => super::bench_extractor::run(&Report::new(json), json, steps, seconds, peer.as_deref()),
-        BenchCommand::LearnerChild { threads, seconds } => {
-            super::bench_learner::measure_here(&Report::new(true), threads, seconds)
-        }
+        } => extractor::run(&Report::new(json), json, steps, seconds, peer.as_deref()),
+        BenchCommand::LearnerChild { threads, seconds } => learner::measure_here(&Report::new(true), threads, seconds),
     }
 }
 
@@ -213,22 +164,5 @@ fn steps_per_second(env: &mut dyn orla_envs::Env, frame: &mut Frame, render: boo
         if elapsed >= budget {
             return Ok(steps as f64 / elapsed.as_secs_f64());
         }
-    }
-}
-
-#[cfg(test)]
-mod tests {
-    use super::{median_of, Report};
-
-    #[test]
-    fn median_of_no_samples_is_an_error_that_names_the_bench() {
-        assert_eq!(median_of(&[2.0, 1.0, 10.0], "envs/x").unwrap(), 2.0);
-        let e = median_of(&[], "envs/x/step").unwrap_err().to_string();
-        assert!(e.contains("envs/x/step") && e.contains("no samples"), "{e}");
-        let e = Report::new(true)
-            .summary("learner/y", &[], "acts/s")
-            .unwrap_err()
-            .to_string();
-        assert!(e.contains("learner/y"), "{e}");
     }
 }

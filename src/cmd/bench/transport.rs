@@ -25,7 +25,7 @@ use orla_transport::{router, Counters, Mode, ZenohArgs};
 use rand::{Rng, SeedableRng};
 use zenoh::{Session, Wait};
 
-use super::bench::{median_of, Report};
+use super::report::{median_of, Report};
 
 const CHUNK: usize = 64;
 const ACTORS: usize = 3;

@@ -27,7 +27,7 @@ use orla_models::cnn::{NatureCnnConfig, NatureCnnDueling};
 use orla_models::{sorted_vars, Adam, AdamConfig};
 use rand::{Rng, SeedableRng};
 
-use super::bench::Report;
+use super::report::Report;
 
 /// Median rate (calls per second) of `f` over `windows` windows of about `seconds / windows` each.
 fn rate(mut f: impl FnMut() -> Result<()>, seconds: f64, windows: usize) -> Result<f64> {
@@ -44,7 +44,7 @@ fn rate(mut f: impl FnMut() -> Result<()>, seconds: f64, windows: usize) -> Resu
         }
         rates.push(n as f64 / start.elapsed().as_secs_f64());
     }
-    super::bench::median_of(&rates, "timed windows")
+    super::report::median_of(&rates, "timed windows")
 }
 
 fn random_graph(rng: &mut impl Rng, nodes: usize) -> Obs {
