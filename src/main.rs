@@ -42,6 +42,8 @@ enum Command {
     /// Run an experiment campaign: every cell and seed without results, records committed as
     /// they finish.
     Sweep(cmd::sweep::SweepArgs),
+    /// A campaign's records as a Markdown report with figures and confidence intervals.
+    Report(cmd::report::ReportArgs),
     /// Benchmarks (`--json` prints one `{"bench", "value", "unit"}` object a line).
     #[command(subcommand)]
     Bench(cmd::bench::BenchCommand),
@@ -99,6 +101,7 @@ fn main() -> std::process::ExitCode {
         Command::Coverage(a) => cmd::train::coverage(a),
         Command::Curves(a) => cmd::curves::run(a),
         Command::Sweep(a) => cmd::sweep::run(a),
+        Command::Report(a) => cmd::report::run(a),
     };
     match result {
         Ok(()) => std::process::ExitCode::SUCCESS,

@@ -38,6 +38,8 @@ fn the_pipeline_runs_every_stage_then_skips_them_and_an_orla_policy_trains_on_it
         "2",
         "--channels",
         "4,8,8,8",
+        "--agent-steps",
+        "200",
     ];
     let out = ok(&orla(&tiny));
     for f in [

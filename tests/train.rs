@@ -169,7 +169,12 @@ fn every_shipped_config_runs_a_tiny_budget() {
     let out = scratch("configs");
     let mut n = 0;
     for domain in std::fs::read_dir("configs").unwrap() {
-        for cfg in std::fs::read_dir(domain.unwrap().path()).unwrap() {
+        let domain = domain.unwrap().path();
+        // Campaigns are not training configs (their own test resolves every cell's config).
+        if domain.ends_with("campaigns") {
+            continue;
+        }
+        for cfg in std::fs::read_dir(domain).unwrap() {
             let cfg = cfg.unwrap().path();
             // Method `orla` needs a trained extractor: tests/extractor.rs trains a tiny one and runs it.
             if cfg

@@ -58,15 +58,28 @@ pub fn bands_svg(title: &str, bands: &[Band]) -> String {
         if b.points.is_empty() {
             continue;
         }
-        let upper: Vec<String> = b.points.iter().map(|p| format!("{:.1},{:.1}", x(p.0), y(p.3))).collect();
-        let lower: Vec<String> = b.points.iter().rev().map(|p| format!("{:.1},{:.1}", x(p.0), y(p.2))).collect();
+        let upper: Vec<String> = b
+            .points
+            .iter()
+            .map(|p| format!("{:.1},{:.1}", x(p.0), y(p.3)))
+            .collect();
+        let lower: Vec<String> = b
+            .points
+            .iter()
+            .rev()
+            .map(|p| format!("{:.1},{:.1}", x(p.0), y(p.2)))
+            .collect();
         let _ = write!(
             s,
             r#"<polygon points="{} {}" fill="{color}" fill-opacity="0.15" stroke="none"/>"#,
             upper.join(" "),
             lower.join(" ")
         );
-        let line: Vec<String> = b.points.iter().map(|p| format!("{:.1},{:.1}", x(p.0), y(p.1))).collect();
+        let line: Vec<String> = b
+            .points
+            .iter()
+            .map(|p| format!("{:.1},{:.1}", x(p.0), y(p.1)))
+            .collect();
         let _ = write!(
             s,
             r#"<polyline points="{}" fill="none" stroke="{color}" stroke-width="2"/>"#,

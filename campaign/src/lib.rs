@@ -6,8 +6,15 @@
 //!
 //! - [`spec`]: the campaign file and its jobs.
 //! - [`sweep`]: running jobs, skipping finished ones, writing and committing their records.
+//! - [`results`]: a campaign's records read back, by cell.
+//! - [`stats`]: IQM, stratified-bootstrap intervals and probability of improvement, as rliable.
+//! - [`report`] and [`figure`]: the Markdown page and its SVG figures.
 
+pub mod figure;
+pub mod report;
+pub mod results;
 pub mod spec;
+pub mod stats;
 pub mod sweep;
 
 pub use spec::{Campaign, Cell, Job};

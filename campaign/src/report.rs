@@ -71,7 +71,12 @@ pub fn write_report(results: &Path, title: &str, options: ReportOptions) -> Resu
          IQM is the interquartile mean over all seeds × test instances of a cell.\n",
         results.display(),
         cells.len(),
-        cells.values().flat_map(|c| c.jobs.first()).map(|j| j.job.final_episodes).max().unwrap_or(0),
+        cells
+            .values()
+            .flat_map(|c| c.jobs.first())
+            .map(|j| j.job.final_episodes)
+            .max()
+            .unwrap_or(0),
         options.reps,
         options.seed
     );
@@ -109,7 +114,10 @@ pub fn write_report(results: &Path, title: &str, options: ReportOptions) -> Resu
 /// The per-instance table, the aggregate table and the probabilities of improvement of one domain.
 fn domain_tables(page: &mut String, cells: &[&CellResults], options: ReportOptions) -> Result<(), CampaignError> {
     let instances: Vec<String> = cells.first().map(|c| c.test_instances()).unwrap_or_default();
-    let _ = writeln!(page, "Final normalised score per test instance: mean over seeds [95% CI] (seeds).\n");
+    let _ = writeln!(
+        page,
+        "Final normalised score per test instance: mean over seeds [95% CI] (seeds).\n"
+    );
     let _ = writeln!(page, "| cell | {} |", instances.join(" | "));
     let _ = writeln!(page, "|---|{}", "---|".repeat(instances.len()));
     for c in cells {
@@ -137,7 +145,14 @@ fn domain_tables(page: &mut String, cells: &[&CellResults], options: ReportOptio
         let iqm = stats::interval_estimate(&m, Aggregate::Iqm, options.reps, options.seed);
         let mean = stats::interval_estimate(&m, Aggregate::Mean, options.reps, options.seed);
         let show = |r: Result<Interval, stats::StatsError>| r.map_or("–".to_string(), |i| fmt_interval(&i));
-        let _ = writeln!(page, "| {} | {} | {} | {} |", c.method(), m.len(), show(iqm), show(mean));
+        let _ = writeln!(
+            page,
+            "| {} | {} | {} | {} |",
+            c.method(),
+            m.len(),
+            show(iqm),
+            show(mean)
+        );
         matrices.push((c.method(), m));
     }
     let pairs: Vec<(usize, usize)> = (0..matrices.len())
@@ -154,7 +169,7 @@ fn domain_tables(page: &mut String, cells: &[&CellResults], options: ReportOptio
         let _ = writeln!(page, "|---|---|---|---|");
         for (a, b) in pairs {
             let (x, y) = (&matrices[a], &matrices[b]);
-            let Ok(p) = stats::probability_of_improvement(&x.1, &y.1, options.reps, options.seed) else {
+            let Ok(p) = stats::probability_of_improvement_interval(&x.1, &y.1, options.reps, options.seed) else {
                 continue;
             };
             let verdict = if p.lo > 0.5 {
@@ -182,7 +197,11 @@ fn curve_band(cell: &CellResults, options: ReportOptions) -> Band {
     let mut by_frames: BTreeMap<u64, Vec<f64>> = BTreeMap::new();
     for job in &cell.jobs {
         let mut per_frames: BTreeMap<u64, Vec<f64>> = BTreeMap::new();
-        for r in job.curve.iter().filter(|r| r.split == orla_learner::records::Split::Test) {
+        for r in job
+            .curve
+            .iter()
+            .filter(|r| r.split == orla_learner::records::Split::Test)
+        {
             if let Some(v) = r.normalised {
                 per_frames.entry(r.frames).or_default().push(v);
             }
@@ -203,5 +222,99 @@ fn curve_band(cell: &CellResults, options: ReportOptions) -> Band {
     Band {
         label: cell.method().to_string(),
         points,
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use orla_learner::records::{EvalRecord, Split};
+
+    fn record(frames: u64, env: &str, split: Split, normalised: f64) -> EvalRecord {
+        EvalRecord {
+            frames,
+            weights_version: 0,
+            env: env.into(),
+            split,
+            episodes: 10,
+            mean: normalised * 10.0,
+            std: 0.0,
+            sem: 0.0,
+            median: normalised * 10.0,
+            normalised: Some(normalised),
+            oracle: 10.0,
+            random: 0.0,
+        }
+    }
+
+    /// A job folder as `sweep` writes it, with final scores `test` on two test instances.
+    fn job(root: &Path, cell: &str, seed: u64, test: [f64; 2]) {
+        let dir = root.join(cell).join(format!("seed{seed}"));
+        std::fs::create_dir_all(&dir).unwrap();
+        let job = crate::sweep::JobRecord {
+            cell: cell.into(),
+            seed,
+            config: "c.toml".into(),
+            set: vec![],
+            frames: 1000,
+            threads: 1,
+            train_s: 1.0,
+            eval_s: 1.0,
+            final_episodes: 10,
+        };
+        std::fs::write(dir.join("job.json"), serde_json::to_string(&job).unwrap()).unwrap();
+        let lines = |rs: Vec<EvalRecord>| {
+            rs.iter()
+                .map(|r| serde_json::to_string(r).unwrap() + "\n")
+                .collect::<String>()
+        };
+        let last = vec![
+            record(1000, "d:a=1", Split::Train, 1.0),
+            record(1000, "d:a=4", Split::Test, test[0]),
+            record(1000, "d:a=5", Split::Test, test[1]),
+        ];
+        std::fs::write(dir.join("final.jsonl"), lines(last)).unwrap();
+        let curve = vec![
+            record(500, "d:a=4", Split::Test, test[0] / 2.0),
+            record(500, "d:a=5", Split::Test, test[1] / 2.0),
+            record(1000, "d:a=4", Split::Test, test[0]),
+            record(1000, "d:a=5", Split::Test, test[1]),
+        ];
+        std::fs::write(dir.join("eval.jsonl"), lines(curve)).unwrap();
+    }
+
+    #[test]
+    fn a_report_has_the_tables_intervals_and_verdicts_the_records_support() {
+        let root = std::env::temp_dir().join(format!("orla-report-{}", std::process::id()));
+        let _ = std::fs::remove_dir_all(&root);
+        for seed in 0..4 {
+            let s = seed as f64 * 0.01;
+            job(&root, "d/strong", seed, [0.9 + s, 0.8 + s]);
+            job(&root, "d/weak", seed, [0.1 + s, 0.2 + s]);
+            job(&root, "d/same", seed, [0.9 + s, 0.8 + s]);
+        }
+        // A job stopped half-way (no job.json) is not read.
+        std::fs::create_dir_all(root.join("d/weak/seed9.tmp")).unwrap();
+        let s = write_report(&root, "t", ReportOptions { reps: 500, seed: 1 }).unwrap();
+        assert_eq!((s.cells, s.jobs, s.figures.len()), (3, 12, 1));
+        let page = std::fs::read_to_string(&s.page).unwrap();
+        assert!(
+            page.contains("| strong | 4 | 0.865 ["),
+            "the IQM of strong's 8 scores: {page}"
+        );
+        assert!(
+            page.contains("| strong | weak | 1.000 [1.000, 1.000] | strong better |"),
+            "{page}"
+        );
+        assert!(
+            page.contains("| same | strong | 0.500 ") && page.contains("not distinguishable"),
+            "{page}"
+        );
+        let svg = std::fs::read_to_string(&s.figures[0]).unwrap();
+        assert_eq!(svg.matches("<polyline").count(), 3);
+        // The page is a function of the records: written twice, identical.
+        write_report(&root, "t", ReportOptions { reps: 500, seed: 1 }).unwrap();
+        assert_eq!(std::fs::read_to_string(&s.page).unwrap(), page);
+        std::fs::remove_dir_all(&root).ok();
     }
 }

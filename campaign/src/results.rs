@@ -116,12 +116,18 @@ fn find_jobs(dir: &Path) -> Result<Vec<PathBuf>, CampaignError> {
     let mut out = Vec::new();
     let mut stack = vec![dir.to_path_buf()];
     while let Some(d) = stack.pop() {
-        let entries = std::fs::read_dir(&d).map_err(|source| CampaignError::Io { path: d.clone(), source })?;
+        let entries = std::fs::read_dir(&d).map_err(|source| CampaignError::Io {
+            path: d.clone(),
+            source,
+        })?;
         for e in entries {
             let path = e
-                .map_err(|source| CampaignError::Io { path: d.clone(), source })?
+                .map_err(|source| CampaignError::Io {
+                    path: d.clone(),
+                    source,
+                })?
                 .path();
-            if path.is_dir() && !path.extension().is_some_and(|x| x == "tmp") {
+            if path.is_dir() && path.extension().is_none_or(|x| x != "tmp") {
                 stack.push(path);
             } else if path.file_name().is_some_and(|n| n == "job.json") {
                 out.push(path);

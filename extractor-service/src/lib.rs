@@ -18,6 +18,7 @@
 //!
 //! Every stage exchanges [`Detection`]s: a centre and box in pixels, a type and a score.
 
+pub mod agent;
 pub mod dataset;
 pub mod detector;
 pub mod error;

@@ -66,6 +66,24 @@ pub enum Method {
     Orla,
 }
 
+/// Which object type is the agent's, for agent-relative features.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(untagged)]
+pub enum AgentType {
+    /// This type id.
+    Id(u8),
+    /// The type the extractor's `fit-agent` stage found (`"auto"`).
+    Auto(Auto),
+}
+
+/// The word `auto`.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "kebab-case")]
+pub enum Auto {
+    /// `"auto"`.
+    Auto,
+}
+
 /// The learning algorithm.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
 #[serde(rename_all = "kebab-case")]
@@ -210,11 +228,12 @@ pub struct ModelConfig {
     /// Diagonal-Balls G-GAT configs turn it on (its measured effect: `docs/results/column-balls.md`). Graph methods
     /// only; method `orla` must also name the agent's type in `agent_type`.
     pub agent_relative: bool,
-    /// The type id the agent-relative offsets are measured from. Default: the domain's agent type
+    /// The type the agent-relative offsets are measured from. Default: the domain's agent type
     /// (the paddle, the robot), right for gold objects. Method `orla` reads the extractor's types,
-    /// k-means clusters whose ids say nothing: name the agent's cluster here (the centroid in the
-    /// extractor's `model/types.json` that matches the agent's sprite: colour, then size).
-    pub agent_type: Option<u8>,
+    /// k-means clusters whose ids say nothing: `"auto"` takes the cluster that the extractor's
+    /// `fit-agent` stage found the actions to move (`model/agent.json`, no human label); a number
+    /// names a cluster by hand.
+    pub agent_type: Option<AgentType>,
     /// Frames stacked for the CNN.
     pub frame_stack: usize,
 }
@@ -781,6 +800,13 @@ kind = "ggat"
         assert!(e.to_string().contains("model.agent_type"), "{e}");
         let named = [on[0].clone(), "model.agent_type=1".into()];
         let r = TrainConfig::from_toml(&orla, "t.toml", &named).unwrap();
-        assert_eq!(r.config.model.agent_type, Some(1));
+        assert_eq!(r.config.model.agent_type, Some(AgentType::Id(1)));
+        let auto = [on[0].clone(), "model.agent_type=auto".into()];
+        let r = TrainConfig::from_toml(&orla, "t", &auto).unwrap();
+        assert_eq!(r.config.model.agent_type, Some(AgentType::Auto(Auto::Auto)));
+        let toml = r.config.to_toml();
+        assert!(toml.contains("agent_type = \"auto\""), "{toml}");
+        let e = TrainConfig::from_toml(&orla, "t", &[on[0].clone(), "model.agent_type=paddle".into()]).unwrap_err();
+        assert!(e.to_string().contains("agent_type"), "{e}");
     }
 }

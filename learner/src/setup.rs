@@ -7,7 +7,7 @@ use std::sync::Arc;
 
 use orla_envs::Env;
 
-use crate::config::{Method, Resolved};
+use crate::config::{AgentType, Method, Resolved};
 use crate::error::{LearnerError, Result};
 use crate::eval::EVAL_SEED_BASE;
 use crate::net::{NetInput, NetSpec};
@@ -18,7 +18,11 @@ use crate::state::{ExtractorGraphSource, GoldGraphSource, ObjectFinder, PixelSou
 pub fn net_spec(resolved: &Resolved, env: &dyn Env) -> Result<NetSpec> {
     let m = &resolved.config.model;
     let num_types = env.info().type_names.len();
-    if let Some(t) = m.agent_type.filter(|t| *t as usize >= num_types) {
+    let agent = match m.agent_relative {
+        true => Some(agent_type(resolved, env)?),
+        false => None,
+    };
+    if let Some(t) = agent.filter(|t| *t as usize >= num_types) {
         return Err(LearnerError::Unsupported(format!(
             "model.agent_type = {t}: {} has {num_types} object types (ids 0..{num_types})",
             env.spec()
@@ -27,7 +31,7 @@ pub fn net_spec(resolved: &Resolved, env: &dyn Env) -> Result<NetSpec> {
     let input = match resolved.config.method.kind {
         Method::Ggat | Method::Random | Method::Orla => NetInput::Graph {
             feature_dim: orla_envs::symbolic::feature_dim(num_types, m.agent_relative),
-            relative_to: m.agent_relative.then(|| m.agent_type.unwrap_or(env.info().agent_type)),
+            relative_to: agent,
             num_types,
             hidden: m.hidden,
             heads: m.heads,
@@ -44,6 +48,22 @@ pub fn net_spec(resolved: &Resolved, env: &dyn Env) -> Result<NetSpec> {
         input,
         num_actions: env.num_actions(),
     })
+}
+
+/// The type agent-relative features are measured from: `model.agent_type` if it names one; with
+/// `"auto"`, for method `orla` the type the extractor's `fit-agent` stage found (its
+/// `agent.json`), for gold objects the domain's agent; unset, the domain's agent.
+pub fn agent_type(resolved: &Resolved, env: &dyn Env) -> Result<u8> {
+    match resolved.config.model.agent_type {
+        Some(AgentType::Id(t)) => Ok(t),
+        Some(AgentType::Auto(_)) if resolved.config.method.kind == Method::Orla => {
+            let dir = extractor_dir(resolved);
+            let fit = orla_extractor::stages::load_agent(&dir)
+                .map_err(|e| LearnerError::Unsupported(format!("model.agent_type = \"auto\": {e}")))?;
+            Ok(fit.agent_type)
+        }
+        Some(AgentType::Auto(_)) | None => Ok(env.info().agent_type),
+    }
 }
 
 /// The extractor directory of a method-`orla` run: `method.extractor`, or the pipeline's default

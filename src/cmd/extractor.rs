@@ -27,6 +27,9 @@ pub enum ExtractorCommand {
     TrainDetector(TrainDetectorArgs),
     /// Fit the k-means object types (k = the domain's number of types) on the labelled objects.
     FitTypes(FitTypesArgs),
+    /// Find the agent's type: the one whose motion the actions explain in random play (for
+    /// `model.agent_type = "auto"`).
+    FitAgent(FitAgentArgs),
     /// Every stage in order, skipping those whose artefacts exist; then measures the model.
     Pipeline(PipelineArgs),
     /// Measure an extractor (an expert's or the domain's model directory) against gold objects.
@@ -139,11 +142,27 @@ pub struct FitTypesArgs {
     seed: u64,
 }
 
+/// `orla extractor fit-agent`.
+#[derive(Args)]
+pub struct FitAgentArgs {
+    #[command(flatten)]
+    domain: DomainArgs,
+    /// Random steps on each training instance.
+    #[arg(long, default_value_t = 2000)]
+    steps: usize,
+    /// Seed of the play and of the shuffled-action control.
+    #[arg(long, default_value_t = 4)]
+    seed: u64,
+}
+
 /// `orla extractor pipeline`.
 #[derive(Args)]
 pub struct PipelineArgs {
     #[command(flatten)]
     domain: DomainArgs,
+    /// Random steps per training instance of the fit-agent stage.
+    #[arg(long, default_value_t = 2000)]
+    agent_steps: usize,
     /// Time budget of each expert, in seconds.
     #[arg(long, default_value_t = 600.0)]
     expert_seconds: f64,
@@ -265,6 +284,7 @@ impl PipelineArgs {
             detector_seconds: self.detector_seconds,
             detector_steps: self.detector_steps,
             channels: self.channels,
+            agent_steps: self.agent_steps,
             seed: self.seed,
         }
     }
@@ -305,6 +325,14 @@ pub fn run(command: ExtractorCommand) -> Result<()> {
         ExtractorCommand::FitTypes(a) => {
             let (domain, layout) = a.domain.resolve()?;
             stages::fit_types(domain, &layout, &stages::TypesStage { seed: a.seed }, on)?;
+        }
+        ExtractorCommand::FitAgent(a) => {
+            let (domain, layout) = a.domain.resolve()?;
+            let stage = stages::AgentStage {
+                steps: a.steps,
+                seed: a.seed,
+            };
+            stages::fit_agent_stage(domain, &layout, &stage, on)?;
         }
         ExtractorCommand::Pipeline(a) => {
             let (domain, layout) = a.domain.resolve()?;
@@ -418,6 +446,16 @@ impl Printer {
                 r.sizes,
                 r.path.display()
             ),
+            StageProgress::AgentFitted(fit) => {
+                println!("agent: type {} (the type whose motion the actions explain)", fit.agent_type);
+                for t in &fit.types {
+                    println!(
+                        "  type {}: R² {:.3} vs shuffled actions {:.3} over {} moves",
+                        t.type_id, t.r2, t.control_r2, t.samples
+                    );
+                }
+            }
+            StageProgress::AgentNotFound(why) => eprintln!("fit-agent: {why}"),
             StageProgress::Skipped { stage, path: Some(path) } => {
                 eprintln!("{stage}: {} exists, skipped", path.display())
             }

@@ -8,6 +8,7 @@ pub mod extractor;
 mod flags;
 mod images;
 mod print;
+pub mod report;
 mod signals;
 pub mod sweep;
 pub mod train;

@@ -9,6 +9,7 @@
 //!
 //! [`Layout`]: crate::layout::Layout
 
+mod agent;
 mod collect;
 mod detector;
 mod evaluate;
@@ -20,6 +21,7 @@ mod types;
 
 use std::path::Path;
 
+pub use agent::{fit_agent_stage, load_agent, AgentStage, AGENT_FILE};
 pub use collect::{collect, CollectStage};
 pub use detector::{labelled_frames, train_detector, DetectorStage, DetectorTrained};
 pub use evaluate::{eval_frames, evaluate, EnvReport, EvaluateStage, EVAL_SEED};
@@ -66,6 +68,11 @@ pub enum StageProgress<'a> {
     DetectorTrained(&'a DetectorTrained),
     /// The types are fitted and saved.
     TypesFitted(&'a TypesReport),
+    /// `fit-agent` named the type the actions move.
+    AgentFitted(&'a crate::agent::AgentFit),
+    /// [`pipeline()`]'s `fit-agent` found no type the actions move (the message says why); the
+    /// other stages' artefacts stand, and `model.agent_type = "auto"` will refuse to start.
+    AgentNotFound(&'a str),
     /// [`pipeline()`] skipped `stage`, whose artefact `path` exists (`None`: the labels, one file
     /// per instance, all exist).
     Skipped {

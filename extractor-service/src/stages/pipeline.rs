@@ -6,8 +6,9 @@ use std::path::Path;
 use orla_envs::Domain;
 
 use super::{
-    collect, dataset, evaluate, fit_types, label, train_detector, train_expert, CollectStage, DetectorStage, EnvReport,
-    EvaluateStage, ExpertStage, LabelStage, StageProgress, TypesStage,
+    collect, dataset, evaluate, fit_agent_stage, fit_types, label, train_detector, train_expert, AgentStage,
+    CollectStage, DetectorStage, EnvReport, EvaluateStage, ExpertStage, LabelStage, StageProgress, TypesStage,
+    AGENT_FILE,
 };
 use crate::layout::Layout;
 use crate::ExtractorError;
@@ -25,6 +26,8 @@ pub struct PipelineStage {
     pub detector_steps: Option<usize>,
     /// Channels of the experts' four down blocks.
     pub channels: [usize; 4],
+    /// Random steps per training instance of the `fit-agent` stage.
+    pub agent_steps: usize,
     /// Seed of every stage.
     pub seed: u64,
 }
@@ -39,12 +42,13 @@ impl Default for PipelineStage {
             detector_seconds: DetectorStage::default().seconds,
             detector_steps: None,
             channels: expert.channels,
+            agent_steps: AgentStage::default().steps,
             seed: 4,
         }
     }
 }
 
-/// Run collect, every instance's expert, labels, detector and types, each unless its artefact
+/// Run collect, every instance's expert, labels, detector, types and the agent's type, each unless its artefact
 /// exists (reporting [`StageProgress::Skipped`]), then evaluate the model on the domain's training
 /// and test suites.
 pub fn pipeline(
@@ -96,6 +100,16 @@ pub fn pipeline(
     }
     if !skip("fit-types", &layout.model().join("types.json"), on) {
         fit_types(domain, layout, &TypesStage { seed }, on)?;
+    }
+    if !skip("fit-agent", &layout.model().join(AGENT_FILE), on) {
+        let agent = AgentStage {
+            steps: stage.agent_steps,
+            seed,
+        };
+        // Only `model.agent_type = "auto"` needs the answer, so a refusal is reported, not fatal.
+        if let Err(e) = fit_agent_stage(domain, layout, &agent, on) {
+            on(StageProgress::AgentNotFound(&e.to_string()));
+        }
     }
     let mut envs: Vec<String> = domain.train_suite().iter().map(|s| s.to_string()).collect();
     envs.extend(domain.test_suite().iter().map(|s| s.to_string()));

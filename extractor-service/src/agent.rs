@@ -1,0 +1,265 @@
+//! Which object type is the agent: the type whose motion the actions explain.
+//!
+//! From random play — the objects found before and after each step, and the action taken — every
+//! object is matched to the nearest object of its type in the next frame (as the graph builder
+//! matches history), giving one displacement per object and step. For each type, the displacement
+//! is predicted by its mean for the action taken, and the share of its variance that explains
+//! (R²) is compared with the same fit after the actions are shuffled (a control that carries the
+//! fit's own bias from few samples per action). The agent is the type with the largest margin,
+//! provided the margin is clear; when no type's motion follows the actions the fit refuses, naming
+//! every type's figures. No gold object is read: the types are whatever the finder assigns (the
+//! extractor's k-means clusters), so the answer is in the extractor's own numbering.
+
+use serde::{Deserialize, Serialize};
+
+use crate::types::Detection;
+use crate::ExtractorError;
+
+/// The smallest R² margin over the shuffled control that names a type the agent.
+pub const MIN_MARGIN: f64 = 0.2;
+
+/// One step of random play: what the finder saw before and after, and the action between.
+#[derive(Debug, Clone, PartialEq)]
+pub struct PlayStep {
+    /// Objects in the frame the action was taken in.
+    pub before: Vec<Detection>,
+    /// Objects in the next frame.
+    pub after: Vec<Detection>,
+    /// The action.
+    pub action: usize,
+}
+
+/// How well the actions explain one type's motion.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+pub struct TypeFit {
+    /// The type.
+    pub type_id: u8,
+    /// Displacements measured.
+    pub samples: usize,
+    /// R² of the per-action mean displacement.
+    pub r2: f64,
+    /// The same with the actions shuffled.
+    pub control_r2: f64,
+}
+
+impl TypeFit {
+    /// `r2 − control_r2`.
+    pub fn margin(&self) -> f64 {
+        self.r2 - self.control_r2
+    }
+}
+
+/// The fit's answer, saved with the extractor as `agent.json`.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct AgentFit {
+    /// The type the actions move.
+    pub agent_type: u8,
+    /// Every type's figures.
+    pub types: Vec<TypeFit>,
+}
+
+/// Fit the agent's type from `steps` of play with `num_actions` actions; `seed` shuffles the
+/// control's actions.
+pub fn fit_agent(steps: &[PlayStep], num_actions: usize, seed: u64) -> Result<AgentFit, ExtractorError> {
+    let mut by_type: std::collections::BTreeMap<u8, Vec<([f32; 2], usize)>> = Default::default();
+    for s in steps {
+        for (type_id, d) in displacements(s) {
+            by_type.entry(type_id).or_default().push((d, s.action));
+        }
+    }
+    let types: Vec<TypeFit> = by_type
+        .iter()
+        .map(|(&type_id, samples)| {
+            let r2 = explained(samples, num_actions);
+            let mut shuffled: Vec<usize> = samples.iter().map(|s| s.1).collect();
+            shuffle(&mut shuffled, seed ^ u64::from(type_id));
+            let control: Vec<([f32; 2], usize)> = samples.iter().zip(shuffled).map(|(s, a)| (s.0, a)).collect();
+            TypeFit {
+                type_id,
+                samples: samples.len(),
+                r2,
+                control_r2: explained(&control, num_actions),
+            }
+        })
+        .collect();
+    let best = types.iter().max_by(|a, b| a.margin().total_cmp(&b.margin())).copied();
+    match best {
+        Some(b) if b.margin() >= MIN_MARGIN => Ok(AgentFit {
+            agent_type: b.type_id,
+            types,
+        }),
+        _ => {
+            let figures: Vec<String> = types
+                .iter()
+                .map(|t| {
+                    format!(
+                        "type {}: R² {:.3} vs shuffled {:.3} ({} moves)",
+                        t.type_id, t.r2, t.control_r2, t.samples
+                    )
+                })
+                .collect();
+            Err(ExtractorError::invalid(
+                "agent",
+                format!(
+                    "no object type's motion follows the actions (needs an R² margin of {MIN_MARGIN} over shuffled actions): {}",
+                    if figures.is_empty() { "no object was matched across frames".into() } else { figures.join("; ") }
+                ),
+            ))
+        }
+    }
+}
+
+/// Each typed object of `before` matched to the nearest object of its type in `after`: `(type,
+/// displacement)`. Untyped objects and types absent after the step are skipped.
+fn displacements(s: &PlayStep) -> Vec<(u8, [f32; 2])> {
+    s.before
+        .iter()
+        .filter_map(|b| {
+            let t = b.type_id?;
+            let next = s
+                .after
+                .iter()
+                .filter(|a| a.type_id == Some(t))
+                .min_by(|x, y| dist2(x.center, b.center).total_cmp(&dist2(y.center, b.center)))?;
+            Some((t, [next.center[0] - b.center[0], next.center[1] - b.center[1]]))
+        })
+        .collect()
+}
+
+fn dist2(a: [f32; 2], b: [f32; 2]) -> f32 {
+    (a[0] - b[0]).powi(2) + (a[1] - b[1]).powi(2)
+}
+
+/// R² of predicting each displacement by the mean displacement of its action (0 when the
+/// displacements do not vary).
+fn explained(samples: &[([f32; 2], usize)], num_actions: usize) -> f64 {
+    if samples.is_empty() {
+        return 0.0;
+    }
+    let n = samples.len() as f64;
+    let mut sum = [0f64; 2];
+    let mut per_action = vec![([0f64; 2], 0usize); num_actions.max(1)];
+    for (d, a) in samples {
+        let slot = &mut per_action[(*a).min(num_actions.max(1) - 1)];
+        for k in 0..2 {
+            sum[k] += f64::from(d[k]);
+            slot.0[k] += f64::from(d[k]);
+        }
+        slot.1 += 1;
+    }
+    let mean = [sum[0] / n, sum[1] / n];
+    let (mut total, mut residual) = (0f64, 0f64);
+    for (d, a) in samples {
+        let (s, c) = per_action[(*a).min(num_actions.max(1) - 1)];
+        for k in 0..2 {
+            let x = f64::from(d[k]);
+            total += (x - mean[k]).powi(2);
+            residual += (x - s[k] / c as f64).powi(2);
+        }
+    }
+    if total <= 1e-12 {
+        0.0
+    } else {
+        1.0 - residual / total
+    }
+}
+
+/// Fisher–Yates with a SplitMix64 stream from `seed`.
+fn shuffle(v: &mut [usize], seed: u64) {
+    let mut state = seed;
+    let mut next = || {
+        state = state.wrapping_add(0x9e37_79b9_7f4a_7c15);
+        let mut z = state;
+        z = (z ^ (z >> 30)).wrapping_mul(0xbf58_476d_1ce4_e5b9);
+        z = (z ^ (z >> 27)).wrapping_mul(0x94d0_49bb_1331_11eb);
+        z ^ (z >> 31)
+    };
+    for i in (1..v.len()).rev() {
+        let j = (next() % (i as u64 + 1)) as usize;
+        v.swap(i, j);
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use orla_envs::{Domain, GoldObject};
+
+    /// Random play on `spec` with the gold objects standing in for the finder (typed by gold).
+    fn play(spec: &str, steps: usize) -> (Vec<PlayStep>, usize) {
+        let mut env = orla_envs::make_str(spec).unwrap();
+        let actions = env.num_actions();
+        let mut rng = 12345u64;
+        let mut objects: Vec<GoldObject> = Vec::new();
+        let detections = |o: &[GoldObject]| -> Vec<Detection> {
+            o.iter()
+                .map(|g| Detection {
+                    type_id: Some(g.type_id),
+                    ..Detection::untyped(g)
+                })
+                .collect()
+        };
+        env.reset(1);
+        env.objects(&mut objects);
+        let mut before = detections(&objects);
+        let mut out = Vec::new();
+        for k in 0..steps {
+            rng = rng.wrapping_mul(6364136223846793005).wrapping_add(1442695040888963407);
+            let action = ((rng >> 33) % actions as u64) as usize;
+            let step = env.step(action).unwrap();
+            objects.clear();
+            env.objects(&mut objects);
+            let after = detections(&objects);
+            out.push(PlayStep {
+                before: std::mem::replace(&mut before, after.clone()),
+                after,
+                action,
+            });
+            if step.done() {
+                env.reset(2 + k as u64);
+                objects.clear();
+                env.objects(&mut objects);
+                before = detections(&objects);
+            }
+        }
+        (out, actions)
+    }
+
+    #[test]
+    fn on_gold_objects_the_fit_names_each_domains_agent() {
+        for domain in Domain::ALL {
+            let info = domain.info();
+            for spec in info.train_suite {
+                let (steps, actions) = play(spec, 1500);
+                let fit = fit_agent(&steps, actions, 7).unwrap_or_else(|e| panic!("{spec}: {e}"));
+                assert_eq!(fit.agent_type, info.agent_type, "{spec}: {:?}", fit.types);
+            }
+        }
+    }
+
+    #[test]
+    fn with_no_controllable_type_the_fit_refuses_and_says_why() {
+        // Only the balls: their motion does not depend on the action.
+        let (mut steps, actions) = play("column-balls:balls=3", 1500);
+        let agent = Domain::ColumnBalls.info().agent_type;
+        for s in &mut steps {
+            s.before.retain(|d| d.type_id != Some(agent));
+            s.after.retain(|d| d.type_id != Some(agent));
+        }
+        let e = fit_agent(&steps, actions, 7).unwrap_err().to_string();
+        assert!(
+            e.contains("no object type's motion follows the actions") && e.contains("shuffled"),
+            "{e}"
+        );
+        let e = fit_agent(&[], actions, 7).unwrap_err().to_string();
+        assert!(e.contains("no object was matched"), "{e}");
+    }
+
+    #[test]
+    fn explained_variance_is_one_for_action_determined_moves_and_zero_for_constant_ones() {
+        let moves: Vec<([f32; 2], usize)> = (0..30).map(|i| ([i as f32 % 3.0 - 1.0, 0.0], i % 3)).collect();
+        assert!((explained(&moves, 3) - 1.0).abs() < 1e-12);
+        let still: Vec<([f32; 2], usize)> = (0..30).map(|i| ([0.0, 0.0], i % 3)).collect();
+        assert_eq!(explained(&still, 3), 0.0);
+    }
+}
