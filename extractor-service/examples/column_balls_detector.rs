@@ -117,7 +117,13 @@ fn main() -> Res<()> {
         report.final_losses
     );
 
-    // Types: k-means on the appearance of what the detector finds on (a sample of) training frames.
+    let km = fit_types(&det, &train, domain)?;
+    let eval_specs = evaluate_on(&det, &km, domain)?;
+    inference_speed(&det, &eval_specs[0])
+}
+
+/// Types: k-means on the appearance of what the detector finds on (a sample of) training frames.
+fn fit_types(det: &Detector, train: &TrainSet, domain: Domain) -> Res<KMeans> {
     let size = orla_envs::FrameSize::DEFAULT;
     let sample = 600.min(train.len());
     let step = train.len() / sample;
@@ -130,6 +136,12 @@ fn main() -> Res<()> {
     let km = KMeans::fit(&feats, domain.info().type_names.len(), 0, 100)?;
     println!("k-means on {} detections: centroids {:?}", feats.len(), km.centroids);
 
+    Ok(km)
+}
+
+/// The detector and types against gold on the evaluation instances (their specs returned).
+fn evaluate_on(det: &Detector, km: &KMeans, domain: Domain) -> Res<Vec<String>> {
+    let size = orla_envs::FrameSize::DEFAULT;
     let eval_specs: Vec<String> = if domain == Domain::ColumnBalls {
         [
             "column-balls:balls=5",
@@ -173,8 +185,13 @@ fn main() -> Res<()> {
         );
     }
 
-    // Inference speed, batch 1 and batch 16 (release build, RAYON_NUM_THREADS as set).
-    let (px, _) = collect(&eval_specs[0], 256, 3, 5)?;
+    Ok(eval_specs)
+}
+
+/// Inference speed at batch 1, 16 and 64 (release build, RAYON_NUM_THREADS as set).
+fn inference_speed(det: &Detector, spec: &str) -> Res<()> {
+    let size = orla_envs::FrameSize::DEFAULT;
+    let (px, _) = collect(spec, 256, 3, 5)?;
     for batch in [1usize, 16, 64] {
         let frame_len = size.rgb_len();
         let chunk = &px[..batch * frame_len];

@@ -66,6 +66,24 @@ pub enum Method {
     Orla,
 }
 
+impl Method {
+    /// The name configs use (`random`, `cnn`, `ggat`, `orla`).
+    pub fn name(self) -> &'static str {
+        match self {
+            Self::Random => "random",
+            Self::Cnn => "cnn",
+            Self::Ggat => "ggat",
+            Self::Orla => "orla",
+        }
+    }
+}
+
+impl std::fmt::Display for Method {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.write_str(self.name())
+    }
+}
+
 /// Which object type is the agent's, for agent-relative features.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
 #[serde(untagged)]

@@ -171,7 +171,7 @@ pub fn eval(a: EvalArgs) -> Result<()> {
     let (meta, records) = inspect::evaluate_checkpoint(&a.checkpoint, &suite, a.episodes, a.extractor.as_deref())?;
     if !a.json {
         println!(
-            "checkpoint at {} frames ({:?} on {})",
+            "checkpoint at {} frames ({} on {})",
             meta.frames, meta.method, meta.domain
         );
     }
