@@ -98,12 +98,39 @@ pub struct DistributedFields {
     /// Messages dropped because a receive queue was full.
     #[serde(rename = "net/overflow")]
     pub overflow: u64,
-    /// Messages that decoded but were refused (wrong instance, stale sequence, bad transition).
+    /// Messages that decoded but were refused, in all.
     #[serde(rename = "net/rejected")]
     pub rejected: u64,
     /// Chunks missing from actors' sequences.
     #[serde(rename = "net/lost_chunks")]
     pub lost_chunks: u64,
+}
+
+/// Refused messages by reason (`net/rejected/<reason>`).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize)]
+pub struct Rejected {
+    /// Chunks for an instance the run does not train.
+    #[serde(rename = "net/rejected/instance")]
+    pub instance: u64,
+    /// Chunks older than their stream's next sequence number.
+    #[serde(rename = "net/rejected/stale")]
+    pub stale: u64,
+    /// Transitions the network cannot read.
+    #[serde(rename = "net/rejected/transition")]
+    pub transition: u64,
+    /// Chunks on another actor's or instance's key.
+    #[serde(rename = "net/rejected/key")]
+    pub key: u64,
+    /// Eval results not from an eval actor of the run, or for no instance of it.
+    #[serde(rename = "net/rejected/eval")]
+    pub eval: u64,
+}
+
+impl Rejected {
+    /// Every refusal.
+    pub fn total(&self) -> u64 {
+        self.instance + self.stale + self.transition + self.key + self.eval
+    }
 }
 
 /// Per-training-instance values, keyed by the instance's spec string.
@@ -196,6 +223,9 @@ pub struct MetricsLine {
     /// The distributed learner's fields.
     #[serde(flatten, skip_serializing_if = "Option::is_none")]
     pub distributed: Option<DistributedFields>,
+    /// The distributed learner's refusals by reason.
+    #[serde(flatten, skip_serializing_if = "Option::is_none")]
+    pub rejected_by: Option<Rejected>,
     /// Returns and buffers per training instance.
     #[serde(flatten)]
     pub per_instance: PerInstance,
@@ -218,6 +248,7 @@ impl MetricsLine {
             epsilon: None,
             update: UpdateFields::default(),
             distributed: None,
+            rejected_by: None,
             per_instance: PerInstance::default(),
         }
     }
@@ -405,6 +436,10 @@ mod tests {
             weights_version: 7,
             actors: 2,
             ..DistributedFields::default()
+        });
+        d.rejected_by = Some(Rejected {
+            key: 3,
+            ..Rejected::default()
         });
         d.per_instance.buffer_len.insert("column-balls:balls=2".into(), 640);
         d.per_instance.buffer_fill.insert("column-balls:balls=2".into(), 0.5);

@@ -126,6 +126,13 @@ impl RunId {
         format!("{ROOT}/{self}/alive/**")
     }
 
+    /// Parse `orla/<run>/eval/<actor>` back into the eval actor's id (exactly that key: no
+    /// further chunks, no other run).
+    pub fn parse_eval(&self, key: &str) -> Option<u32> {
+        let id: u32 = key.strip_prefix(&format!("{ROOT}/{self}/eval/"))?.parse().ok()?;
+        (self.eval(id) == key).then_some(id)
+    }
+
     /// Parse `orla/<run>/alive/<role>/<id>` back into role and id.
     pub fn parse_alive(&self, key: &str) -> Option<(Role, u32)> {
         let rest = key.strip_prefix(&format!("{ROOT}/{self}/alive/"))?;
@@ -188,6 +195,15 @@ mod tests {
             assert_eq!(r.parse_alive(&r.alive(role, 42)), Some((role, 42)));
         }
         assert_eq!(r.parse_alive("orla/other/alive/actor/1"), None);
+        assert_eq!(r.parse_eval(&r.eval(7)), Some(7));
+        for bad in [
+            format!("orla/{r}/eval/7/x"),
+            format!("orla/{r}/eval/07"),
+            "orla/other/eval/7".into(),
+            format!("orla/{r}/eval/-1"),
+        ] {
+            assert_eq!(r.parse_eval(&bad), None, "{bad}");
+        }
         assert_eq!(r.parse_alive(&format!("orla/{r}/alive/ghost/1")), None);
         assert_eq!(r.parse_alive(&format!("orla/{r}/alive/actor/x")), None);
     }

@@ -14,6 +14,7 @@ use orla_proto::ExperienceChunk;
 use crate::config::DqnConfig;
 use crate::harness::RecentReturns;
 use crate::net::NetSpec;
+use crate::records::Rejected;
 use crate::replay::{InstanceReplays, NStep, Transition};
 use crate::wire::ObsDecoder;
 
@@ -79,7 +80,7 @@ pub struct Intake {
     ready: Vec<Transition>,
     frames: u64,
     episodes: u64,
-    rejected: u64,
+    rejected: Rejected,
     lost_chunks: u64,
     interval: Interval,
 }
@@ -101,7 +102,7 @@ impl Intake {
             ready: Vec::new(),
             frames: 0,
             episodes: 0,
-            rejected: 0,
+            rejected: Rejected::default(),
             lost_chunks: 0,
             interval: Interval::default(),
         }
@@ -124,12 +125,33 @@ impl Intake {
 
     /// Chunks and transitions refused so far.
     pub fn rejected(&self) -> u64 {
-        self.rejected
+        self.rejected.total()
     }
 
-    /// Count one more refused message (an eval result for no instance of the run, say).
-    pub fn reject(&mut self) {
-        self.rejected += 1;
+    /// Refusals so far, by reason.
+    pub fn rejections(&self) -> &Rejected {
+        &self.rejected
+    }
+
+    /// Count one more refused eval result.
+    pub fn reject_eval(&mut self) {
+        self.rejected.eval += 1;
+    }
+
+    /// Check that `chunk` came on the key its own actor and instance name (`expected_key`), then
+    /// [`Intake::ingest`] it; a chunk on another key (one actor posing as another) is refused.
+    pub fn ingest_on_key(&mut self, key: &str, expected_key: &str, chunk: ExperienceChunk, version: u64) {
+        if key != expected_key {
+            self.rejected.key += 1;
+            tracing::warn!(
+                actor = chunk.actor_id,
+                instance = chunk.instance,
+                key,
+                "chunk on another actor's key: dropped"
+            );
+            return;
+        }
+        self.ingest(chunk, version);
     }
 
     /// Chunks missing from the actors' sequences so far.
@@ -206,7 +228,7 @@ impl Intake {
     pub fn ingest(&mut self, chunk: ExperienceChunk, version: u64) {
         let i = chunk.instance as usize;
         if self.train_names.get(i) != Some(&chunk.env_spec) {
-            self.rejected += 1;
+            self.rejected.instance += 1;
             tracing::warn!(actor = chunk.actor_id, instance = chunk.instance, spec = %chunk.env_spec,
                 "chunk for an instance this run does not train: dropped");
             return;
@@ -220,7 +242,7 @@ impl Intake {
             tracing::info!(actor = chunk.actor_id, instance = i, "actor stream restarted");
             *s = Stream::new(i, n_step, gamma);
         } else if chunk.seq < s.next_seq {
-            self.rejected += 1;
+            self.rejected.stale += 1;
             return;
         } else if chunk.seq > s.next_seq {
             self.lost_chunks += chunk.seq - s.next_seq;
@@ -237,7 +259,7 @@ impl Intake {
             let (obs, next_obs) = match decoded {
                 Ok(p) if usize::from(t.action) < self.spec.num_actions => p,
                 other => {
-                    self.rejected += 1;
+                    self.rejected.transition += 1;
                     tracing::warn!(actor = chunk.actor_id, error = ?other.err(), action = t.action,
                         "transition the network cannot read: rest of the chunk dropped");
                     s.nstep = NStep::new(n_step, gamma);
@@ -405,6 +427,22 @@ mod tests {
             vec![(4, 12)],
             "the restarted stream acknowledges its own count"
         );
+    }
+
+    #[test]
+    fn a_chunk_on_another_actors_key_is_refused_and_counted_by_reason() {
+        let mut intake = intake();
+        let run = orla_proto::RunId::new("r").unwrap();
+        let c = chunk(3, 1, 0, 2);
+        intake.ingest_on_key(&run.experience(1, 4), &run.experience(1, 3), c.clone(), 1);
+        assert_eq!((intake.rejections().key, intake.frames()), (1, 0));
+        intake.ingest_on_key(&run.experience(1, 3), &run.experience(1, 3), c, 1);
+        assert_eq!((intake.rejected(), intake.frames()), (1, 2));
+        intake.ingest(chunk(3, 1, 1, 2), 1);
+        intake.ingest(chunk(3, 1, 1, 2), 1);
+        assert_eq!(intake.rejections().stale, 1);
+        intake.reject_eval();
+        assert_eq!(intake.rejected(), 3);
     }
 
     #[test]

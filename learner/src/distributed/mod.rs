@@ -230,7 +230,7 @@ impl<'a> Learner<'a> {
             let Some(r) = self.links.experience.try_recv() else {
                 break;
             };
-            self.intake.ingest(r.msg, self.version);
+            self.take_chunk(r);
             worked = true;
         }
         worked
@@ -239,8 +239,22 @@ impl<'a> Learner<'a> {
     /// Wait briefly for a chunk when a pass found nothing to do.
     fn wait_for_experience(&mut self) {
         if let Some(r) = self.links.experience.recv_timeout(Duration::from_millis(2)) {
-            self.intake.ingest(r.msg, self.version);
+            self.take_chunk(r);
         }
+    }
+
+    /// Ingest one received chunk, if it came on the key of the actor and instance it names.
+    fn take_chunk(&mut self, r: wire::Received<ExperienceChunk>) {
+        let expected = self.run.experience(r.msg.instance, r.msg.actor_id);
+        self.intake.ingest_on_key(&r.key, &expected, r.msg, self.version);
+    }
+
+    /// Whether `key` is the eval key of an eval actor this run has seen join (its result may
+    /// arrive after it left); a result on any other key under `eval/` is refused.
+    fn is_eval_actor_key(&self, key: &str) -> bool {
+        self.run
+            .parse_eval(key)
+            .is_some_and(|id| self.eval_alive.contains_key(&id))
     }
 
     /// Take in every join and leave of a liveliness token.
@@ -335,18 +349,21 @@ impl<'a> Learner<'a> {
     /// Write every evaluation result waiting; results for no instance of the run are refused.
     fn evaluations(&mut self, observer: &mut dyn FnMut(&Progress)) -> Result<()> {
         while let Some(r) = self.links.evals.try_recv() {
-            if self.record_eval(&r.msg)?.is_some() {
+            if self.record_eval(&r)?.is_some() {
                 observer(&self.progress());
             }
         }
         Ok(())
     }
 
-    /// Write one eval actor's result as an eval.jsonl record, if it is for one of the run's
-    /// instances (else count it refused).
-    fn record_eval(&mut self, r: &EvalResult) -> Result<Option<EvalRecord>> {
-        let Some(target) = self.start.targets.iter().find(|t| t.spec.to_string() == r.env_spec) else {
-            self.intake.reject();
+    /// Write one eval actor's result as an eval.jsonl record, if it came from one of the run's eval
+    /// actors and is for one of the run's instances (else count it refused).
+    fn record_eval(&mut self, received: &wire::Received<EvalResult>) -> Result<Option<EvalRecord>> {
+        let r = &received.msg;
+        let target = self.start.targets.iter().find(|t| t.spec.to_string() == r.env_spec);
+        let Some(target) = target.filter(|_| self.is_eval_actor_key(&received.key)) else {
+            tracing::warn!(key = %received.key, env = %r.env_spec, "eval result refused: not from an eval actor of the run, or for no instance of it");
+            self.intake.reject_eval();
             return Ok(None);
         };
         let returns: Vec<f64> = r.returns.iter().map(|v| f64::from(*v)).collect();
@@ -392,6 +409,7 @@ impl<'a> Learner<'a> {
             rejected: self.intake.rejected(),
             lost_chunks: self.intake.lost_chunks(),
         });
+        line.rejected_by = Some(*self.intake.rejections());
         if let Some(s) = self.last_stats {
             line.update = s.into();
         }
@@ -519,7 +537,7 @@ impl<'a> Learner<'a> {
             let Some(r) = self.links.evals.recv_timeout(Duration::from_millis(50)) else {
                 continue;
             };
-            if let Some(rec) = self.record_eval(&r.msg)? {
+            if let Some(rec) = self.record_eval(&r)? {
                 if r.msg.frames_seen == frames && !got.contains(&rec.env) {
                     got.push(rec.env.clone());
                 }
