@@ -117,6 +117,13 @@ impl ZenohArgs {
                 BLOCK_WAIT_BEFORE_CLOSE_US.to_string(),
             )?;
         }
+        // Zenoh reassembles messages of up to 1 GiB by default; orla's codec refuses anything over
+        // its own limit, so a larger one is refused by Zenoh before it is copied into memory.
+        set(
+            &mut c,
+            "transport/link/rx/max_message_size",
+            orla_proto::MAX_MESSAGE_BYTES.to_string(),
+        )?;
         if mode == Some(Mode::Client) || mode == Some(Mode::Peer) {
             // A client or peer with explicit endpoints keeps retrying them rather than failing at
             // once when its router is a moment late (the roles of one launch start together).
@@ -159,6 +166,10 @@ mod tests {
             c.get_json("transport/link/tx/queue/congestion_control/block/wait_before_close")
                 .unwrap(),
             BLOCK_WAIT_BEFORE_CLOSE_US.to_string()
+        );
+        assert_eq!(
+            c.get_json("transport/link/rx/max_message_size").unwrap(),
+            orla_proto::MAX_MESSAGE_BYTES.to_string()
         );
     }
 

@@ -528,6 +528,46 @@ mod tests {
     const LIMIT: Duration = Duration::from_secs(5);
 
     #[test]
+    fn a_message_over_the_codec_limit_is_refused_by_zenoh_before_it_reaches_a_subscriber() {
+        let (a, b) = linked_peers();
+        let key = "orla/test/wire/big";
+        let sizes = Arc::new(Mutex::new(Vec::<usize>::new()));
+        let seen = sizes.clone();
+        let _sub = b
+            .declare_subscriber(key)
+            .callback(move |s: Sample| seen.lock().unwrap().push(s.payload().len()))
+            .wait()
+            .unwrap();
+        let t0 = Instant::now();
+        while sizes.lock().unwrap().is_empty() {
+            a.put(key, vec![1u8; 16]).wait().unwrap();
+            std::thread::sleep(Duration::from_millis(50));
+            assert!(t0.elapsed() < LIMIT, "no message crossed the link in {LIMIT:?}");
+        }
+        let big = orla_proto::MAX_MESSAGE_BYTES + 4096;
+        a.put(key, vec![0u8; big])
+            .congestion_control(CongestionControl::Block)
+            .wait()
+            .unwrap();
+        // A small message after it: once it arrives, the big one had its chance (one publisher's
+        // messages arrive in order).
+        a.put(key, vec![2u8; 8])
+            .congestion_control(CongestionControl::Block)
+            .wait()
+            .unwrap();
+        let t0 = Instant::now();
+        while !sizes.lock().unwrap().contains(&8) && t0.elapsed() < Duration::from_secs(20) {
+            std::thread::sleep(Duration::from_millis(50));
+        }
+        let got = sizes.lock().unwrap().clone();
+        assert!(
+            got.iter().all(|n| *n <= orla_proto::MAX_MESSAGE_BYTES),
+            "delivered sizes: {got:?}"
+        );
+        assert!(got.contains(&8), "the link survives the refused message: {got:?}");
+    }
+
+    #[test]
     fn typed_messages_cross_the_link_and_garbage_overflow_and_older_messages_are_dropped() {
         let (a, b) = linked_peers();
         let key = "orla/test/wire/heartbeat";
