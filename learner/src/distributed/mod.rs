@@ -623,45 +623,4 @@ mod tests {
         assert!(!c.due(1100, 61, t0 + s(159)));
         assert!(c.due(1100, 61, t0 + s(160)));
     }
-
-    /// The time of one checkpoint of the default G-GAT config (column-balls/ggat-dqn.toml):
-    /// `cargo test -p orla-learner --lib checkpoint_write_time -- --ignored --nocapture`.
-    #[test]
-    #[ignore = "a timing, not a check"]
-    fn checkpoint_write_time() {
-        let path = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("../configs/column-balls/ggat-dqn.toml");
-        let resolved = crate::config::TrainConfig::load(&path, &[]).unwrap();
-        let first = orla_envs::make(&resolved.train[0]).unwrap();
-        let spec = crate::setup::net_spec(&resolved, first.as_ref()).unwrap();
-        let dqn = Dqn::new(spec, resolved.config.dqn.clone(), 0).unwrap();
-        let run = std::env::temp_dir().join(format!("orla-ckpt-time-{}", std::process::id()));
-        std::fs::create_dir_all(run.join("checkpoints")).unwrap();
-        let mut times = Vec::new();
-        for k in 0..20u64 {
-            let counters = RunCounters {
-                frames: 1000 * (k + 1),
-                episodes: 0,
-                updates: 0,
-                epsilon: 1.0,
-                weights_version: 0,
-            };
-            let meta = checkpoint_meta(&resolved, spec, counters);
-            let t0 = Instant::now();
-            dqn.write_checkpoint(&run, &meta).unwrap();
-            times.push(t0.elapsed().as_secs_f64() * 1e3);
-        }
-        let bytes: u64 = std::fs::read_dir(run.join("checkpoints/frames-1000"))
-            .unwrap()
-            .map(|e| e.unwrap().metadata().unwrap().len())
-            .sum();
-        times.sort_by(f64::total_cmp);
-        println!(
-            "checkpoint of {bytes} bytes: median {:.2} ms, min {:.2} ms, max {:.2} ms over {}",
-            times[times.len() / 2],
-            times[0],
-            times[times.len() - 1],
-            times.len()
-        );
-        std::fs::remove_dir_all(&run).ok();
-    }
 }
