@@ -20,7 +20,7 @@ use orla_envs::{Env, EnvSpec};
 use orla_learner::config::{Method, Resolved};
 use orla_learner::eval::{episode_returns, EVAL_SEED_BASE};
 use orla_learner::net::{NetSpec, QNetwork};
-use orla_learner::setup::{net_spec, source_with, ExtractorHandle};
+use orla_learner::setup::{instance, net_spec, source_with, ExtractorHandle};
 use orla_learner::state::{Obs, StateSource};
 use orla_learner::wire::to_proto;
 use orla_learner::LearnerError;
@@ -424,8 +424,7 @@ fn evaluate(settings: &ActorSettings, session: &Session, shutdown: &Shutdown) ->
         .iter()
         .chain(&resolved.test)
         .map(|s| {
-            let env = orla_envs::make(s).map_err(LearnerError::from)?;
-            let source = source_with(&net_spec, env.as_ref(), extractor.as_ref())?;
+            let (env, source) = instance(s, &net_spec, extractor.as_ref())?;
             Ok(EvalInstance {
                 spec: s.clone(),
                 env,

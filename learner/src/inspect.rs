@@ -13,7 +13,7 @@ use crate::eval::{ends, episode_returns, EVAL_SEED_BASE};
 use crate::net::QNetwork;
 use crate::records::{CheckpointMeta, EvalRecord, Split};
 use crate::rundir::load_network;
-use crate::setup::{checkpoint_extractor, source_with};
+use crate::setup::{checkpoint_extractor, instance};
 use crate::state::StateSource;
 
 /// Which instances `orla eval` plays.
@@ -64,8 +64,7 @@ pub fn evaluate_checkpoint(
     let random = meta.method == Method::Random;
     let mut records = Vec::with_capacity(targets.len());
     for (spec, split) in &targets {
-        let mut env = orla_envs::make(spec)?;
-        let mut source = source_with(net.spec(), env.as_ref(), extractor.as_ref())?;
+        let (mut env, mut source) = instance(spec, net.spec(), extractor.as_ref())?;
         let mut policy = |o: &crate::state::Obs| {
             if random {
                 Ok(rng.random_range(0..num_actions))
@@ -124,8 +123,7 @@ pub fn coverage(checkpoint: &Path, base: &EnvSpec, extractor: Option<&Path>) -> 
         steps_to_reached: Vec::new(),
     };
     for ((x, y), spec) in &cells {
-        let mut env = orla_envs::make(spec)?;
-        let mut source = source_with(net.spec(), env.as_ref(), extractor.as_ref())?;
+        let (mut env, mut source) = instance(spec, net.spec(), extractor.as_ref())?;
         env.reset(EVAL_SEED_BASE);
         let (ok, steps) = reached_goal(env.as_mut(), source.as_mut(), &net)?;
         if ok {

@@ -188,6 +188,18 @@ pub fn run_config(checkpoint: &std::path::Path) -> Result<Resolved> {
     Ok(crate::config::TrainConfig::load(&config, &[])?)
 }
 
+/// An environment for `instance` and the state source a network `spec` reads it through (graphs
+/// from `extractor` for method `orla`): what every loop, evaluator and actor steps.
+pub fn instance(
+    instance: &orla_envs::EnvSpec,
+    spec: &NetSpec,
+    extractor: Option<&ExtractorHandle>,
+) -> Result<(Box<dyn Env>, Box<dyn StateSource>)> {
+    let env = orla_envs::make(instance)?;
+    let source = source_with(spec, env.as_ref(), extractor)?;
+    Ok((env, source))
+}
+
 /// [`source_for`], except that graphs come from `extractor` when one is given (method `orla`).
 pub fn source_with(spec: &NetSpec, env: &dyn Env, extractor: Option<&ExtractorHandle>) -> Result<Box<dyn StateSource>> {
     let source = source_for(spec, env)?;

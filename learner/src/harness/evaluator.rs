@@ -9,7 +9,7 @@ use crate::error::Result;
 use crate::eval::{ends, episode_returns, EVAL_SEED_BASE};
 use crate::net::NetSpec;
 use crate::records::{Baselines, Ends, EvalRecord, Split};
-use crate::setup::{source_with, ExtractorHandle};
+use crate::setup::{instance, ExtractorHandle};
 use crate::state::{Obs, StateSource};
 
 /// One instance a run evaluates.
@@ -78,8 +78,7 @@ impl Evaluator {
         let instances = targets
             .iter()
             .map(|t| {
-                let env = orla_envs::make(&t.spec)?;
-                let source = source_with(spec, env.as_ref(), extractor)?;
+                let (env, source) = instance(&t.spec, spec, extractor)?;
                 Ok(Instance {
                     target: t.clone(),
                     env,

@@ -26,7 +26,7 @@ use crate::harness::recorder::{Recorder, Trained};
 use crate::harness::{Evaluator, Progress, RunSummary, UpdateSchedule};
 use crate::records::{CheckpointMeta, EvalRecord, MetricsLine};
 use crate::replay::{InstanceReplays, NStep, Transition};
-use crate::setup::{episode_seed, load_extractor, source_with};
+use crate::setup::{episode_seed, instance, load_extractor};
 use crate::state::{Obs, StateSource};
 
 /// The seed of the loop's RNG (exploration and replay sampling) for a run seeded `seed`.
@@ -134,8 +134,7 @@ impl<'a> SerialDqn<'a> {
             .train
             .iter()
             .map(|s| {
-                let env = orla_envs::make(s)?;
-                let source = source_with(&spec, env.as_ref(), extractor.as_ref())?;
+                let (env, source) = instance(s, &spec, extractor.as_ref())?;
                 Ok(TrainInstance {
                     env,
                     source,

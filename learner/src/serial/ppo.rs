@@ -25,7 +25,7 @@ use crate::harness::{Evaluator, Progress, RunSummary};
 use crate::net::policy_unsupported_for_pixels;
 use crate::ppo::{gae, GaeStep, Ppo, Sample, UpdateStats};
 use crate::records::{CheckpointMeta, EvalRecord, MetricsLine};
-use crate::setup::{episode_seed, load_extractor, source_with};
+use crate::setup::{episode_seed, instance, load_extractor};
 use crate::state::{Obs, StateSource};
 
 use super::dqn::loop_rng;
@@ -135,8 +135,7 @@ impl<'a> SerialPpo<'a> {
             .train
             .iter()
             .map(|s| {
-                let env = orla_envs::make(s)?;
-                let source = source_with(&spec, env.as_ref(), extractor.as_ref())?;
+                let (env, source) = instance(s, &spec, extractor.as_ref())?;
                 Ok(TrainInstance {
                     env,
                     source,
