@@ -205,6 +205,49 @@ fn router(port: u16) -> Proc {
     )
 }
 
+/// A router, the learner, one actor per training instance and the eval actor of a fresh run
+/// named `name` with a budget of `frames` (and `extra` settings). Bind every field: each process
+/// is killed when its field is dropped.
+struct Started {
+    _router: Proc,
+    endpoint: String,
+    run: Run,
+    learner: Proc,
+    actors: Vec<Proc>,
+    eval: Proc,
+}
+
+fn start_run(name: &str, frames: u64, extra: &[&str]) -> Started {
+    let port = free_port();
+    let router = router(port);
+    let endpoint = format!("tcp/127.0.0.1:{port}");
+    let mut run = Run::new(name, &endpoint, &scratch(name).join("run"), frames);
+    run.sets.extend(extra.iter().map(|s| s.to_string()));
+    Started {
+        _router: router,
+        learner: run.learner(),
+        actors: (0..3).map(|i| run.actor(i)).collect(),
+        eval: run.eval_actor(),
+        endpoint,
+        run,
+    }
+}
+
+/// The number before `what` in an actor's ` done: ` line (`..., 3 garbage dropped, ...`).
+fn done_count(p: &Proc, what: &str) -> u64 {
+    let log = p.log_text();
+    let done = log
+        .lines()
+        .find(|l| l.contains(" done: "))
+        .unwrap_or_else(|| panic!("{log}"));
+    done.split(", ")
+        .flat_map(|part| part.split(" and "))
+        .find(|part| part.ends_with(what))
+        .and_then(|part| part.split_whitespace().next())
+        .and_then(|n| n.parse().ok())
+        .unwrap_or_else(|| panic!("no `{what}` in {done}"))
+}
+
 fn last_u64(m: &[serde_json::Value], key: &str) -> u64 {
     m.last().and_then(|l| l[key].as_u64()).unwrap_or(0)
 }
@@ -392,14 +435,14 @@ fn two_runs_on_one_router_never_see_each_other() {
 #[test]
 fn garbage_on_every_key_is_counted_and_dropped() {
     let _turn = ONE_AT_A_TIME.lock().unwrap_or_else(|e| e.into_inner());
-    let port = free_port();
-    let _router = router(port);
-    let out = scratch("garbage");
-    let endpoint = format!("tcp/127.0.0.1:{port}");
-    let run = Run::new("garbage", &endpoint, &out.join("run"), 4000);
-    let mut learner = run.learner();
-    let mut actors: Vec<Proc> = (0..3).map(|i| run.actor(i)).collect();
-    let mut eval = run.eval_actor();
+    let Started {
+        endpoint,
+        run,
+        mut learner,
+        mut actors,
+        mut eval,
+        _router,
+    } = start_run("garbage", 4000, &[]);
 
     // A hostile client on the same router.
     let args = orla_transport::ZenohArgs::client_of(&endpoint);
@@ -483,18 +526,7 @@ fn garbage_on_every_key_is_counted_and_dropped() {
     );
     for a in actors.iter_mut().chain(std::iter::once(&mut eval)) {
         assert!(a.wait(Duration::from_secs(60)).success(), "{}", a.log_text());
-        let log = a.log_text();
-        let done = log
-            .lines()
-            .find(|l| l.contains(" done: "))
-            .unwrap_or_else(|| panic!("{log}"));
-        let dropped: u64 = done
-            .split(", ")
-            .find(|p| p.ends_with("garbage dropped"))
-            .and_then(|p| p.split_whitespace().next())
-            .and_then(|n| n.parse().ok())
-            .unwrap_or_else(|| panic!("{done}"));
-        assert!(dropped > 0, "{}: {done}", a.name);
+        assert!(done_count(a, "garbage dropped") > 0, "{}", a.log_text());
     }
 }
 
@@ -686,4 +718,239 @@ fn orla_train_runs_the_whole_cluster_in_one_process_for_graphs_pixels_and_random
         );
         assert!(p.log_text().contains("finished"), "{}", p.log_text());
     }
+}
+
+/// The `checkpoint.json` the run's `checkpoints/latest` names, if there is one.
+fn latest_checkpoint(run_dir: &Path) -> Option<serde_json::Value> {
+    let name = std::fs::read_to_string(run_dir.join("checkpoints/latest")).ok()?;
+    let meta = std::fs::read(run_dir.join("checkpoints").join(name.trim()).join("checkpoint.json")).ok()?;
+    serde_json::from_slice(&meta).ok()
+}
+
+/// `key` of every record, in file order.
+fn column(records: &[serde_json::Value], key: &str) -> Vec<u64> {
+    records.iter().map(|r| r[key].as_u64().unwrap()).collect()
+}
+
+#[test]
+fn a_learner_killed_with_its_actors_up_is_resumed_and_followed_at_once() {
+    let _turn = ONE_AT_A_TIME.lock().unwrap_or_else(|e| e.into_inner());
+    let Started {
+        endpoint,
+        run,
+        mut learner,
+        mut actors,
+        mut eval,
+        _router,
+    } = start_run("crash", 9000, &["train.checkpoint_every=1000"]);
+    wait_until(
+        Duration::from_secs(180),
+        "a checkpoint at 2,000 frames",
+        &[&learner],
+        || latest_checkpoint(&run.dir).is_some_and(|m| m["frames"].as_u64() >= Some(2000)),
+    );
+
+    // kill -9: no checkpoint, no goodbye; the actors stay up.
+    learner.child.kill().unwrap();
+    learner.wait(Duration::from_secs(10));
+    let killed_at = Instant::now();
+    let frames_at_kill = last_u64(&metrics(&run.dir), "frames");
+    let procs: Vec<&Proc> = actors.iter().chain([&eval]).collect();
+    wait_until(Duration::from_secs(30), "every actor pausing", &procs, || {
+        procs
+            .iter()
+            .all(|p| p.log_text().contains("the learner went away: pausing"))
+    });
+    let checkpoint_frames = latest_checkpoint(&run.dir).unwrap()["frames"].as_u64().unwrap();
+
+    let args = [
+        "learner",
+        "--resume",
+        &run.dir.display().to_string(),
+        "--run-id",
+        &run.id,
+        "--connect",
+        &endpoint,
+    ]
+    .map(String::from);
+    let mut resumed = Proc::start("resumed learner", &args);
+    let restarted_at = Instant::now();
+    // Past anything the killed learner wrote (its lines past the checkpoint are set aside).
+    let past = checkpoint_frames.max(frames_at_kill) + 300;
+    wait_until(
+        Duration::from_secs(30),
+        "frames past the checkpoint",
+        &[&resumed],
+        || last_u64(&metrics(&run.dir), "frames") > past,
+    );
+    eprintln!(
+        "learner killed at {frames_at_kill} frames, checkpoint at {checkpoint_frames}: training again {:.1} s after the restart ({:.1} s after the kill)",
+        restarted_at.elapsed().as_secs_f64(),
+        killed_at.elapsed().as_secs_f64()
+    );
+
+    // While it is up, a second learner on the run id and a second actor 0 are refused.
+    let mut second = Run::new("crash", &endpoint, &scratch("crash-second"), 9000);
+    second.id.clone_from(&run.id);
+    let mut second = second.learner();
+    assert!(!second.wait(Duration::from_secs(60)).success());
+    assert!(
+        second.log_text().contains("already has a live learner"),
+        "{}",
+        second.log_text()
+    );
+    let mut duplicate = run.actor(0);
+    assert!(!duplicate.wait(Duration::from_secs(60)).success());
+    assert!(duplicate.log_text().contains("already up"), "{}", duplicate.log_text());
+
+    assert!(
+        resumed.wait(Duration::from_secs(240)).success(),
+        "{}",
+        resumed.log_text()
+    );
+    for a in actors.iter_mut().chain([&mut eval]) {
+        assert!(a.wait(Duration::from_secs(60)).success(), "{}", a.log_text());
+        assert!(a.log_text().contains("following a new learner"), "{}", a.log_text());
+    }
+    // One history: the lines past the checkpoint were set aside, frames never go back.
+    let frames = column(&metrics(&run.dir), "frames");
+    assert!(frames.windows(2).all(|w| w[0] <= w[1]), "{frames:?}");
+    assert!(*frames.last().unwrap() >= 9000);
+    let e = evals(&run.dir);
+    let eval_frames = column(&e, "frames");
+    assert!(eval_frames.windows(2).all(|w| w[0] <= w[1]), "{eval_frames:?}");
+    assert_eq!(eval_frames.iter().filter(|f| **f >= 9000).count(), 5, "{eval_frames:?}");
+}
+
+#[test]
+fn forged_and_corrupted_control_messages_leave_the_run_its_ratio_and_its_records() {
+    use orla_proto::{encode, Credit, EvalResult, ExperienceChunk, Weights};
+    let _turn = ONE_AT_A_TIME.lock().unwrap_or_else(|e| e.into_inner());
+    let Started {
+        endpoint,
+        run,
+        mut learner,
+        mut actors,
+        mut eval,
+        _router,
+    } = start_run("forged", 6000, &[]);
+    wait_until(Duration::from_secs(120), "training", &[&learner], || {
+        last_u64(&metrics(&run.dir), "updates") > 50
+    });
+
+    let session = orla_transport::open(
+        &orla_transport::ZenohArgs::client_of(&endpoint),
+        orla_transport::Mode::Client,
+    )
+    .unwrap();
+    let root = format!("orla/{}", run.id);
+    let tokens =
+        orla_transport::wire::live_tokens(&session, &format!("{root}/alive/learner/*"), Duration::from_secs(2))
+            .unwrap();
+    let live: u64 = tokens[0].rsplit('/').next().unwrap().parse().unwrap();
+    // A real credit message, to corrupt.
+    let real = {
+        // Dropped at once: an undrained subscriber would fill and hold up Zenoh's receive thread.
+        let sub = session.declare_subscriber(format!("{root}/credit")).wait().unwrap();
+        let sample = sub.recv_timeout(Duration::from_secs(10)).unwrap().unwrap();
+        sample.payload().to_bytes().to_vec()
+    };
+    let credit = |incarnation: u64, seq: u64, allowed: u64, done: bool| Credit {
+        incarnation,
+        seq,
+        frames_allowed: allowed,
+        frames_ingested: 0,
+        actors: 1,
+        per_actor: vec![],
+        done,
+    };
+    let mut corrupted = real.clone();
+    for i in [14, 17, 20] {
+        let i = i.min(corrupted.len() - 1);
+        corrupted[i] ^= 0x5a;
+    }
+    let forged: Vec<(&str, Vec<u8>)> = vec![
+        // A stray learner's done and a huge allowance, and the live one's out of bounds.
+        ("credit", encode(&credit(live - 1, 1, 10, true)).unwrap()),
+        ("credit", encode(&credit(1, u64::MAX, u64::MAX / 2, false)).unwrap()),
+        ("credit", encode(&credit(live, u64::MAX, 60_000_000, false)).unwrap()),
+        ("credit", corrupted),
+        (
+            "weights",
+            encode(&Weights {
+                incarnation: u64::MAX,
+                version: u64::MAX,
+                model: "gat-dueling".into(),
+                frames: 0,
+                episodes: 0,
+                epsilon: 1.0,
+                last: true,
+                safetensors: vec![0; 16],
+            })
+            .unwrap(),
+        ),
+        (
+            "eval/99",
+            encode(&EvalResult {
+                env_spec: "column-balls:balls=1".into(),
+                frames_seen: 424_242,
+                weights_version: 424_242,
+                returns: vec![9999.0],
+            })
+            .unwrap(),
+        ),
+        (
+            "experience/0/7",
+            encode(&ExperienceChunk {
+                actor_id: 0,
+                instance: 0,
+                env_spec: "column-balls:balls=1".into(),
+                weights_version: 1,
+                seq: 1_000_000,
+                frames: 1,
+                transitions: vec![],
+                episode_returns: vec![],
+            })
+            .unwrap(),
+        ),
+    ];
+    let t0 = Instant::now();
+    while t0.elapsed() < Duration::from_secs(3) && learner.is_running() {
+        for (key, bytes) in &forged {
+            session.put(format!("{root}/{key}"), bytes.clone()).wait().unwrap();
+        }
+        std::thread::sleep(Duration::from_millis(50));
+    }
+    session.close().wait().unwrap();
+
+    assert!(
+        learner.wait(Duration::from_secs(240)).success(),
+        "{}",
+        learner.log_text()
+    );
+    let m = metrics(&run.dir);
+    let (frames, updates) = (last_u64(&m, "frames"), last_u64(&m, "updates"));
+    assert!(
+        (6000..6000 + 3 * 64).contains(&frames),
+        "the budget held: {frames} frames"
+    );
+    assert!(
+        updates * 4 <= frames && updates * 4 + 1600 >= frames,
+        "the ratio held: {frames} frames, {updates} updates"
+    );
+    assert!(last_u64(&m, "net/rejected/key") >= 1, "{:?}", m.last());
+    assert!(last_u64(&m, "net/rejected/eval") >= 1, "{:?}", m.last());
+    let e = evals(&run.dir);
+    assert!(e
+        .iter()
+        .all(|r| r["frames"].as_u64() != Some(424_242) && r["mean"].as_f64() != Some(9999.0)));
+    assert_eq!(e.iter().filter(|r| r["frames"].as_u64() >= Some(6000)).count(), 5);
+    for a in &mut actors {
+        assert!(a.wait(Duration::from_secs(60)).success(), "{}", a.log_text());
+        let count = |what: &str| done_count(a, what);
+        assert!(count("garbage dropped") >= 1, "the corrupted credit: {}", a.log_text());
+        assert!(count("credit") >= 3, "{}", a.log_text());
+        assert!(count("weights refused") >= 1, "{}", a.log_text());
+    }
+    assert!(eval.wait(Duration::from_secs(60)).success(), "{}", eval.log_text());
 }

@@ -384,6 +384,9 @@ pub struct DistributedConfig {
     pub queue: usize,
     /// Seconds the learner waits, after the budget is spent, for the eval actor's last results.
     pub final_eval_timeout_s: u64,
+    /// Seconds actors and eval actors wait for a learner (none up yet, or it went away) before
+    /// they give up with an error; 0 waits for ever.
+    pub learner_timeout_s: u64,
 }
 
 impl Default for DistributedConfig {
@@ -395,6 +398,7 @@ impl Default for DistributedConfig {
             actors_per_instance: 1,
             queue: 4_096,
             final_eval_timeout_s: 600,
+            learner_timeout_s: 600,
         }
     }
 }

@@ -47,6 +47,15 @@ pub enum LearnerError {
     /// Zenoh: a session, declaration or send failed.
     #[error(transparent)]
     Transport(#[from] orla_transport::TransportError),
+    /// Another learner holds the run id (its liveliness token is up): two learners would each
+    /// think the actors theirs.
+    #[error("run `{run}` already has a live learner (incarnation {incarnation}): stop it, or pick another run id")]
+    RunTaken {
+        /// The run id.
+        run: String,
+        /// The live learner's incarnation.
+        incarnation: u64,
+    },
     /// A method or algorithm this build does not provide for the requested setting.
     #[error("{0}")]
     Unsupported(String),

@@ -379,6 +379,10 @@ pub struct CheckpointMeta {
     /// Weights versions published so far (distributed runs; 0 in serial mode).
     #[serde(default)]
     pub weights_version: u64,
+    /// The learner incarnation that wrote it (distributed runs; 0 in serial mode): a resumed
+    /// learner's is larger.
+    #[serde(default)]
+    pub incarnation: u64,
 }
 
 /// Read every line of a JSON-lines file as `T`, naming the file and line of the first bad one.

@@ -8,23 +8,27 @@
 //! | 4..6 | schema version, u16 little-endian ([`SCHEMA_VERSION`]) |
 //! | 6 | message kind ([`MessageKind`]) |
 //! | 7 | reserved, must be 0 |
-//! | 8.. | bincode 2 body, standard config (varint integers), at most [`MAX_MESSAGE_BYTES`] |
+//! | 8..12 | CRC-32 (IEEE) of the body, u32 little-endian |
+//! | 12.. | bincode 2 body, standard config (varint integers), at most [`MAX_MESSAGE_BYTES`] |
 //!
 //! A change to any message type's fields bumps [`SCHEMA_VERSION`]: peers of different versions
-//! refuse each other's bytes with [`CodecError::WrongVersion`] instead of misreading them.
+//! refuse each other's bytes with [`CodecError::WrongVersion`] instead of misreading them. The
+//! checksum catches bytes corrupted in transit or in a buggy peer before they are decoded: a
+//! message whose body still decodes after a few flipped bytes (a credit with another allowance)
+//! would otherwise be acted on. It is no defence against a forger, who can compute it too.
 
 use serde::de::DeserializeOwned;
 use serde::Serialize;
 
 /// The schema version written into and required of every message.
-pub const SCHEMA_VERSION: u16 = 2;
+pub const SCHEMA_VERSION: u16 = 3;
 
 /// The largest encoded message accepted or produced, header included (64 MiB: a CNN's weights are
 /// ~7 MiB, a batch of 256 48×48 frames ~1.7 MiB).
 pub const MAX_MESSAGE_BYTES: usize = 64 << 20;
 
 const MAGIC: [u8; 4] = *b"ORLA";
-const HEADER_LEN: usize = 8;
+const HEADER_LEN: usize = 12;
 
 /// The kind byte of the header: which message type the body holds.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Hash)]
@@ -103,6 +107,16 @@ pub enum CodecError {
     /// The kind byte names no message type of this schema.
     #[error("unknown message kind {0}")]
     UnknownKind(u8),
+    /// The body's CRC-32 is not the header's: bytes were corrupted.
+    #[error("{kind:?} body checksum {computed:08x} is not the header's {found:08x}: corrupted bytes")]
+    Checksum {
+        /// Kind asked for.
+        kind: MessageKind,
+        /// The header's checksum.
+        found: u32,
+        /// The body's.
+        computed: u32,
+    },
     /// The reserved header byte is not zero.
     #[error("reserved header byte is {0}, expected 0")]
     Reserved(u8),
@@ -171,10 +185,13 @@ pub fn encode<M: Message>(msg: &M) -> Result<Vec<u8>, CodecError> {
     out.extend_from_slice(&SCHEMA_VERSION.to_le_bytes());
     out.push(M::KIND as u8);
     out.push(0);
+    out.extend_from_slice(&[0; 4]);
     bincode::serde::encode_into_std_write(msg, &mut out, config()).map_err(|e| CodecError::Encode {
         kind: M::KIND,
         reason: e.to_string(),
     })?;
+    let crc = crc32fast::hash(&out[HEADER_LEN..]);
+    out[8..HEADER_LEN].copy_from_slice(&crc.to_le_bytes());
     if out.len() > MAX_MESSAGE_BYTES {
         return Err(CodecError::Oversized {
             len: out.len(),
@@ -227,6 +244,15 @@ pub fn decode<M: Message>(bytes: &[u8]) -> Result<M, CodecError> {
         });
     }
     let body = &bytes[HEADER_LEN..];
+    let found = u32::from_le_bytes([bytes[8], bytes[9], bytes[10], bytes[11]]);
+    let computed = crc32fast::hash(body);
+    if found != computed {
+        return Err(CodecError::Checksum {
+            kind: M::KIND,
+            found,
+            computed,
+        });
+    }
     let (msg, used): (M, usize) =
         bincode::serde::decode_from_slice(body, config()).map_err(|e| CodecError::Malformed {
             kind: M::KIND,

@@ -8,7 +8,8 @@
 //! | `orla/<run>/credit` | [`crate::Credit`] | learner |
 //! | `orla/<run>/eval/<actor>` | [`crate::EvalResult`] | eval actors |
 //! | `orla/<run>/metrics/<role>/<id>` | JSON object | the learner (`metrics/learner/0`, each metrics.jsonl line) |
-//! | `orla/<run>/alive/<role>/<id>` | liveliness token | every role |
+//! | `orla/<run>/alive/<role>/<id>` | liveliness token | actors, eval actors, extractors |
+//! | `orla/<run>/alive/learner/<incarnation>` | liveliness token | the learner (see [`crate::Credit::incarnation`]) |
 //! | `orla/<run>/heartbeat/<role>/<id>` | [`crate::Heartbeat`] | reserved (unused) |
 //! | `orla/<run>/extractor/detect` | [`crate::FrameBatch`] → [`crate::DetectionBatch`] | extractor (queryable) |
 //!
@@ -121,6 +122,25 @@ impl RunId {
         format!("{ROOT}/{self}/alive/{}/{id}", role.as_str())
     }
 
+    /// `orla/<run>/alive/learner/<incarnation>`: the learner's liveliness token.
+    pub fn learner_alive(&self, incarnation: u64) -> String {
+        format!("{ROOT}/{self}/alive/learner/{incarnation}")
+    }
+
+    /// Every learner token of the run (one while a learner is up).
+    pub fn learner_alive_all(&self) -> String {
+        format!("{ROOT}/{self}/alive/learner/*")
+    }
+
+    /// Parse `orla/<run>/alive/learner/<incarnation>` back into the incarnation.
+    pub fn parse_learner_alive(&self, key: &str) -> Option<u64> {
+        let n: u64 = key
+            .strip_prefix(&format!("{ROOT}/{self}/alive/learner/"))?
+            .parse()
+            .ok()?;
+        (self.learner_alive(n) == key).then_some(n)
+    }
+
     /// All liveliness tokens of the run.
     pub fn alive_all(&self) -> String {
         format!("{ROOT}/{self}/alive/**")
@@ -205,6 +225,12 @@ mod tests {
             assert_eq!(r.parse_eval(&bad), None, "{bad}");
         }
         assert_eq!(r.parse_alive(&format!("orla/{r}/alive/ghost/1")), None);
+        let learner = r.learner_alive(1_765_000_000_123);
+        assert_eq!(learner, "orla/run_2.a/alive/learner/1765000000123");
+        assert_eq!(r.parse_learner_alive(&learner), Some(1_765_000_000_123));
+        assert_eq!(r.parse_learner_alive(&r.alive(Role::Actor, 1)), None);
+        assert_eq!(r.parse_learner_alive(&format!("orla/{r}/alive/learner/01")), None);
+        assert_eq!(r.learner_alive_all(), "orla/run_2.a/alive/learner/*");
         assert_eq!(r.parse_alive(&format!("orla/{r}/alive/actor/x")), None);
     }
 

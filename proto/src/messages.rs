@@ -270,11 +270,14 @@ impl Message for ExperienceChunk {
     }
 }
 
-/// A model's weights: a version that only increases, the learner's counters when it published
-/// them, and safetensors bytes.
+/// A model's weights: the learner incarnation and a version that only increases within it, the
+/// learner's counters when it published them, and safetensors bytes.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct Weights {
-    /// Monotonic version (number of publications so far, counting from 1).
+    /// The publishing learner's incarnation (see [`Credit::incarnation`]).
+    pub incarnation: u64,
+    /// Monotonic version within the run (publications so far, counting from 1; a resumed learner
+    /// continues from its checkpoint's).
     pub version: u64,
     /// Which model the tensors are for (e.g. `gat-dueling`), checked by the receiver.
     pub model: String,
@@ -320,7 +323,11 @@ pub const MAX_ACTORS: usize = 4096;
 /// behind on updates, and together they overshoot the allowance by at most a chunk each.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct Credit {
-    /// Increments by one per credit message (receivers keep the newest).
+    /// The learner process that sent it: every learner start, fresh or resumed, is a new
+    /// incarnation, named in its liveliness token `orla/<run>/alive/learner/<incarnation>`.
+    /// Receivers take credit and weights only from the live incarnation.
+    pub incarnation: u64,
+    /// Increments by one per credit message of an incarnation (receivers keep the newest).
     pub seq: u64,
     /// Frames the run may have produced by now.
     pub frames_allowed: u64,
@@ -344,6 +351,9 @@ impl Message for Credit {
                 "per_actor has {} entries, more than {MAX_ACTORS}",
                 self.per_actor.len()
             ));
+        }
+        if self.actors as usize > MAX_ACTORS {
+            return Err(format!("actors is {}, more than {MAX_ACTORS}", self.actors));
         }
         Ok(())
     }

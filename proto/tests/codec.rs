@@ -87,6 +87,7 @@ fn samples() -> Vec<(MessageKind, Vec<u8>)> {
         (
             MessageKind::Weights,
             encode(&Weights {
+                incarnation: 1,
                 version: 4,
                 model: "gat-dueling".into(),
                 frames: 1_000,
@@ -130,6 +131,7 @@ fn samples() -> Vec<(MessageKind, Vec<u8>)> {
         (
             MessageKind::Credit,
             encode(&Credit {
+                incarnation: 1,
                 seq: 3,
                 frames_allowed: 5_000,
                 frames_ingested: 4_200,
@@ -239,6 +241,7 @@ fn invariants_are_checked_on_decode_and_encode() {
     let mut bytes = encode(&graph(1)).unwrap();
     let last = bytes.len() - 4;
     bytes[last..].copy_from_slice(&f32::INFINITY.to_le_bytes());
+    reseal(&mut bytes);
     let e = decode::<SymbolicGraph>(&bytes).unwrap_err();
     assert!(
         matches!(&e, CodecError::Invalid { reason, .. } if reason.contains("not finite")),
@@ -270,10 +273,12 @@ fn oversized_input_and_huge_length_prefixes_are_refused_without_allocating() {
     v.pop(); // the zero length of `pixels`
     v.push(0xFD); // bincode varint: u64 follows
     v.extend_from_slice(&(1u64 << 60).to_le_bytes());
+    reseal(&mut v);
     let e = decode::<FrameBatch>(&v).unwrap_err();
     assert!(matches!(e, CodecError::Malformed { .. }), "{e}");
     // Encoding something over the limit is refused too.
     let huge = Weights {
+        incarnation: 1,
         version: 1,
         model: "x".into(),
         frames: 0,
@@ -292,12 +297,13 @@ fn random_bytes_never_panic() {
     for i in 0..20_000 {
         let len = rng.random_range(0..300);
         let mut bytes: Vec<u8> = (0..len).map(|_| rng.random()).collect();
-        if i % 2 == 0 && bytes.len() >= 8 {
-            // Half of them with a valid header, so the body parser is exercised.
+        if i % 2 == 0 && bytes.len() >= 12 {
+            // Half of them with a valid header and checksum, so the body parser is exercised.
             bytes[..4].copy_from_slice(b"ORLA");
             bytes[4..6].copy_from_slice(&SCHEMA_VERSION.to_le_bytes());
-            bytes[6] = rng.random_range(1..=8);
+            bytes[6] = rng.random_range(1..=9);
             bytes[7] = 0;
+            reseal(&mut bytes);
         }
         accepted += decode_all(&bytes);
     }
@@ -321,7 +327,58 @@ fn mutated_messages_never_panic() {
                     }
                 }
             }
+            if rng.random() {
+                // A body mutated behind a valid checksum reaches the parser and the invariants.
+                reseal(&mut m);
+            }
             decode_all(&m);
+        }
+    }
+}
+
+/// Decode `bytes` as the message type of `kind`, the message dropped.
+fn decode_as(kind: MessageKind, bytes: &[u8]) -> Result<(), CodecError> {
+    match kind {
+        MessageKind::FrameBatch => decode::<FrameBatch>(bytes).map(drop),
+        MessageKind::DetectionBatch => decode::<DetectionBatch>(bytes).map(drop),
+        MessageKind::SymbolicGraph => decode::<SymbolicGraph>(bytes).map(drop),
+        MessageKind::ExperienceChunk => decode::<ExperienceChunk>(bytes).map(drop),
+        MessageKind::Weights => decode::<Weights>(bytes).map(drop),
+        MessageKind::EvalResult => decode::<EvalResult>(bytes).map(drop),
+        MessageKind::Metrics => decode::<Metrics>(bytes).map(drop),
+        MessageKind::Heartbeat => decode::<Heartbeat>(bytes).map(drop),
+        MessageKind::Credit => decode::<Credit>(bytes).map(drop),
+    }
+}
+
+/// Rewrite the header's checksum for the (mutated) body, as a buggy or hostile peer would.
+fn reseal(bytes: &mut [u8]) {
+    if bytes.len() >= 12 {
+        let crc = crc32fast::hash(&bytes[12..]);
+        bytes[8..12].copy_from_slice(&crc.to_le_bytes());
+    }
+}
+
+#[test]
+fn a_corrupted_body_byte_is_refused_by_the_checksum_before_decoding() {
+    let mut rng = rand::rngs::SmallRng::seed_from_u64(3);
+    for (kind, bytes) in samples() {
+        // Every body byte, each changed once, and three bytes at random positions 200 times.
+        let mut corruptions: Vec<Vec<usize>> = (12..bytes.len()).map(|i| vec![i]).collect();
+        corruptions.extend((0..200).map(|_| (0..3).map(|_| rng.random_range(12..bytes.len())).collect()));
+        for positions in corruptions {
+            let mut m = bytes.clone();
+            for &i in &positions {
+                m[i] ^= rng.random_range(1..=255u8);
+            }
+            if m == bytes {
+                continue; // two changes of one byte undid each other
+            }
+            let refused = matches!(decode_as(kind, &m), Err(CodecError::Checksum { .. }));
+            assert!(
+                refused,
+                "{kind:?} with bytes {positions:?} changed was not refused by the checksum"
+            );
         }
     }
 }

@@ -116,8 +116,8 @@ pub fn actor(a: ActorArgs) -> Result<()> {
     let _ = session.close().wait();
     let s = result?;
     println!(
-        "actor {id} done: {} frames, {} messages, weights versions {}..(+{} applied), {} garbage dropped",
-        s.frames, s.published, s.first_version, s.weights_applied, s.garbage
+        "actor {id} done: {} frames, {} messages, weights versions {}..(+{} applied), {} garbage dropped, {} credit and {} weights refused",
+        s.frames, s.published, s.first_version, s.weights_applied, s.garbage, s.refused.0, s.refused.1
     );
     Ok(())
 }

@@ -114,15 +114,62 @@ fn deliver<M>(tx: &SyncSender<Received<M>>, r: Received<M>, counters: &Counters)
     }
 }
 
-/// Put `m` in `slot` when the slot is empty or `m` is newer by `order` than what it holds (a tie
-/// keeps the value already there); whether `m` was kept.
-fn keep_newer<M>(slot: &Mutex<Option<M>>, m: M, order: impl Fn(&M) -> u64) -> bool {
+/// A message's place in a [`Keep`]'s order.
+type OrderFn<M> = dyn Fn(&M) -> (u64, u64) + Send + Sync;
+
+/// Which messages a [`Latest`] keeps: those `accept` allows, the newest by `order` (a pair such as
+/// `(incarnation, seq)`, compared lexicographically). A held message that `accept` no longer
+/// allows (its sender is gone) is not handed out and gives way to any allowed one.
+pub struct Keep<M> {
+    order: Box<OrderFn<M>>,
+    accept: Box<dyn Fn(&M) -> bool + Send + Sync>,
+}
+
+impl<M> Keep<M> {
+    /// Keep every message, the newest by `order`.
+    pub fn newest(order: impl Fn(&M) -> (u64, u64) + Send + Sync + 'static) -> Self {
+        Self {
+            order: Box::new(order),
+            accept: Box::new(|_| true),
+        }
+    }
+
+    /// Keep only the messages `accept` allows (asked again whenever the held one is read).
+    pub fn only(self, accept: impl Fn(&M) -> bool + Send + Sync + 'static) -> Self {
+        Self {
+            accept: Box::new(accept),
+            ..self
+        }
+    }
+
+    /// Whether `m` is allowed now.
+    pub fn accepts(&self, m: &M) -> bool {
+        (self.accept)(m)
+    }
+}
+
+/// Put `m` in `slot` when `keep` allows it and the slot is empty, holds a message no longer
+/// allowed, or holds an older one by `keep`'s order (a tie keeps the value already there);
+/// whether `m` was kept.
+fn keep_newer<M>(slot: &Mutex<Option<M>>, m: M, keep: &Keep<M>) -> bool {
+    if !keep.accepts(&m) {
+        return false;
+    }
     let mut g = slot.lock().unwrap_or_else(|e| e.into_inner());
-    let newer = g.as_ref().is_none_or(|old| order(&m) > order(old));
+    let newer = g
+        .as_ref()
+        .is_none_or(|old| !keep.accepts(old) || (keep.order)(&m) > (keep.order)(old));
     if newer {
         *g = Some(m);
     }
     newer
+}
+
+fn send_err(key: &str) -> impl FnOnce(zenoh::Error) -> TransportError + '_ {
+    move |e| TransportError::Send {
+        key: key.to_string(),
+        reason: e.to_string(),
+    }
 }
 
 fn declare_err<'a>(what: &'static str, key: &'a str) -> impl FnOnce(zenoh::Error) -> TransportError + 'a {
@@ -158,49 +205,55 @@ pub fn subscribe<M: Message + Send + 'static>(
 }
 
 /// The newest value seen on a key (by the message's own order, so a late, older message never
-/// replaces a newer one), shared between Zenoh's thread and the consumer.
+/// replaces a newer one), shared between Zenoh's thread and the consumer. What it keeps is
+/// decided by a [`Keep`].
 pub struct Latest<M> {
     slot: Arc<Mutex<Option<M>>>,
+    keep: Arc<Keep<M>>,
     _subscriber: Subscriber<()>,
 }
 
 impl<M: Clone> Latest<M> {
-    /// The newest value, if any arrived.
+    /// The newest value, if one arrived that is still allowed.
     pub fn get(&self) -> Option<M> {
-        self.slot.lock().unwrap_or_else(|e| e.into_inner()).clone()
+        self.with(|m| m.cloned())
     }
 
-    /// Apply `f` to the newest value without cloning it.
+    /// Apply `f` to the newest value still allowed, without cloning it.
     pub fn with<R>(&self, f: impl FnOnce(Option<&M>) -> R) -> R {
-        f(self.slot.lock().unwrap_or_else(|e| e.into_inner()).as_ref())
+        let g = self.slot.lock().unwrap_or_else(|e| e.into_inner());
+        f(g.as_ref().filter(|m| self.keep.accepts(m)))
     }
 
-    /// Offer a value obtained otherwise (e.g. by a query); kept if newer than what is held.
-    pub fn offer(&self, m: M, order: impl Fn(&M) -> u64) {
-        keep_newer(&self.slot, m, order);
+    /// Offer a value obtained otherwise (e.g. by a query); kept on the same rule as the
+    /// subscription's.
+    pub fn offer(&self, m: M) {
+        keep_newer(&self.slot, m, &self.keep);
     }
 }
 
-/// Subscribe to `key`, keeping only the message with the largest `order`.
+/// Subscribe to `key`, keeping what `keep` says.
 pub fn subscribe_latest<M: Message + Send + Clone + 'static>(
     session: &Session,
     key: &str,
     counters: Arc<Counters>,
-    order: fn(&M) -> u64,
+    keep: Keep<M>,
 ) -> Result<Latest<M>> {
     let slot: Arc<Mutex<Option<M>>> = Arc::new(Mutex::new(None));
-    let s = slot.clone();
+    let keep = Arc::new(keep);
+    let (s, k) = (slot.clone(), keep.clone());
     let subscriber = session
         .declare_subscriber(key.to_string())
         .callback(move |sample| {
             if let Some(r) = decode_sample::<M>(&sample, &counters) {
-                keep_newer(&s, r.msg, order);
+                keep_newer(&s, r.msg, &k);
             }
         })
         .wait()
         .map_err(declare_err("a subscriber", key))?;
     Ok(Latest {
         slot,
+        keep,
         _subscriber: subscriber,
     })
 }
@@ -237,10 +290,7 @@ impl<M: Message> TypedPublisher<M> {
 
     /// Send bytes already encoded as `M`.
     pub fn put_encoded(&self, bytes: Vec<u8>) -> Result<()> {
-        self.publisher.put(bytes).wait().map_err(|e| TransportError::Send {
-            key: self.key.clone(),
-            reason: e.to_string(),
-        })
+        self.publisher.put(bytes).wait().map_err(send_err(&self.key))
     }
 }
 
@@ -250,10 +300,7 @@ pub fn put_json(session: &Session, key: &str, value: &serde_json::Value) -> Resu
         .put(key.to_string(), value.to_string().into_bytes())
         .congestion_control(CongestionControl::Block)
         .wait()
-        .map_err(|e| TransportError::Send {
-            key: key.to_string(),
-            reason: e.to_string(),
-        })
+        .map_err(send_err(key))
 }
 
 /// Bytes a queryable answers with; replaced as newer values are published.
@@ -287,10 +334,7 @@ pub fn query_latest<M: Message>(
         .get(key.to_string())
         .timeout(timeout)
         .wait()
-        .map_err(|e| TransportError::Send {
-            key: key.to_string(),
-            reason: e.to_string(),
-        })?;
+        .map_err(send_err(key))?;
     while let Ok(reply) = replies.recv() {
         if let Ok(sample) = reply.result() {
             if let Some(r) = decode_sample::<M>(sample, counters) {
@@ -332,16 +376,43 @@ impl Membership {
 /// Watch the liveliness tokens under `key` (those already declared arrive first as joins).
 pub fn watch_members(session: &Session, key: &str) -> Result<(Receiver<Membership>, Subscriber<()>)> {
     let (tx, rx) = std::sync::mpsc::channel();
-    let sub = session
+    let sub = on_members(session, key, move |m| {
+        let _ = tx.send(m);
+    })?;
+    Ok((rx, sub))
+}
+
+/// Call `f` on Zenoh's thread for every join and leave of a liveliness token under `key` (those
+/// already declared arrive first as joins).
+pub fn on_members(
+    session: &Session,
+    key: &str,
+    f: impl Fn(Membership) + Send + Sync + 'static,
+) -> Result<Subscriber<()>> {
+    session
         .liveliness()
         .declare_subscriber(key.to_string())
         .history(true)
-        .callback(move |sample| {
-            let _ = tx.send(Membership::of(sample.kind(), sample.key_expr().as_str()));
-        })
+        .callback(move |sample| f(Membership::of(sample.kind(), sample.key_expr().as_str())))
         .wait()
-        .map_err(declare_err("a liveliness subscriber", key))?;
-    Ok((rx, sub))
+        .map_err(declare_err("a liveliness subscriber", key))
+}
+
+/// The keys of the liveliness tokens under `key` that answer within `timeout`.
+pub fn live_tokens(session: &Session, key: &str, timeout: Duration) -> Result<Vec<String>> {
+    let replies = session
+        .liveliness()
+        .get(key.to_string())
+        .timeout(timeout)
+        .wait()
+        .map_err(send_err(key))?;
+    let mut keys = Vec::new();
+    while let Ok(reply) = replies.recv() {
+        if let Ok(sample) = reply.result() {
+            keys.push(sample.key_expr().as_str().to_string());
+        }
+    }
+    Ok(keys)
 }
 
 #[cfg(test)]
@@ -404,6 +475,7 @@ mod tests {
         let c = Counters::new();
         let good = encode(&beat(1)).unwrap();
         let credit = encode(&Credit {
+            incarnation: 1,
             seq: 1,
             frames_allowed: 10,
             frames_ingested: 0,
@@ -416,8 +488,8 @@ mod tests {
             (vec![], "shorter than"),
             (b"not an orla message".to_vec(), "not an orla message"),
             (credit, "message kind"),
-            ([good.clone(), vec![0]].concat(), "trailing bytes"),
-            (good[..good.len() - 1].to_vec(), "malformed"),
+            ([good.clone(), vec![0]].concat(), "corrupted bytes"),
+            (good[..good.len() - 1].to_vec(), "corrupted bytes"),
         ];
         for (i, (bytes, reason)) in cases.iter().enumerate() {
             let key = format!("orla/run/heartbeat/{i}");
@@ -481,19 +553,49 @@ mod tests {
     #[test]
     fn the_slot_keeps_the_largest_order_and_a_tie_keeps_the_first() {
         let slot = Mutex::new(None);
-        let seq = |h: &Heartbeat| h.seq;
-        assert!(keep_newer(&slot, beat(5), seq), "an empty slot takes anything");
+        let seq = Keep::newest(|h: &Heartbeat| (0, h.seq));
+        assert!(keep_newer(&slot, beat(5), &seq), "an empty slot takes anything");
         assert!(
-            !keep_newer(&slot, beat(3), seq),
+            !keep_newer(&slot, beat(3), &seq),
             "an older message never replaces a newer one"
         );
-        assert!(keep_newer(&slot, beat(7), seq));
+        assert!(keep_newer(&slot, beat(7), &seq));
         let tie = Heartbeat { id: 99, ..beat(7) };
-        assert!(!keep_newer(&slot, tie, seq));
+        assert!(!keep_newer(&slot, tie, &seq));
         assert_eq!(slot.lock().unwrap().as_ref(), Some(&beat(7)));
-        // The order is the caller's: by `unix_ms` descending the smaller time is newer.
-        assert!(keep_newer(&slot, beat(2), |h| u64::MAX - h.unix_ms));
-        assert_eq!(slot.lock().unwrap().as_ref().map(|h| h.seq), Some(2));
+        // The order is the caller's, compared as a pair: the first element decides first.
+        let by_id = Keep::newest(|h: &Heartbeat| (u64::from(h.id), h.seq));
+        assert!(keep_newer(&slot, Heartbeat { id: 4, ..beat(1) }, &by_id));
+        assert_eq!(slot.lock().unwrap().as_ref().map(|h| (h.id, h.seq)), Some((4, 1)));
+    }
+
+    #[test]
+    fn a_held_message_no_longer_allowed_gives_way_and_is_not_handed_out() {
+        // Allowed: heartbeats of the id in `live` (as actors allow only the live learner's).
+        let live = Arc::new(AtomicU64::new(3));
+        let l = live.clone();
+        let keep = Keep::newest(|h: &Heartbeat| (0, h.seq)).only(move |h| u64::from(h.id) == l.load(Ordering::SeqCst));
+        let slot = Mutex::new(None);
+        assert!(
+            !keep_newer(&slot, Heartbeat { id: 9, ..beat(1) }, &keep),
+            "a stranger's is refused"
+        );
+        assert!(keep_newer(&slot, beat(50), &keep));
+        live.store(4, Ordering::SeqCst);
+        assert!(
+            keep_newer(&slot, Heartbeat { id: 4, ..beat(1) }, &keep),
+            "the new sender's first message replaces the gone sender's, whatever its order"
+        );
+        assert!(
+            !keep_newer(&slot, beat(60), &keep),
+            "the gone sender's later messages are refused"
+        );
+        live.store(5, Ordering::SeqCst);
+        let g = slot.lock().unwrap();
+        assert!(
+            g.as_ref().is_some_and(|h| !keep.accepts(h)),
+            "held, but not allowed any more"
+        );
     }
 
     #[test]
@@ -574,7 +676,13 @@ mod tests {
         let inbox_counters = Counters::new();
         let inbox = subscribe::<Heartbeat>(&b, key, 2, inbox_counters.clone()).unwrap();
         let latest_counters = Counters::new();
-        let latest = subscribe_latest::<Heartbeat>(&b, key, latest_counters.clone(), |h| h.seq).unwrap();
+        let latest = subscribe_latest::<Heartbeat>(
+            &b,
+            key,
+            latest_counters.clone(),
+            Keep::newest(|h: &Heartbeat| (0, h.seq)),
+        )
+        .unwrap();
         let publisher = TypedPublisher::<Heartbeat>::new(&a, key).unwrap();
 
         // Until the subscription has reached the publisher's side, puts go nowhere: repeat one.
@@ -603,9 +711,9 @@ mod tests {
         assert_eq!(got, [10, 3], "one publisher's messages arrive in order");
         std::thread::sleep(Duration::from_millis(100));
         assert_eq!(latest.get().map(|h| h.seq), Some(10));
-        latest.offer(beat(4), |h| h.seq);
+        latest.offer(beat(4));
         assert_eq!(latest.with(|h| h.map(|h| h.seq)), Some(10), "an older offer is refused");
-        latest.offer(beat(11), |h| h.seq);
+        latest.offer(beat(11));
         assert_eq!(latest.get().map(|h| h.seq), Some(11));
 
         // Garbage on the key: counted by both receivers, never delivered.

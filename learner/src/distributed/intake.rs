@@ -3,7 +3,9 @@
 //!
 //! A chunk must name a training instance of this run by index *and* spec; a gap in an actor's
 //! sequence numbers (a lost chunk, a restarted actor) starts its accumulator afresh rather than
-//! joining steps that did not follow each other; a transition the network cannot read drops the
+//! joining steps that did not follow each other; a stream begins at its first chunk's number (a
+//! restarted learner joins actors mid-way, which loses nothing); an actor's stream is freed when
+//! its liveliness token goes; a transition the network cannot read drops the
 //! rest of its chunk. Everything refused is counted, never fatal. No Zenoh here: the learner role
 //! hands chunks in, so these rules are unit-tested directly.
 
@@ -33,10 +35,10 @@ struct Stream {
 }
 
 impl Stream {
-    fn new(instance: usize, n_step: usize, gamma: f64) -> Self {
+    fn new(instance: usize, next_seq: u64, n_step: usize, gamma: f64) -> Self {
         Self {
             instance,
-            next_seq: 0,
+            next_seq,
             nstep: NStep::new(n_step, gamma),
             decoder: ObsDecoder::new(),
             ingested: 0,
@@ -216,11 +218,20 @@ impl Intake {
             .collect()
     }
 
-    /// Mark actor `id`'s stream up or down (its liveliness token came or went).
+    /// Actor `id`'s liveliness token came or went: a stream it has is marked up, or freed.
     pub fn set_alive(&mut self, id: u32, alive: bool) {
-        if let Some(s) = self.streams.get_mut(&id) {
-            s.alive = alive;
+        if alive {
+            if let Some(s) = self.streams.get_mut(&id) {
+                s.alive = true;
+            }
+        } else {
+            self.streams.remove(&id);
         }
+    }
+
+    /// Actor streams held (up or not).
+    pub fn streams(&self) -> usize {
+        self.streams.len()
     }
 
     /// Check one chunk, then feed its transitions through the actor's n-step accumulator into its
@@ -237,10 +248,10 @@ impl Intake {
         let s = self
             .streams
             .entry(chunk.actor_id)
-            .or_insert_with(|| Stream::new(i, n_step, gamma));
+            .or_insert_with(|| Stream::new(i, chunk.seq, n_step, gamma));
         if (chunk.seq == 0 && s.next_seq > 0) || s.instance != i {
             tracing::info!(actor = chunk.actor_id, instance = i, "actor stream restarted");
-            *s = Stream::new(i, n_step, gamma);
+            *s = Stream::new(i, 0, n_step, gamma);
         } else if chunk.seq < s.next_seq {
             self.rejected.stale += 1;
             return;
@@ -452,8 +463,21 @@ mod tests {
         intake.set_alive(2, false);
         assert_eq!(intake.alive_instances(), vec![false, false]);
         assert_eq!(intake.live_streams(), 0);
+        assert_eq!(intake.streams(), 0, "a departed actor's stream is freed");
         intake.ingest(chunk(2, 0, 1, 2), 1);
         assert_eq!(intake.alive_instances(), vec![true, false]);
+        assert_eq!(intake.lost_chunks(), 0);
+    }
+
+    #[test]
+    fn a_stream_first_seen_mid_sequence_starts_there_without_a_loss() {
+        // A restarted learner meets actors that have sent for a while.
+        let mut intake = intake();
+        intake.ingest(chunk(5, 1, 700, 2), 1);
+        intake.ingest(chunk(5, 1, 701, 2), 1);
+        assert_eq!((intake.lost_chunks(), intake.rejected(), intake.frames()), (0, 0, 4));
+        intake.ingest(chunk(5, 1, 703, 2), 1);
+        assert_eq!(intake.lost_chunks(), 1, "a gap after the first chunk is still a loss");
     }
 
     #[test]

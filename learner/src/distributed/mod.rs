@@ -7,7 +7,8 @@
 //!    validated on Zenoh's thread (`orla_transport::wire`), checked and fed into the replay.
 //! 2. **Membership**: liveliness tokens `orla/<run>/alive/<role>/<id>` say who is up; an instance
 //!    is *alive* while one of the actors that fed it is. Updates take the alive instances
-//!    round-robin, so a dead instance's stale buffer stops being replayed.
+//!    round-robin, so a dead instance's stale buffer stops being replayed. With no actor up the
+//!    learner says so every few seconds.
 //! 3. **Updates** while fewer have been done than the frames ingested pay for (the serial
 //!    [`UpdateSchedule`]). Every `weights_every` updates the online weights are published
 //!    (versions only increase) and kept for the `weights/latest` queryable, so a late or
@@ -22,6 +23,11 @@
 //!    `checkpoint_every_s` is set, whenever that many seconds have passed since the last one
 //!    (`CheckpointClock`); `--resume` continues from the latest (the records past it set aside,
 //!    see `rundir`).
+//!
+//! Every start, fresh or resumed, is a new **incarnation** (a number larger than the checkpoint's,
+//! from the wall clock): its liveliness token is `orla/<run>/alive/learner/<incarnation>` and its
+//! credit and weights carry it, so actors follow a restarted learner at once and ignore a dead
+//! one's late messages. A learner refuses to start while another's token is up on the run id.
 //!
 //! ε falls by `eps_decay` per episode of the whole run (the learner counts them from the chunks and
 //! sends ε with the weights), as in serial mode.
@@ -110,7 +116,7 @@ struct Links {
 }
 
 impl Links {
-    fn declare(session: &Session, run: &RunId, queue: usize) -> Result<Self> {
+    fn declare(session: &Session, run: &RunId, queue: usize, incarnation: u64) -> Result<Self> {
         let counters = Counters::new();
         let experience = wire::subscribe::<ExperienceChunk>(session, &run.experience_all(), queue, counters.clone())?;
         let evals = wire::subscribe::<EvalResult>(session, &run.eval_all(), 1024, counters.clone())?;
@@ -125,7 +131,7 @@ impl Links {
             credit: TypedPublisher::<Credit>::new(session, &run.credit())?,
             _queryable: wire::serve_latest(session, &run.weights_latest(), latest.clone())?,
             latest,
-            _token: wire::declare_token(session, &run.alive(Role::Learner, 0))?,
+            _token: wire::declare_token(session, &run.learner_alive(incarnation))?,
             metrics_key: run.metrics(Role::Learner, 0),
             counters,
         })
@@ -156,6 +162,10 @@ struct Learner<'a> {
     rate: RateClock,
     credit_seq: u64,
     last_credit: (Instant, u64),
+    /// This learner process's incarnation (see the module docs).
+    incarnation: u64,
+    /// When the learner last had an actor up, or last said it had none.
+    actors_seen: Instant,
 }
 
 impl<'a> Learner<'a> {
@@ -186,7 +196,9 @@ impl<'a> Learner<'a> {
             tracing::info!(checkpoint = %r.checkpoint.display(), frames, updates = meta.updates, version, "resumed");
         }
         let schedule = UpdateSchedule::new(&cfg.dqn, learn).resumed(frames, dqn.updates());
-        let links = Links::declare(session, &settings.run_id, cfg.distributed.queue)?;
+        let after = start.resumed.as_ref().map_or(0, |r| r.meta.incarnation);
+        let incarnation = claim_run(session, &settings.run_id, after)?;
+        let links = Links::declare(session, &settings.run_id, cfg.distributed.queue, incarnation)?;
         let mut intake = Intake::new(start.spec, start.train_names.clone(), learn, &cfg.dqn);
         intake.resume_counts(frames, episodes);
         let mut learner = Self {
@@ -209,12 +221,14 @@ impl<'a> Learner<'a> {
             rate: RateClock::new(frames),
             credit_seq: 0,
             last_credit: (Instant::now(), u64::MAX),
+            incarnation,
+            actors_seen: Instant::now(),
             dqn,
             start,
         };
         learner.publish_weights(false)?;
         tracing::info!(run = %learner.run, dir = %learner.start.dir.path().display(),
-            instances = learner.start.train_names.len(), "learner up");
+            instances = learner.start.train_names.len(), incarnation, "learner up");
         Ok(learner)
     }
 
@@ -282,6 +296,13 @@ impl<'a> Learner<'a> {
                 _ => {}
             }
         }
+        if !self.actor_tokens.is_empty() || self.intake.live_streams() > 0 {
+            self.actors_seen = Instant::now();
+        } else if self.actors_seen.elapsed() >= NO_ACTOR_WARNING {
+            tracing::warn!(run = %self.run, frames = self.intake.frames(),
+                "no live actor: waiting for actors (start `orla actor --run-id {}`)", self.run);
+            self.actors_seen = Instant::now();
+        }
     }
 
     /// The updates the ingested frames pay for, at most 8 a pass so that ingest keeps up; whether
@@ -310,6 +331,7 @@ impl<'a> Learner<'a> {
     fn publish_weights(&mut self, last: bool) -> Result<()> {
         self.version += 1;
         let w = Weights {
+            incarnation: self.incarnation,
             version: self.version,
             model: self.start.spec.model_name().to_string(),
             frames: self.intake.frames(),
@@ -335,6 +357,7 @@ impl<'a> Learner<'a> {
         }
         self.credit_seq += 1;
         self.links.credit.put(&Credit {
+            incarnation: self.incarnation,
             seq: self.credit_seq,
             frames_allowed: allowed,
             frames_ingested: self.intake.frames(),
@@ -446,6 +469,7 @@ impl<'a> Learner<'a> {
             updates: self.dqn.updates(),
             epsilon: self.epsilon(),
             weights_version: self.version,
+            incarnation: self.incarnation,
         };
         let meta = checkpoint_meta(self.resolved, self.start.spec, counters);
         self.dqn.write_checkpoint(self.start.dir.path(), &meta)?;
@@ -477,8 +501,8 @@ impl<'a> Learner<'a> {
         )
     }
 
-    /// The end: a last metrics line, the last weights for the eval actor, actors told to stop, a
-    /// checkpoint, the final evaluations (unless interrupted).
+    /// The end: a last metrics line, the last weights for the eval actor, a checkpoint; unless
+    /// interrupted, actors told to stop and the final evaluations.
     fn finish(
         mut self,
         interrupted: bool,
@@ -488,14 +512,18 @@ impl<'a> Learner<'a> {
         let frames = self.intake.frames();
         self.write_metrics_line()?;
         self.publish_weights(!interrupted)?;
-        self.links.credit.put(&Credit {
-            seq: self.credit_seq + 1,
-            frames_allowed: frames,
-            frames_ingested: frames,
-            actors: 0,
-            per_actor: Vec::new(),
-            done: true,
-        })?;
+        if !interrupted {
+            // Interrupted, the run is not over: actors wait for a resumed learner instead.
+            self.links.credit.put(&Credit {
+                incarnation: self.incarnation,
+                seq: self.credit_seq + 1,
+                frames_allowed: frames,
+                frames_ingested: frames,
+                actors: 0,
+                per_actor: Vec::new(),
+                done: true,
+            })?;
+        }
         self.write_checkpoint()?;
         if !interrupted {
             self.final_evaluations(shutdown)?;
@@ -545,6 +573,29 @@ impl<'a> Learner<'a> {
         }
         Ok(())
     }
+}
+
+/// How often a learner with no actor up says so.
+const NO_ACTOR_WARNING: Duration = Duration::from_secs(5);
+
+/// How long a starting learner listens for another learner's token on its run id.
+const CLAIM_TIMEOUT: Duration = Duration::from_secs(1);
+
+/// Claim `run` for a new learner incarnation: refused while another learner's token is up on it;
+/// else the incarnation, the wall clock in milliseconds, or `after + 1` if that is larger (a
+/// resumed learner's clock set back still gives a larger one than its checkpoint's).
+fn claim_run(session: &Session, run: &RunId, after: u64) -> Result<u64> {
+    let live = wire::live_tokens(session, &run.learner_alive_all(), CLAIM_TIMEOUT)?;
+    if let Some(incarnation) = live.iter().find_map(|k| run.parse_learner_alive(k)) {
+        return Err(LearnerError::RunTaken {
+            run: run.to_string(),
+            incarnation,
+        });
+    }
+    let now_ms = std::time::SystemTime::now()
+        .duration_since(std::time::UNIX_EPOCH)
+        .map_or(0, |d| d.as_millis() as u64);
+    Ok(now_ms.max(after + 1))
 }
 
 /// When the learner checkpoints: at every `train.checkpoint_every` frames, and also once

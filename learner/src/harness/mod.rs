@@ -139,6 +139,8 @@ pub struct Counters {
     pub epsilon: f64,
     /// Weights versions published (0 in serial mode).
     pub weights_version: u64,
+    /// The learner incarnation (0 in serial mode).
+    pub incarnation: u64,
 }
 
 /// The `checkpoint.json` of a run of `resolved` training `spec`, at `counters`.
@@ -152,6 +154,7 @@ pub fn checkpoint_meta(resolved: &Resolved, spec: NetSpec, counters: Counters) -
         updates: counters.updates,
         epsilon: counters.epsilon,
         weights_version: counters.weights_version,
+        incarnation: counters.incarnation,
     }
 }
 

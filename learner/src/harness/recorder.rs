@@ -105,6 +105,7 @@ impl<'a> Recorder<'a> {
             updates: trained.updates(),
             epsilon: trained.epsilon(),
             weights_version: 0,
+            incarnation: 0,
         };
         let meta = checkpoint_meta(self.resolved, self.start.spec, counters);
         trained.write_checkpoint(self.start.dir.path(), &meta)

@@ -231,6 +231,7 @@ fn broadcast(
 ) -> Result<()> {
     let net = QNetwork::new(spec, 1, &candle_core::Device::Cpu)?;
     let weights = Weights {
+        incarnation: 1,
         version: 1,
         model: spec.model_name().into(),
         frames: 0,
@@ -311,6 +312,7 @@ fn broadcast(
 fn query(report: &Report, learner: &Session, actor: &Session, seconds: f64) -> Result<()> {
     let net = QNetwork::new(gat_spec(), 1, &candle_core::Device::Cpu)?;
     let bytes = encode(&Weights {
+        incarnation: 1,
         version: 7,
         model: gat_spec().model_name().into(),
         frames: 0,
