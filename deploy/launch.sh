@@ -1,17 +1,21 @@
 #!/usr/bin/env bash
 # Start one orla run as separate processes on this machine: a Zenoh router (unless --connect names
 # one), the learner, N actors per training instance, the eval actor and (method `orla`) the
-# extractor service. One log per process goes to <run dir>/logs/; Ctrl-C (or SIGTERM) stops them.
+# extractor service, each under a supervisor that restarts it when it dies. One log per process
+# goes to <run dir>/logs/ (restarts to logs/launch.log); Ctrl-C (or SIGTERM) stops them.
 #
 #   deploy/launch.sh CONFIG [--actors-per-instance N] [--connect ENDPOINT] [--port P]
-#                           [--run-dir DIR] [--run-id ID] [--set KEY=VALUE]...
+#                           [--run-dir DIR] [--run-id ID] [--set KEY=VALUE]... [--no-restart-learner]
 #   deploy/launch.sh --resume RUN_DIR [the same options but --run-dir]
 #
-# Environment: ORLA (the binary; default target/release/orla if built, else `orla` on PATH).
-# See deploy/README.md for actors on other machines.
+# A role that exits non-zero or is killed is restarted after 1 s, then 2, 4... up to 30 s (back to
+# 1 s once it has run for a minute); the learner is restarted with --resume RUN_DIR. With
+# --no-restart-learner a dead learner stops the whole run instead (exit status 3). A clean exit is
+# final: the learner's ends the run. Environment: ORLA (the binary; default target/release/orla if
+# built, else `orla` on PATH). See deploy/README.md for actors on other machines.
 set -euo pipefail
 
-usage() { sed -n '2,10p' "$0" | sed 's/^# \{0,1\}//'; exit "${1:-2}"; }
+usage() { sed -n '2,15p' "$0" | sed 's/^# \{0,1\}//'; exit "${1:-2}"; }
 [[ $# -ge 1 ]] || usage
 [[ "$1" == "-h" || "$1" == "--help" ]] && usage 0
 resume=""
@@ -24,7 +28,7 @@ else
 fi
 [[ -f "$config" ]] || { echo "launch.sh: config $config: no such file" >&2; exit 2; }
 
-per=""; connect=""; port=7447; run_dir=""; run_id=""; sets=()
+per=""; connect=""; port=""; run_dir=""; run_id=""; sets=(); restart_learner=1
 while [[ $# -gt 0 ]]; do
   case "$1" in
     --actors-per-instance) per=$2; shift 2 ;;
@@ -33,11 +37,13 @@ while [[ $# -gt 0 ]]; do
     --run-dir) run_dir=$2; shift 2 ;;
     --run-id) run_id=$2; shift 2 ;;
     --set) sets+=(--set "$2"); shift 2 ;;
+    --no-restart-learner) restart_learner=0; shift ;;
     -h|--help) usage 0 ;;
     *) echo "launch.sh: unknown argument $1" >&2; usage ;;
   esac
 done
 [[ -z "$per" || "$per" =~ ^[1-9][0-9]*$ ]] || { echo "launch.sh: --actors-per-instance $per: expected a positive integer" >&2; exit 2; }
+[[ -z "$port" || "$port" =~ ^[1-9][0-9]*$ ]] || { echo "launch.sh: --port $port: expected a port number" >&2; exit 2; }
 
 here=$(cd "$(dirname "$0")/.." && pwd)
 orla=${ORLA:-}
@@ -46,7 +52,14 @@ if [[ -z "$orla" ]]; then
 fi
 command -v "$orla" >/dev/null || { echo "launch.sh: no orla binary ($orla); build with cargo build --release or set ORLA" >&2; exit 2; }
 
-stamp=$(date +%Y%m%d-%H%M%S)
+# A port nothing listens on yet, from 7447 up (two launches on one machine get two routers).
+port_taken() { (exec 3<>"/dev/tcp/127.0.0.1/$1") 2>/dev/null; }
+if [[ -z "$connect" && -z "$port" ]]; then
+  port=7447
+  while port_taken "$port"; do port=$((port + 1)); done
+fi
+# Unique to the millisecond and the process, so two launches never share a run id or directory.
+stamp=$(date +%Y%m%d-%H%M%S-%3N)-$$
 name=$(sed -n 's/^name *= *"\(.*\)"/\1/p' "$config" | head -n1)
 name=${name:-run}
 run_id=${run_id:-$name-$stamp}
@@ -63,45 +76,89 @@ common=(--run-id "$run_id" --connect "$endpoint" "${sets[@]}")
 [[ -n "$per" ]] && common+=(--set "distributed.actors_per_instance=$per")
 per=${per:-1}
 
+say() { echo "launch.sh: $*" | tee -a "$logs/launch.log" >&2; }
+
+# supervise NAME LOG MAX_RESTARTS CMD...: run CMD (appending to LOG) in the background and start
+# it again, with backoff, whenever it exits non-zero, at most MAX_RESTARTS times in a row
+# (-1: always). The supervisor exits with CMD's status once CMD exits 0, it gives up, or it is
+# told to stop (SIGTERM, passed on to CMD).
 pids=()
+supervise() {
+  local name=$1 log=$2 max=$3; shift 3
+  (
+    child=0; stopping=0; backoff=1; restarts=0
+    trap 'stopping=1; [[ $child -gt 0 ]] && kill -TERM "$child" 2>/dev/null' TERM INT
+    while :; do
+      started=$SECONDS
+      "$@" >>"$log" 2>&1 & child=$!
+      rc=0; wait "$child" || rc=$?
+      while kill -0 "$child" 2>/dev/null; do rc=0; wait "$child" || rc=$?; done
+      [[ $stopping -eq 1 || $rc -eq 0 ]] && exit "$rc"
+      (( SECONDS - started >= 60 )) && { backoff=1; restarts=0; }
+      if [[ $max -ge 0 && $restarts -ge $max ]]; then
+        say "$name exited with status $rc: not restarted"
+        exit "$rc"
+      fi
+      restarts=$((restarts + 1))
+      say "$name exited with status $rc: restart $restarts in ${backoff} s"
+      sleep "$backoff" & wait $! || true
+      [[ $stopping -eq 1 ]] && exit "$rc"
+      backoff=$((backoff * 2 > 30 ? 30 : backoff * 2))
+    done
+  ) &
+  pids+=($!)
+}
+
 stop() {
   trap - INT TERM
   echo "launch.sh: stopping ${#pids[@]} processes" >&2
   for p in "${pids[@]}"; do kill -TERM "$p" 2>/dev/null || true; done
-  # Bounded: anything still up after 30 s is killed.
+  # Bounded: anything still up after 30 s is killed, supervisors and their children.
   for _ in $(seq 300); do
     alive=0; for p in "${pids[@]}"; do kill -0 "$p" 2>/dev/null && alive=1; done
     [[ $alive -eq 0 ]] && break; sleep 0.1
   done
-  for p in "${pids[@]}"; do kill -KILL "$p" 2>/dev/null || true; done
+  for p in "${pids[@]}"; do pkill -KILL -P "$p" 2>/dev/null || true; kill -KILL "$p" 2>/dev/null || true; done
 }
 trap 'stop; exit 130' INT TERM
 
+# The learner: from the run's checkpoint when it has one (--resume, or a restart after a crash:
+# a fresh learner checkpoints as it starts), else fresh.
+learner_cmd() {
+  if [[ -f "$run_dir/checkpoints/latest" ]]; then
+    "$orla" learner --resume "$run_dir" "${common[@]}"
+  else
+    "$orla" learner --run-dir "$run_dir" --config "$config" "${common[@]}"
+  fi
+}
+
 if [[ -z "$connect" ]]; then
-  "$orla" router --listen "$endpoint" >>"$logs/router.log" 2>&1 & pids+=($!)
+  supervise router "$logs/router.log" -1 "$orla" router --listen "$endpoint"
 fi
-if [[ -n "$resume" ]]; then
-  "$orla" learner --resume "$run_dir" "${common[@]}" >>"$logs/learner.log" 2>&1 & learner=$!
-else
-  "$orla" learner --run-dir "$run_dir" --config "$config" "${common[@]}" >"$logs/learner.log" 2>&1 & learner=$!
-fi
-pids+=($learner)
+learner_restarts=-1
+[[ $restart_learner -eq 0 ]] && learner_restarts=0
+supervise learner "$logs/learner.log" "$learner_restarts" learner_cmd
+learner=${pids[-1]}
 common=(--config "$config" "${common[@]}")
 mapfile -t instances < <("$orla" actor --list-instances "${common[@]}")
 for line in "${instances[@]}"; do
   i=${line%% *}
   for ((j = 0; j < per; j++)); do
     id=$((i * per + j))
-    "$orla" actor --instance "$i" --id "$id" "${common[@]}" >>"$logs/actor-$id.log" 2>&1 & pids+=($!)
+    supervise "actor $id" "$logs/actor-$id.log" -1 "$orla" actor --instance "$i" --id "$id" "${common[@]}"
   done
 done
-"$orla" actor --eval --id 0 "${common[@]}" >>"$logs/eval.log" 2>&1 & pids+=($!)
+supervise "eval actor" "$logs/eval.log" -1 "$orla" actor --eval --id 0 "${common[@]}"
 # Method `orla`: the actors read the extractor service (for other methods it exits at once).
-"$orla" extractor serve "${common[@]}" >>"$logs/extractor.log" 2>&1 & pids+=($!)
-echo "launch.sh: run $run_id in $run_dir: router $endpoint, ${#instances[@]} instances x $per actors, logs in $logs" >&2
+supervise extractor "$logs/extractor.log" -1 "$orla" extractor serve "${common[@]}"
+say "run $run_id in $run_dir: router $endpoint, ${#instances[@]} instances x $per actors, logs in $logs"
 
 status=0
 wait "$learner" || status=$?
+if [[ $status -ne 0 && $restart_learner -eq 0 ]]; then
+  say "the learner died (status $status) and --no-restart-learner is set: stopping the run"
+  status=3
+fi
 stop
 [[ $status -eq 0 ]] && tail -n 8 "$logs/learner.log"
 exit $status

@@ -370,6 +370,14 @@ set = ["train.frames=600", "train.eval_every=300", "train.eval_episodes=1", "tra
        "train.log_every=300", "dqn.learning_starts=200", "env.train=[\"column-balls:balls=1\"]",
        "env.test=[\"column-balls:balls=2\"]"]
 seeds = [0, 1]
+[[cell]]
+name = "column-balls/ggat-dqn-distributed"
+config = "configs/column-balls/ggat-dqn.toml"
+runtime = "distributed"
+set = ["train.frames=600", "train.eval_every=300", "train.eval_episodes=1", "train.baseline_episodes=1",
+       "train.log_every=300", "dqn.learning_starts=200", "env.train=[\"column-balls:balls=1\"]",
+       "env.test=[\"column-balls:balls=2\"]"]
+seeds = [0]
 "#,
         results = out.join("results").display(),
         runs = out.join("runs").display()
@@ -379,7 +387,18 @@ seeds = [0, 1]
     let o = orla(&["sweep", c, "--jobs", "2", "--cores", "2"]);
     ok(&o);
     let err = stderr(&o);
-    assert_eq!(err.matches("finished ").count(), 2, "{err}");
+    assert_eq!(err.matches("finished ").count(), 3, "{err}");
+    // The distributed job trained through the one-process cluster, and says so.
+    let dir = out.join("results/column-balls/ggat-dqn-distributed/seed0");
+    let job: serde_json::Value = serde_json::from_str(&std::fs::read_to_string(dir.join("job.json")).unwrap()).unwrap();
+    assert_eq!(job["runtime"], "distributed");
+    assert!(job["frames"].as_u64() >= Some(600), "{job}");
+    let metrics = std::fs::read_to_string(dir.join("metrics.jsonl")).unwrap();
+    assert!(
+        metrics.contains("weights/version"),
+        "distributed metrics carry the weights version"
+    );
+    assert!(dir.join("final.jsonl").is_file());
     for seed in [0, 1] {
         let dir = out.join(format!("results/column-balls/ggat-dqn/seed{seed}"));
         for f in [
@@ -431,7 +450,7 @@ seeds = [0, 1]
     let err = stderr(&o);
     assert_eq!(
         (err.matches("skipped ").count(), err.matches("finished ").count()),
-        (1, 1),
+        (2, 1),
         "{err}"
     );
     std::fs::remove_dir_all(out).ok();

@@ -68,7 +68,7 @@ pub(crate) fn evaluate(
     let run = &settings.run_id;
     let first = orla_envs::make(&resolved.train[0]).map_err(LearnerError::from)?;
     let net_spec = net_spec(resolved, first.as_ref())?;
-    let extractor = ExtractorHandle::service_for(resolved, session, run);
+    let extractor = ExtractorHandle::service_for(resolved, session, run, shutdown);
     let mut instances: Vec<EvalInstance> = resolved
         .train
         .iter()
@@ -145,6 +145,11 @@ pub(crate) fn evaluate(
                 cfg.train.eval_episodes,
                 EVAL_SEED_BASE,
             )?;
+            if shutdown.is_triggered() {
+                // Stopped while waiting for an extractor replica: the returns may be of frames
+                // without objects, so they are not sent.
+                break;
+            }
             publisher.put(&EvalResult {
                 env_spec: inst.spec.to_string(),
                 frames_seen: frames,
@@ -152,9 +157,6 @@ pub(crate) fn evaluate(
                 returns: returns.iter().map(|r| *r as f32).collect(),
             })?;
             summary.published += 1;
-            if shutdown.is_triggered() {
-                break;
-            }
         }
         cadence.evaluated(&policy);
         if last {

@@ -125,7 +125,7 @@ pub(crate) fn train(
     let run = &settings.run_id;
     let env = orla_envs::make(spec).map_err(LearnerError::from)?;
     let net_spec = net_spec(resolved, env.as_ref())?;
-    let extractor = ExtractorHandle::service_for(resolved, session, run);
+    let extractor = ExtractorHandle::service_for(resolved, session, run, shutdown);
     let source = source_with(&net_spec, env.as_ref(), extractor.as_ref())?;
     let random = cfg.method.kind == Method::Random;
     let chunk_len = cfg.distributed.chunk;
@@ -190,6 +190,11 @@ pub(crate) fn train(
         }
         let version = policy.version();
         let (transitions, episode_returns) = stepper.play(chunk_len, &policy, random)?;
+        if shutdown.is_triggered() {
+            // Stopped while waiting for an extractor replica: the chunk may hold frames without
+            // objects, so it is not sent.
+            break;
+        }
         let n = transitions.len() as u64;
         sent += n;
         summary.frames += n;

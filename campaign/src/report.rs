@@ -261,6 +261,7 @@ mod tests {
             train_s: 1.0,
             eval_s: 1.0,
             final_episodes: 10,
+            runtime: crate::spec::Runtime::Serial,
         };
         std::fs::write(dir.join("job.json"), serde_json::to_string(&job).unwrap()).unwrap();
         let lines = |rs: Vec<EvalRecord>| {

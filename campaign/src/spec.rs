@@ -16,7 +16,7 @@
 
 use std::path::{Path, PathBuf};
 
-use serde::Deserialize;
+use serde::{Deserialize, Serialize};
 
 use crate::CampaignError;
 
@@ -55,6 +55,21 @@ pub struct Cell {
     pub set: Vec<String>,
     /// The seeds (`run.seed`) to run.
     pub seeds: Vec<u64>,
+    /// How each job trains: `serial` (the default) or `distributed` (`orla train`'s in-process
+    /// cluster of learner, actors and eval actor over Zenoh).
+    #[serde(default)]
+    pub runtime: Runtime,
+}
+
+/// How a job trains.
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "kebab-case")]
+pub enum Runtime {
+    /// `orla train --serial`.
+    #[default]
+    Serial,
+    /// `orla train` (the one-process distributed cluster).
+    Distributed,
 }
 
 /// A campaign file.
@@ -79,6 +94,8 @@ pub struct Job {
     pub set: Vec<String>,
     /// The seed.
     pub seed: u64,
+    /// How it trains.
+    pub runtime: Runtime,
 }
 
 impl Job {
@@ -201,6 +218,7 @@ impl Campaign {
                     config: c.config.clone(),
                     set: c.set.clone(),
                     seed,
+                    runtime: c.runtime,
                 })
             })
             .collect()

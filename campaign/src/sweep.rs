@@ -19,7 +19,7 @@ use std::time::Instant;
 
 use serde::{Deserialize, Serialize};
 
-use crate::spec::{Campaign, Job};
+use crate::spec::{Campaign, Job, Runtime};
 use crate::CampaignError;
 
 /// How to sweep.
@@ -56,6 +56,9 @@ pub struct JobRecord {
     pub eval_s: f64,
     /// Episodes of the final evaluation per instance.
     pub final_episodes: usize,
+    /// How it trained.
+    #[serde(default)]
+    pub runtime: Runtime,
 }
 
 /// What happened to one job.
@@ -167,7 +170,10 @@ fn run_job(campaign: &Campaign, job: &Job, options: &SweepOptions, threads: usiz
     set.push(format!("run.out_dir={}", runs.display()));
 
     let t0 = Instant::now();
-    let mut train = vec!["train".to_string(), "--serial".into(), "--quiet".into()];
+    let mut train = vec!["train".to_string(), "--quiet".into()];
+    if job.runtime == Runtime::Serial {
+        train.push("--serial".into());
+    }
     train.extend(["--threads".into(), threads.to_string(), "--config".into()]);
     train.push(job.config.display().to_string());
     for s in &set {
@@ -204,6 +210,7 @@ fn run_job(campaign: &Campaign, job: &Job, options: &SweepOptions, threads: usiz
         train_s,
         eval_s,
         final_episodes: campaign.campaign.final_episodes,
+        runtime: job.runtime,
     };
     write_results(&results_of(campaign, job), &run_dir, &record).map_err(|e| fail(e.to_string()))?;
     Ok(record)

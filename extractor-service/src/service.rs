@@ -6,7 +6,11 @@
 //! query to a channel (zenoh's receive threads must not run a network); one worker drains
 //! everything waiting, runs the detector once over all their frames of one size (batching requests
 //! from many actors) and replies to each with its own frames' detections. Several replicas can
-//! serve one run: every replica declares the same queryable and a query goes to one of them.
+//! serve one run: every replica declares the same queryable as *complete*, so a query (Zenoh's
+//! default target, best matching) goes to one of them, not to all. A client that gets no answer
+//! within its timeout (a replica killed mid-request) asks again, and so reaches another replica;
+//! with [`RemoteExtractor::until`] it keeps asking while no replica is up, saying so, so an actor
+//! pauses rather than learn from frames without objects.
 //!
 //! Requests are untrusted: a payload that does not decode as a valid, current-version
 //! `FrameBatch` (sizes bounded by `orla-proto`) is counted and answered with nothing; a frame size
@@ -71,6 +75,7 @@ pub fn run(
     let (tx, rx) = sync_channel::<Query>(QUEUE);
     let _queryable = session
         .declare_queryable(key.clone())
+        .complete(true)
         .callback(move |q| {
             let _ = tx.try_send(q);
         })
@@ -172,6 +177,9 @@ fn to_proto(d: &Detection) -> orla_proto::Detection {
     }
 }
 
+/// How often a client waiting for a replica repeats that it waits.
+const WAIT_NOTICE: Duration = Duration::from_secs(30);
+
 /// A client of a run's extractor service.
 #[derive(Debug, Clone)]
 pub struct RemoteExtractor {
@@ -180,6 +188,8 @@ pub struct RemoteExtractor {
     timeout: Duration,
     counters: Arc<Counters>,
     next_id: u64,
+    /// With [`RemoteExtractor::until`]: ask again on no answer until this is triggered.
+    stop: Option<Shutdown>,
 }
 
 impl RemoteExtractor {
@@ -191,6 +201,42 @@ impl RemoteExtractor {
             timeout,
             counters: Counters::new(),
             next_id: 0,
+            stop: None,
+        }
+    }
+
+    /// Make [`RemoteExtractor::detect_waiting`] (and the finder) ask again whenever no replica
+    /// answers, until `stop` is triggered.
+    pub fn until(mut self, stop: Shutdown) -> Self {
+        self.stop = Some(stop);
+        self
+    }
+
+    /// [`RemoteExtractor::detect`], asked again while no replica answers (saying so after 2 s and
+    /// every 30 s) until the answer or the client's `stop` (then the last `NoAnswer`). Without a
+    /// `stop`, one attempt.
+    pub fn detect_waiting(&mut self, set: &FrameSet) -> Result<Vec<Vec<Detection>>, ExtractorError> {
+        let t0 = Instant::now();
+        let mut noticed: Option<Instant> = None;
+        loop {
+            match self.detect(set) {
+                Err(e @ ExtractorError::NoAnswer { .. }) => {
+                    if self.stop.as_ref().is_none_or(Shutdown::is_triggered) {
+                        return Err(e);
+                    }
+                    if t0.elapsed() >= Duration::from_secs(2) && noticed.is_none_or(|n| n.elapsed() >= WAIT_NOTICE) {
+                        tracing::warn!(key = %self.key, waited_s = t0.elapsed().as_secs(),
+                            "no extractor replica answers: waiting (no frame is stepped meanwhile)");
+                        noticed = Some(Instant::now());
+                    }
+                }
+                answer => {
+                    if noticed.is_some() && answer.is_ok() {
+                        tracing::info!(key = %self.key, waited_s = t0.elapsed().as_secs_f64(), "an extractor replica answers again");
+                    }
+                    return answer;
+                }
+            }
         }
     }
 
@@ -352,6 +398,128 @@ mod tests {
             "{summary:?}"
         );
         for s in [client_session, server_session, router] {
+            let _ = s.close().wait();
+        }
+        let _ = std::fs::remove_dir_all(&dir);
+    }
+
+    /// A replica of `run_id`'s service for `dir` on its own session and thread.
+    struct Replica {
+        session: Session,
+        shutdown: Shutdown,
+        thread: std::thread::JoinHandle<Result<ServiceSummary, ExtractorError>>,
+    }
+
+    fn replica(endpoint: &str, dir: &std::path::Path, run_id: &RunId, id: u32) -> Replica {
+        let session = orla_transport::open(&ZenohArgs::client_of(endpoint), Mode::Client).unwrap();
+        let settings = ServiceSettings {
+            model_dir: dir.to_path_buf(),
+            run_id: run_id.clone(),
+            id,
+        };
+        let shutdown = Shutdown::new();
+        let thread = {
+            let (session, shutdown) = (session.clone(), shutdown.clone());
+            std::thread::spawn(move || run(&settings, &session, &shutdown))
+        };
+        Replica {
+            session,
+            shutdown,
+            thread,
+        }
+    }
+
+    #[test]
+    fn replicas_answer_each_query_once_a_lost_one_is_replaced_and_with_none_a_client_waits() {
+        let dir = std::env::temp_dir().join(format!("orla-replicas-{}", std::process::id()));
+        Detector::new(DetectorConfig::default(), 7).unwrap().save(&dir).unwrap();
+        let set = collect_frames(&orla_envs::EnvSpec::parse("column-balls:balls=3").unwrap(), 1, 1, 2).unwrap();
+        let endpoint = format!("tcp/127.0.0.1:{}", orla_transport::router::free_local_port().unwrap());
+        let router_args = ZenohArgs {
+            mode: Some(Mode::Router),
+            listen: vec![endpoint.clone()],
+            ..ZenohArgs::default()
+        };
+        let router = orla_transport::open(&router_args, Mode::Router).unwrap();
+        let run_id = RunId::new("replicas").unwrap();
+        let (a, b) = (
+            replica(&endpoint, &dir, &run_id, 0),
+            replica(&endpoint, &dir, &run_id, 1),
+        );
+        let client_session = orla_transport::open(&ZenohArgs::client_of(&endpoint), Mode::Client).unwrap();
+        let stop = Shutdown::new();
+        let mut client =
+            RemoteExtractor::new(client_session.clone(), &run_id, Duration::from_secs(1)).until(stop.clone());
+        // Both replicas' queryables reach the client's router.
+        std::thread::sleep(Duration::from_millis(500));
+        for _ in 0..20 {
+            assert_eq!(client.detect_waiting(&set).unwrap().len(), 1);
+        }
+
+        a.shutdown.trigger();
+        b.shutdown.trigger();
+        let answered_a = a.thread.join().unwrap().unwrap().answered;
+        let answered_b = b.thread.join().unwrap().unwrap().answered;
+        assert_eq!(
+            answered_a + answered_b,
+            20,
+            "each query answered once ({answered_a} + {answered_b})"
+        );
+        for session in [&a.session, &b.session] {
+            let _ = session.close().wait();
+        }
+
+        // Of two new replicas one goes without a word (its session closes under it, and so does
+        // its queryable): the other takes over.
+        let (c, d) = (
+            replica(&endpoint, &dir, &run_id, 2),
+            replica(&endpoint, &dir, &run_id, 3),
+        );
+        std::thread::sleep(Duration::from_millis(500));
+        let _ = c.session.close().wait();
+        let t0 = Instant::now();
+        for _ in 0..5 {
+            assert_eq!(client.detect_waiting(&set).unwrap().len(), 1);
+        }
+        let failover = t0.elapsed();
+        assert!(
+            failover < Duration::from_secs(3),
+            "five queries after a replica died took {failover:?}"
+        );
+        assert!(
+            c.thread.join().unwrap().is_err(),
+            "a replica whose session died stops with an error"
+        );
+        d.shutdown.trigger();
+        assert_eq!(d.thread.join().unwrap().unwrap().answered, 5);
+        let _ = d.session.close().wait();
+
+        // No replica: the client waits (no empty answer) until a replica comes back.
+        let waiter = {
+            let (mut client, set) = (client.clone(), set.clone());
+            std::thread::spawn(move || {
+                let t0 = Instant::now();
+                (client.detect_waiting(&set).map(|d| d.len()), t0.elapsed())
+            })
+        };
+        std::thread::sleep(Duration::from_millis(2500));
+        assert!(!waiter.is_finished(), "with no replica the client waits");
+        let e = replica(&endpoint, &dir, &run_id, 4);
+        let (answer, waited) = waiter.join().unwrap();
+        assert_eq!(answer.unwrap(), 1, "answered by the replica that came back");
+        assert!(waited >= Duration::from_millis(2500), "{waited:?}");
+        // Stopped while no replica is up: the last `NoAnswer`, promptly.
+        e.shutdown.trigger();
+        e.thread.join().unwrap().unwrap();
+        let _ = e.session.close().wait();
+        stop.trigger();
+        let t0 = Instant::now();
+        assert!(matches!(
+            client.detect_waiting(&set),
+            Err(ExtractorError::NoAnswer { .. })
+        ));
+        assert!(t0.elapsed() < Duration::from_secs(2));
+        for s in [client_session, router] {
             let _ = s.close().wait();
         }
         let _ = std::fs::remove_dir_all(&dir);

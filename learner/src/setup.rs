@@ -81,7 +81,8 @@ pub enum ExtractorHandle {
     /// The model, loaded in this process (serial mode).
     Local(Arc<orla_extractor::model::Model>),
     /// The run's extractor service (`orla extractor serve`; actors of a distributed run): each
-    /// state source gets a client of its own, and a request waits at most `timeout`.
+    /// state source gets a client of its own; a request waits at most `timeout`, then asks again
+    /// (another replica), until an answer or `stop`.
     Service {
         /// The actor's session.
         session: zenoh::Session,
@@ -89,16 +90,25 @@ pub enum ExtractorHandle {
         run: orla_proto::RunId,
         /// How long one request may wait.
         timeout: std::time::Duration,
+        /// The actor's shutdown: a client stops asking again once it is triggered.
+        stop: orla_transport::Shutdown,
     },
 }
 
 impl ExtractorHandle {
-    /// The service of `run` for a method-`orla` run (None for other methods).
-    pub fn service_for(resolved: &Resolved, session: &zenoh::Session, run: &orla_proto::RunId) -> Option<Self> {
+    /// The service of `run` for a method-`orla` run (None for other methods); its clients wait
+    /// for a replica until `stop`.
+    pub fn service_for(
+        resolved: &Resolved,
+        session: &zenoh::Session,
+        run: &orla_proto::RunId,
+        stop: &orla_transport::Shutdown,
+    ) -> Option<Self> {
         (resolved.config.method.kind == Method::Orla).then(|| Self::Service {
             session: session.clone(),
             run: run.clone(),
             timeout: EXTRACTOR_TIMEOUT,
+            stop: stop.clone(),
         })
     }
 
@@ -117,18 +127,21 @@ impl ExtractorHandle {
                 }
                 Ok(Box::new(model.clone()))
             }
-            Self::Service { session, run, timeout } => Ok(Box::new(orla_extractor::service::RemoteExtractor::new(
-                session.clone(),
+            Self::Service {
+                session,
                 run,
-                *timeout,
-            ))),
+                timeout,
+                stop,
+            } => Ok(Box::new(
+                orla_extractor::service::RemoteExtractor::new(session.clone(), run, *timeout).until(stop.clone()),
+            )),
         }
     }
 }
 
-/// How long an actor's extractor request waits for the service before the frame counts as
-/// showing no objects (the service answers in milliseconds; this covers a replica restarting).
-pub const EXTRACTOR_TIMEOUT: std::time::Duration = std::time::Duration::from_secs(5);
+/// How long an actor's extractor request waits for an answer before it asks again (the service
+/// answers in milliseconds; a request to a replica that died goes to another one after this).
+pub const EXTRACTOR_TIMEOUT: std::time::Duration = std::time::Duration::from_secs(1);
 
 /// Load the extractor a method-`orla` run reads (None for other methods), with an error that says
 /// how to make one when it is missing.

@@ -117,7 +117,7 @@ impl ObjectFinder for Arc<Model> {
 
 impl ObjectFinder for RemoteExtractor {
     fn find(&mut self, set: &FrameSet) -> Result<Vec<Vec<Detection>>, ExtractorError> {
-        self.detect(set)
+        self.detect_waiting(set)
     }
 }
 
@@ -173,9 +173,10 @@ impl ExtractorGraphSource {
 
     fn graph(&mut self, env: &dyn Env) -> Obs {
         // Frame sizes are checked before acting (a local model when the source is made, the
-        // service by the actor's first query), so a failure is a service that did not answer in
-        // time; the frame then shows no objects (logged, throttled by count) rather than stopping
-        // the actor.
+        // service by the actor's first query), and a service client waits for a replica until
+        // its actor stops, so a failure is an actor stopping (which sends nothing of this step)
+        // or a replica's error reply; the frame then shows no objects (logged, throttled by
+        // count) rather than stopping the actor.
         if let Err(e) = self.detect(env) {
             self.failures += 1;
             self.objects.clear();

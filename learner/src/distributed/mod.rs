@@ -19,7 +19,8 @@
 //! 5. **Evaluations** from the eval actor are written to `eval.jsonl` with the same normalised
 //!    score as serial mode.
 //! 6. **Metrics** go to `metrics.jsonl` (and TensorBoard) and, as JSON, to
-//!    `orla/<run>/metrics/learner/0`; **checkpoints** every `checkpoint_every` frames and, if
+//!    `orla/<run>/metrics/learner/0`; **checkpoints** at the start of a fresh run (so that any
+//!    crash can be resumed), every `checkpoint_every` frames and, if
 //!    `checkpoint_every_s` is set, whenever that many seconds have passed since the last one
 //!    (`CheckpointClock`); `--resume` continues from the latest (the records past it set aside,
 //!    see `rundir`).
@@ -227,6 +228,10 @@ impl<'a> Learner<'a> {
             start,
         };
         learner.publish_weights(false)?;
+        if learner.start.resumed.is_none() {
+            // So that a learner that dies before its first interval can be resumed too.
+            learner.write_checkpoint()?;
+        }
         tracing::info!(run = %learner.run, dir = %learner.start.dir.path().display(),
             instances = learner.start.train_names.len(), incarnation, "learner up");
         Ok(learner)
