@@ -48,7 +48,7 @@ roles() {
 
 declare -A kills=()
 t0=$SECONDS
-sleep 10
+sleep 10 & wait $! || true
 while kill -0 "$launch" 2>/dev/null && (( SECONDS - t0 < minutes * 60 )); do
   mapfile -t up < <(roles)
   if [[ ${#up[@]} -gt 0 ]]; then
@@ -59,7 +59,7 @@ while kill -0 "$launch" 2>/dev/null && (( SECONDS - t0 < minutes * 60 )); do
       echo "chaos.sh: $(( SECONDS - t0 )) s: kill -9 $role (pid $pid)" >&2
     fi
   fi
-  sleep "$every"
+  sleep "$every" & wait $! || true
 done
 finished=yes
 if kill -0 "$launch" 2>/dev/null; then

@@ -80,7 +80,8 @@ say() { echo "launch.sh: $*" | tee -a "$logs/launch.log" >&2; }
 
 # supervise NAME LOG MAX_RESTARTS CMD...: run CMD (appending to LOG) in the background and start
 # it again, with backoff, whenever it exits non-zero, at most MAX_RESTARTS times in a row
-# (-1: always). The supervisor exits with CMD's status once CMD exits 0, it gives up, or it is
+# (-1: always). CMD must be the process itself (a function must `exec` it), so that SIGTERM and
+# SIGKILL reach it. The supervisor exits with CMD's status once CMD exits 0, it gives up, or it is
 # told to stop (SIGTERM, passed on to CMD).
 pids=()
 supervise() {
@@ -126,9 +127,9 @@ trap 'stop; exit 130' INT TERM
 # a fresh learner checkpoints as it starts), else fresh.
 learner_cmd() {
   if [[ -f "$run_dir/checkpoints/latest" ]]; then
-    "$orla" learner --resume "$run_dir" "${common[@]}"
+    exec "$orla" learner --resume "$run_dir" "${common[@]}"
   else
-    "$orla" learner --run-dir "$run_dir" --config "$config" "${common[@]}"
+    exec "$orla" learner --run-dir "$run_dir" --config "$config" "${common[@]}"
   fi
 }
 

@@ -954,3 +954,47 @@ fn forged_and_corrupted_control_messages_leave_the_run_its_ratio_and_its_records
     }
     assert!(eval.wait(Duration::from_secs(60)).success(), "{}", eval.log_text());
 }
+
+#[test]
+fn a_killed_router_is_replaced_and_every_role_reconnects_and_finishes() {
+    let _turn = ONE_AT_A_TIME.lock().unwrap_or_else(|e| e.into_inner());
+    let Started {
+        endpoint,
+        run,
+        mut learner,
+        mut actors,
+        mut eval,
+        _router,
+    } = start_run("router-kill", 12_000, &[]);
+    let port: u16 = endpoint.rsplit(':').next().unwrap().parse().unwrap();
+    wait_until(Duration::from_secs(120), "training", &[&learner], || {
+        last_u64(&metrics(&run.dir), "updates") > 100
+    });
+    let mut dead = _router;
+    dead.child.kill().unwrap();
+    dead.wait(Duration::from_secs(10));
+    let frames_at_kill = last_u64(&metrics(&run.dir), "frames");
+    std::thread::sleep(Duration::from_secs(2));
+    let _new_router = router(port);
+    let t0 = Instant::now();
+    wait_until(
+        Duration::from_secs(60),
+        "training again through the new router",
+        &[&learner],
+        || last_u64(&metrics(&run.dir), "frames") > frames_at_kill + 1000,
+    );
+    eprintln!(
+        "router killed at {frames_at_kill} frames: training again {:.1} s after the new router started",
+        t0.elapsed().as_secs_f64()
+    );
+    assert!(
+        learner.wait(Duration::from_secs(240)).success(),
+        "{}",
+        learner.log_text()
+    );
+    for a in actors.iter_mut().chain([&mut eval]) {
+        assert!(a.wait(Duration::from_secs(60)).success(), "{}", a.log_text());
+    }
+    let e = evals(&run.dir);
+    assert_eq!(e.iter().filter(|r| r["frames"].as_u64() >= Some(12_000)).count(), 5);
+}

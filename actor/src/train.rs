@@ -104,7 +104,8 @@ impl Stepper {
     }
 }
 
-/// Which learner incarnation the actor sends to, and the frames it had sent when it began to.
+/// Which learner incarnation the actor sends to, and the frames it had sent when it began to (or
+/// when it came back from a pause).
 struct Following {
     incarnation: u64,
     floor: u64,
@@ -160,6 +161,13 @@ pub(crate) fn train(
                 if !link.wait_for_learner("actor", timeout, shutdown)? {
                     break;
                 }
+                // Whatever was sent before the pause was ingested or lost with the link, and the
+                // learner freed this actor's stream when its token went: none of it is
+                // outstanding any more.
+                following = Following {
+                    incarnation: link.live().unwrap_or(0),
+                    floor: sent,
+                };
                 continue;
             }
             Some(live) if live != following.incarnation => {
