@@ -37,7 +37,8 @@ trap 'kill -TERM $launch 2>/dev/null; wait $launch 2>/dev/null; exit 130' INT TE
 # The role processes of this run (orla binaries, not their bash supervisors): "pid role".
 roles() {
   pgrep -a -f -- "$run_id|router --listen tcp/127.0.0.1:$port" | while read -r pid exe sub rest; do
-    [[ "$(basename "$exe")" == orla ]] || continue
+    # The binary itself (whatever its name), not a bash supervisor or pgrep's own shell.
+    [[ "$sub" =~ ^(router|learner|actor|extractor)$ && "$(basename "$exe")" != bash ]] || continue
     [[ "$sub" == router || "$rest" == *"$run_id"* ]] || continue
     case "$sub" in
       actor) [[ "$rest" == *--eval* ]] && echo "$pid eval" || echo "$pid actor" ;;

@@ -382,6 +382,9 @@ pub struct DistributedConfig {
     pub actors_per_instance: usize,
     /// Chunks the learner's inbox holds (flow control keeps it far below this).
     pub queue: usize,
+    /// Encoded MiB the learner's inbox holds at most (chunks past it are dropped and counted as
+    /// `net/overflow`, so many actors cannot grow the learner's memory without bound).
+    pub queue_mib: u64,
     /// Seconds the learner waits, after the budget is spent, for the eval actor's last results.
     pub final_eval_timeout_s: u64,
     /// Seconds actors and eval actors wait for a learner (none up yet, or it went away) before
@@ -397,6 +400,7 @@ impl Default for DistributedConfig {
             ahead_frames: 1_000,
             actors_per_instance: 1,
             queue: 4_096,
+            queue_mib: 1_024,
             final_eval_timeout_s: 600,
             learner_timeout_s: 600,
         }
@@ -678,6 +682,12 @@ impl TrainConfig {
             "must be in 1..=64",
         )?;
         check(x.queue > 0, "distributed.queue", x.queue, "must be at least 1")?;
+        check(
+            (64..=1 << 20).contains(&x.queue_mib),
+            "distributed.queue_mib",
+            x.queue_mib,
+            "must be in 64..=1048576 (one largest message, 64 MiB, must fit)",
+        )?;
         Ok(())
     }
 

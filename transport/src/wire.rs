@@ -67,23 +67,55 @@ pub struct Received<M> {
     pub key: String,
     /// The message.
     pub msg: M,
+    /// Its encoded size in bytes.
+    pub bytes: usize,
+}
+
+/// How much may wait in an [`Inbox`]: at most `messages` messages of at most `bytes` encoded bytes
+/// in all (a message larger than that on its own still gets in when the inbox is empty).
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct Bound {
+    /// Most messages waiting.
+    pub messages: usize,
+    /// Most encoded bytes waiting.
+    pub bytes: usize,
+}
+
+impl Bound {
+    /// At most `messages` messages, of any size.
+    pub fn messages(messages: usize) -> Self {
+        Self {
+            messages,
+            bytes: usize::MAX,
+        }
+    }
 }
 
 /// A subscription whose messages wait in a bounded channel.
 pub struct Inbox<M> {
     rx: Receiver<Received<M>>,
+    held: Arc<AtomicU64>,
     _subscriber: Subscriber<()>,
 }
 
 impl<M> Inbox<M> {
     /// The next message if one is waiting.
     pub fn try_recv(&self) -> Option<Received<M>> {
-        self.rx.try_recv().ok()
+        self.rx.try_recv().ok().inspect(|r| self.release(r))
     }
 
     /// The next message, waiting up to `d`.
     pub fn recv_timeout(&self, d: Duration) -> Option<Received<M>> {
-        self.rx.recv_timeout(d).ok()
+        self.rx.recv_timeout(d).ok().inspect(|r| self.release(r))
+    }
+
+    /// Encoded bytes waiting.
+    pub fn bytes_waiting(&self) -> u64 {
+        self.held.load(Ordering::Relaxed)
+    }
+
+    fn release(&self, r: &Received<M>) {
+        self.held.fetch_sub(r.bytes as u64, Ordering::Relaxed);
     }
 }
 
@@ -98,6 +130,7 @@ fn decode_received<M: Message>(key: &str, bytes: &[u8], counters: &Counters) -> 
         Ok(msg) => Some(Received {
             key: key.to_string(),
             msg,
+            bytes: bytes.len(),
         }),
         Err(e) => {
             counters.record_garbage(key, &e);
@@ -106,11 +139,25 @@ fn decode_received<M: Message>(key: &str, bytes: &[u8], counters: &Counters) -> 
     }
 }
 
-/// Hand `r` to a consumer's bounded channel without waiting: a full channel counts one overflow
-/// and drops `r`; a consumer that is gone drops it uncounted.
-fn deliver<M>(tx: &SyncSender<Received<M>>, r: Received<M>, counters: &Counters) {
-    if let Err(TrySendError::Full(_)) = tx.try_send(r) {
+/// Hand `r` to a consumer's bounded channel without waiting: a full channel, or `held` bytes plus
+/// `r`'s past `max_bytes` (unless nothing is held), counts one overflow and drops `r`; a consumer
+/// that is gone drops it uncounted.
+fn deliver<M>(tx: &SyncSender<Received<M>>, r: Received<M>, held: &AtomicU64, max_bytes: usize, counters: &Counters) {
+    let size = r.bytes as u64;
+    let before = held.fetch_add(size, Ordering::Relaxed);
+    if before > 0 && before.saturating_add(size) > max_bytes as u64 {
+        held.fetch_sub(size, Ordering::Relaxed);
         counters.record_overflow();
+        return;
+    }
+    match tx.try_send(r) {
+        Ok(()) => {}
+        Err(e) => {
+            held.fetch_sub(size, Ordering::Relaxed);
+            if let TrySendError::Full(_) = e {
+                counters.record_overflow();
+            }
+        }
     }
 }
 
@@ -180,26 +227,29 @@ fn declare_err<'a>(what: &'static str, key: &'a str) -> impl FnOnce(zenoh::Error
     }
 }
 
-/// Subscribe to `key`; up to `capacity` decoded messages wait for the consumer, more are counted as
+/// Subscribe to `key`; decoded messages wait for the consumer within `bound`, more are counted as
 /// overflow and dropped (flow control keeps senders well below it).
 pub fn subscribe<M: Message + Send + 'static>(
     session: &Session,
     key: &str,
-    capacity: usize,
+    bound: Bound,
     counters: Arc<Counters>,
 ) -> Result<Inbox<M>> {
-    let (tx, rx): (SyncSender<Received<M>>, _) = std::sync::mpsc::sync_channel(capacity.max(1));
+    let (tx, rx): (SyncSender<Received<M>>, _) = std::sync::mpsc::sync_channel(bound.messages.max(1));
+    let held = Arc::new(AtomicU64::new(0));
+    let h = held.clone();
     let subscriber = session
         .declare_subscriber(key.to_string())
         .callback(move |sample| {
             if let Some(r) = decode_sample::<M>(&sample, &counters) {
-                deliver(&tx, r, &counters);
+                deliver(&tx, r, &h, bound.bytes, &counters);
             }
         })
         .wait()
         .map_err(declare_err("a subscriber", key))?;
     Ok(Inbox {
         rx,
+        held,
         _subscriber: subscriber,
     })
 }
@@ -504,30 +554,25 @@ mod tests {
         assert_eq!(c.overflow(), 0);
     }
 
+    fn received<M>(msg: M, bytes: usize) -> Received<M> {
+        Received {
+            key: "k".into(),
+            msg,
+            bytes,
+        }
+    }
+
     #[test]
     fn a_full_channel_counts_overflow_and_keeps_the_oldest_in_order() {
-        let c = Counters::new();
+        let (c, held) = (Counters::new(), AtomicU64::new(0));
         let (tx, rx) = std::sync::mpsc::sync_channel(2);
         for seq in 0..5 {
-            deliver(
-                &tx,
-                Received {
-                    key: "k".into(),
-                    msg: seq,
-                },
-                &c,
-            );
+            deliver(&tx, received(seq, 10), &held, usize::MAX, &c);
         }
-        assert_eq!(c.overflow(), 3);
+        assert_eq!((c.overflow(), held.load(Ordering::Relaxed)), (3, 20));
         assert_eq!(rx.try_recv().unwrap().msg, 0);
-        deliver(
-            &tx,
-            Received {
-                key: "k".into(),
-                msg: 5,
-            },
-            &c,
-        );
+        held.fetch_sub(10, Ordering::Relaxed);
+        deliver(&tx, received(5, 10), &held, usize::MAX, &c);
         assert_eq!(c.overflow(), 3, "a freed slot takes the next message");
         let rest: Vec<u64> = rx.try_iter().map(|r| r.msg).collect();
         assert_eq!(rest, [1, 5]);
@@ -535,19 +580,36 @@ mod tests {
     }
 
     #[test]
+    fn the_bytes_waiting_are_bounded_but_one_large_message_still_gets_in() {
+        let (c, held) = (Counters::new(), AtomicU64::new(0));
+        let (tx, rx) = std::sync::mpsc::sync_channel(100);
+        deliver(&tx, received(0, 5_000), &held, 1_000, &c);
+        assert_eq!(
+            (c.overflow(), held.load(Ordering::Relaxed)),
+            (0, 5_000),
+            "alone, over the bound"
+        );
+        deliver(&tx, received(1, 10), &held, 1_000, &c);
+        assert_eq!(c.overflow(), 1, "nothing more while over the bound");
+        rx.try_recv().unwrap();
+        held.fetch_sub(5_000, Ordering::Relaxed);
+        for seq in 2..20 {
+            deliver(&tx, received(seq, 100), &held, 1_000, &c);
+        }
+        assert_eq!(
+            (c.overflow(), held.load(Ordering::Relaxed)),
+            (9, 1_000),
+            "ten of 100 bytes fit in 1,000"
+        );
+    }
+
+    #[test]
     fn a_consumer_that_is_gone_is_not_overflow() {
-        let c = Counters::new();
+        let (c, held) = (Counters::new(), AtomicU64::new(0));
         let (tx, rx) = std::sync::mpsc::sync_channel(1);
         drop(rx);
-        deliver(
-            &tx,
-            Received {
-                key: "k".into(),
-                msg: 1u8,
-            },
-            &c,
-        );
-        assert_eq!(c.overflow(), 0);
+        deliver(&tx, received(1u8, 10), &held, usize::MAX, &c);
+        assert_eq!((c.overflow(), held.load(Ordering::Relaxed)), (0, 0));
     }
 
     #[test]
@@ -674,7 +736,7 @@ mod tests {
         let (a, b) = linked_peers();
         let key = "orla/test/wire/heartbeat";
         let inbox_counters = Counters::new();
-        let inbox = subscribe::<Heartbeat>(&b, key, 2, inbox_counters.clone()).unwrap();
+        let inbox = subscribe::<Heartbeat>(&b, key, Bound::messages(2), inbox_counters.clone()).unwrap();
         let latest_counters = Counters::new();
         let latest = subscribe_latest::<Heartbeat>(
             &b,

@@ -117,10 +117,11 @@ struct Links {
 }
 
 impl Links {
-    fn declare(session: &Session, run: &RunId, queue: usize, incarnation: u64) -> Result<Self> {
+    fn declare(session: &Session, run: &RunId, queue: wire::Bound, incarnation: u64) -> Result<Self> {
         let counters = Counters::new();
         let experience = wire::subscribe::<ExperienceChunk>(session, &run.experience_all(), queue, counters.clone())?;
-        let evals = wire::subscribe::<EvalResult>(session, &run.eval_all(), 1024, counters.clone())?;
+        let evals =
+            wire::subscribe::<EvalResult>(session, &run.eval_all(), wire::Bound::messages(1024), counters.clone())?;
         let (members, members_sub) = wire::watch_members(session, &run.alive_all())?;
         let latest: LatestBytes = Arc::new(Mutex::new(None));
         Ok(Self {
@@ -199,7 +200,11 @@ impl<'a> Learner<'a> {
         let schedule = UpdateSchedule::new(&cfg.dqn, learn).resumed(frames, dqn.updates());
         let after = start.resumed.as_ref().map_or(0, |r| r.meta.incarnation);
         let incarnation = claim_run(session, &settings.run_id, after)?;
-        let links = Links::declare(session, &settings.run_id, cfg.distributed.queue, incarnation)?;
+        let queue = wire::Bound {
+            messages: cfg.distributed.queue,
+            bytes: (cfg.distributed.queue_mib << 20) as usize,
+        };
+        let links = Links::declare(session, &settings.run_id, queue, incarnation)?;
         let mut intake = Intake::new(start.spec, start.train_names.clone(), learn, &cfg.dqn);
         intake.resume_counts(frames, episodes);
         let mut learner = Self {

@@ -151,7 +151,7 @@ fn ingest(report: &Report, actor: &Session, learner: &Session, seconds: f64) -> 
     // orla: decode + validate on Zenoh's thread, then the learner's intake.
     let key = "orla/bench/orla/experience";
     let counters = Counters::new();
-    let inbox = wire::subscribe::<ExperienceChunk>(learner, key, 1 << 16, counters.clone())?;
+    let inbox = wire::subscribe::<ExperienceChunk>(learner, key, wire::Bound::messages(1 << 16), counters.clone())?;
     let ingested = Arc::new(AtomicU64::new(0));
     let stop = Arc::new(std::sync::atomic::AtomicBool::new(false));
     let consumer = {
@@ -252,7 +252,7 @@ fn broadcast(
         let mut appliers = Vec::new();
         for (i, a) in actors.iter().enumerate() {
             if orla {
-                let inbox = wire::subscribe::<Weights>(a, &key, 4, Counters::new())?;
+                let inbox = wire::subscribe::<Weights>(a, &key, wire::Bound::messages(4), Counters::new())?;
                 let seen = seen.clone();
                 let local = QNetwork::new(spec, 2, &candle_core::Device::Cpu)?;
                 appliers.push(std::thread::spawn(move || {
