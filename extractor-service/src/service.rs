@@ -482,6 +482,7 @@ mod tests {
             assert_eq!(client.detect_waiting(&set).unwrap().len(), 1);
         }
         let failover = t0.elapsed();
+        eprintln!("five queries right after a replica died: {failover:?}");
         assert!(
             failover < Duration::from_secs(3),
             "five queries after a replica died took {failover:?}"

@@ -56,6 +56,17 @@ pub enum LearnerError {
         /// The live learner's incarnation.
         incarnation: u64,
     },
+    /// The run's budget is spent and its checkpoint written, but the eval actor's final results
+    /// did not all come (`orla eval --checkpoint RUN_DIR` evaluates the checkpoint instead).
+    #[error("the final evaluation is incomplete: {got} of {wanted} instances evaluated in {waited_s} s (distributed.final_eval_timeout_s); the checkpoint is written, `orla eval --checkpoint RUN_DIR` evaluates it")]
+    FinalEvaluation {
+        /// Instances evaluated.
+        got: usize,
+        /// Instances of the run.
+        wanted: usize,
+        /// The timeout.
+        waited_s: u64,
+    },
     /// A method or algorithm this build does not provide for the requested setting.
     #[error("{0}")]
     Unsupported(String),

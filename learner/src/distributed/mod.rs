@@ -557,20 +557,29 @@ impl<'a> Learner<'a> {
     }
 
     /// Wait (at most `final_eval_timeout_s`) for the eval actor's results on the last weights, one
-    /// per target; give up after 5 s without an eval actor.
+    /// per target, saying so every 10 s while no eval actor is up (a restarted one evaluates the
+    /// last weights too); an error if they do not all come.
     fn final_evaluations(&mut self, shutdown: &Shutdown) -> Result<()> {
         let frames = self.intake.frames();
         let timeout = Duration::from_secs(self.resolved.config.distributed.final_eval_timeout_s);
-        let deadline = Instant::now() + timeout;
+        let t0 = Instant::now();
         let mut got: Vec<String> = Vec::new();
-        let mut no_eval_since: Option<Instant> = None;
-        while got.len() < self.start.targets.len() && Instant::now() < deadline && !shutdown.is_triggered() {
+        let mut said = t0;
+        while got.len() < self.start.targets.len() && !shutdown.is_triggered() {
+            if t0.elapsed() >= timeout {
+                return Err(LearnerError::FinalEvaluation {
+                    got: got.len(),
+                    wanted: self.start.targets.len(),
+                    waited_s: timeout.as_secs(),
+                });
+            }
             self.membership();
-            if self.eval_alive.values().any(|a| *a) {
-                no_eval_since = None;
-            } else if no_eval_since.get_or_insert_with(Instant::now).elapsed() > Duration::from_secs(5) {
-                tracing::warn!("no eval actor is up: the run ends without a final evaluation");
-                break;
+            if !self.eval_alive.values().any(|a| *a) && said.elapsed() >= Duration::from_secs(10) {
+                tracing::warn!(
+                    waited_s = t0.elapsed().as_secs(),
+                    "no eval actor is up: waiting for one to run the final evaluation (start `orla actor --eval`)"
+                );
+                said = Instant::now();
             }
             let Some(r) = self.links.evals.recv_timeout(Duration::from_millis(50)) else {
                 continue;
