@@ -998,3 +998,45 @@ fn a_killed_router_is_replaced_and_every_role_reconnects_and_finishes() {
     let e = evals(&run.dir);
     assert_eq!(e.iter().filter(|r| r["frames"].as_u64() >= Some(12_000)).count(), 5);
 }
+
+#[test]
+fn a_killed_eval_actor_is_replaced_and_the_run_still_ends_with_its_final_evaluation() {
+    let _turn = ONE_AT_A_TIME.lock().unwrap_or_else(|e| e.into_inner());
+    let Started {
+        run,
+        mut learner,
+        mut actors,
+        eval,
+        _router,
+        ..
+    } = start_run("eval-kill", 9000, &[]);
+    wait_until(Duration::from_secs(120), "a first evaluation", &[&learner], || {
+        !evals(&run.dir).is_empty()
+    });
+    let mut dead = eval;
+    dead.child.kill().unwrap();
+    dead.wait(Duration::from_secs(10));
+    wait_until(Duration::from_secs(30), "the learner noticing", &[&learner], || {
+        learner.log_text().contains("eval actor left")
+    });
+    let mut replaced = run.eval_actor();
+    assert!(
+        learner.wait(Duration::from_secs(240)).success(),
+        "{}",
+        learner.log_text()
+    );
+    assert!(
+        replaced.wait(Duration::from_secs(60)).success(),
+        "{}",
+        replaced.log_text()
+    );
+    for a in &mut actors {
+        assert!(a.wait(Duration::from_secs(60)).success(), "{}", a.log_text());
+    }
+    let e = evals(&run.dir);
+    assert_eq!(
+        e.iter().filter(|r| r["frames"].as_u64() >= Some(9000)).count(),
+        5,
+        "{e:?}"
+    );
+}
