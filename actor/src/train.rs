@@ -164,8 +164,12 @@ pub(crate) fn train(
                 // Whatever was sent before the pause was ingested or lost with the link, and the
                 // learner freed this actor's stream when its token went: none of it is
                 // outstanding any more.
+                let live = link.live().unwrap_or(0);
+                if live != following.incarnation {
+                    tracing::info!(actor = settings.id, incarnation = live, "following a new learner");
+                }
                 following = Following {
-                    incarnation: link.live().unwrap_or(0),
+                    incarnation: live,
                     floor: sent,
                 };
                 continue;

@@ -187,6 +187,12 @@ impl<'a> Learner<'a> {
             (Some(p), false) => Placement::At(p.clone()),
             (None, false) => Placement::Fresh,
         };
+        // Claimed before the run directory is touched: a refused learner changes nothing.
+        let after = match &placement {
+            Placement::Resume(p) => crate::rundir::read_meta(&crate::rundir::find_checkpoint(p)?)?.incarnation,
+            _ => 0,
+        };
+        let incarnation = claim_run(session, &settings.run_id, after)?;
         let start = RunStart::open(resolved, &placement)?;
         let learn = cfg.method.kind != Method::Random;
         let mut dqn = Dqn::new(start.spec, cfg.dqn.clone(), cfg.run.seed)?;
@@ -198,8 +204,6 @@ impl<'a> Learner<'a> {
             tracing::info!(checkpoint = %r.checkpoint.display(), frames, updates = meta.updates, version, "resumed");
         }
         let schedule = UpdateSchedule::new(&cfg.dqn, learn).resumed(frames, dqn.updates());
-        let after = start.resumed.as_ref().map_or(0, |r| r.meta.incarnation);
-        let incarnation = claim_run(session, &settings.run_id, after)?;
         let queue = wire::Bound {
             messages: cfg.distributed.queue,
             bytes: (cfg.distributed.queue_mib << 20) as usize,
