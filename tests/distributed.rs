@@ -977,10 +977,11 @@ fn a_killed_router_is_replaced_and_every_role_reconnects_and_finishes() {
     std::thread::sleep(Duration::from_secs(2));
     let _new_router = router(port);
     let t0 = Instant::now();
+    let procs: Vec<&Proc> = [&learner].into_iter().chain(&actors).chain([&eval]).collect();
     wait_until(
         Duration::from_secs(60),
         "training again through the new router",
-        &[&learner],
+        &procs,
         || last_u64(&metrics(&run.dir), "frames") > frames_at_kill + 1000,
     );
     eprintln!(

@@ -5,7 +5,9 @@
 //! sequence numbers (a lost chunk, a restarted actor) starts its accumulator afresh rather than
 //! joining steps that did not follow each other; a stream begins at its first chunk's number (a
 //! restarted learner joins actors mid-way, which loses nothing); an actor's stream is freed when
-//! its liveliness token goes; a transition the network cannot read drops the
+//! its liveliness token goes, all but its instance and acknowledged count: once the token is back
+//! (a healed partition, a restarted router) the credit acknowledges its frames and its instance
+//! counts as alive again before its next chunk, so neither side waits for the other; a transition the network cannot read drops the
 //! rest of its chunk. Everything refused is counted, never fatal. No Zenoh here: the learner role
 //! hands chunks in, so these rules are unit-tested directly.
 
@@ -48,6 +50,15 @@ impl Stream {
     }
 }
 
+/// What is kept of an actor whose token went.
+#[derive(Debug, Clone, Copy)]
+struct Gone {
+    instance: usize,
+    acked: u64,
+    /// Its token came back (no chunk since).
+    back: bool,
+}
+
 /// Counts over one metrics interval.
 #[derive(Debug, Clone, Copy, Default, PartialEq, Eq)]
 pub struct Interval {
@@ -78,6 +89,8 @@ pub struct Intake {
     gamma: f64,
     replays: InstanceReplays,
     streams: HashMap<u32, Stream>,
+    /// Actors whose token went, and their stream with it.
+    gone: HashMap<u32, Gone>,
     recent: RecentReturns,
     ready: Vec<Transition>,
     frames: u64,
@@ -101,6 +114,7 @@ impl Intake {
             gamma: dqn.gamma,
             replays: InstanceReplays::new(n, dqn.buffer_size),
             streams: HashMap::new(),
+            gone: HashMap::new(),
             ready: Vec::new(),
             frames: 0,
             episodes: 0,
@@ -199,7 +213,10 @@ impl Intake {
     /// Which instances have an actor that is up, by index.
     pub fn alive_instances(&self) -> Vec<bool> {
         (0..self.train_names.len())
-            .map(|i| self.streams.values().any(|s| s.alive && s.instance == i))
+            .map(|i| {
+                self.streams.values().any(|s| s.alive && s.instance == i)
+                    || self.gone.values().any(|g| g.back && g.instance == i)
+            })
             .collect()
     }
 
@@ -210,12 +227,13 @@ impl Intake {
 
     /// `(actor, frames acknowledged)` of every live stream, at most `max` of them.
     pub fn acknowledged(&self, max: usize) -> Vec<(u32, u64)> {
-        self.streams
+        let streams = self
+            .streams
             .iter()
             .filter(|(_, s)| s.alive)
-            .map(|(id, s)| (*id, s.acked))
-            .take(max)
-            .collect()
+            .map(|(id, s)| (*id, s.acked));
+        let back = self.gone.iter().filter(|(_, g)| g.back).map(|(id, g)| (*id, g.acked));
+        streams.chain(back).take(max).collect()
     }
 
     /// Actor `id`'s liveliness token came or went: a stream it has is marked up, or freed.
@@ -223,9 +241,24 @@ impl Intake {
         if alive {
             if let Some(s) = self.streams.get_mut(&id) {
                 s.alive = true;
+            } else if let Some(g) = self.gone.get_mut(&id) {
+                g.back = true;
             }
-        } else {
-            self.streams.remove(&id);
+        } else if let Some(s) = self.streams.remove(&id) {
+            if self.gone.len() >= orla_proto::MAX_ACTORS {
+                // Bounded: forget one that has not come back.
+                if let Some(old) = self.gone.iter().find(|(_, g)| !g.back).map(|(k, _)| *k) {
+                    self.gone.remove(&old);
+                }
+            }
+            let gone = Gone {
+                instance: s.instance,
+                acked: s.acked,
+                back: false,
+            };
+            self.gone.insert(id, gone);
+        } else if let Some(g) = self.gone.get_mut(&id) {
+            g.back = false;
         }
     }
 
@@ -249,6 +282,13 @@ impl Intake {
             .streams
             .entry(chunk.actor_id)
             .or_insert_with(|| Stream::new(i, chunk.seq, n_step, gamma));
+        if let Some(Gone { acked, .. }) = self.gone.remove(&chunk.actor_id) {
+            // Back after its token went: the same process goes on counting (a restarted one starts
+            // again at 0 and its count starts afresh).
+            if chunk.seq > 0 {
+                s.acked = s.acked.max(acked);
+            }
+        }
         if (chunk.seq == 0 && s.next_seq > 0) || s.instance != i {
             tracing::info!(actor = chunk.actor_id, instance = i, "actor stream restarted");
             *s = Stream::new(i, 0, n_step, gamma);
@@ -464,6 +504,18 @@ mod tests {
         assert_eq!(intake.alive_instances(), vec![false, false]);
         assert_eq!(intake.live_streams(), 0);
         assert_eq!(intake.streams(), 0, "a departed actor's stream is freed");
+        assert!(intake.acknowledged(10).is_empty());
+        intake.set_alive(2, true);
+        assert_eq!(
+            intake.acknowledged(10),
+            [(2, 2)],
+            "its token back, its frames are acknowledged before its next chunk"
+        );
+        assert_eq!(
+            intake.alive_instances(),
+            vec![true, false],
+            "and its instance is alive again, so updates (and the credit) go on"
+        );
         intake.ingest(chunk(2, 0, 1, 2), 1);
         assert_eq!(intake.alive_instances(), vec![true, false]);
         assert_eq!(intake.lost_chunks(), 0);
