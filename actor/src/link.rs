@@ -101,22 +101,18 @@ impl LearnerLink {
         let (l, r) = (live.clone(), run.clone());
         let watch = wire::on_members(session, &run.learner_alive_all(), move |m| l.update(&r, &m))?;
         let (l, n) = (live.clone(), refused.clone());
-        let credit_keep = Keep::newest(|c: &Credit| (c.incarnation, c.seq)).only(move |c| {
-            let ok = l.admits(c.incarnation, c.done) && bounds.admit(c);
-            if !ok {
+        let credit_keep = Keep::newest(|c: &Credit| (c.incarnation, c.seq))
+            .only(move |c| l.admits(c.incarnation, c.done) && bounds.admit(c))
+            .on_refused(move |_| {
                 n.credit.fetch_add(1, Ordering::Relaxed);
-            }
-            ok
-        });
+            });
         let credit = wire::subscribe_latest(session, &run.credit(), counters.clone(), credit_keep)?;
         let (l, n) = (live.clone(), refused.clone());
-        let weights_keep = Keep::newest(|w: &Weights| (w.incarnation, w.version)).only(move |w| {
-            let ok = l.admits(w.incarnation, w.last);
-            if !ok {
+        let weights_keep = Keep::newest(|w: &Weights| (w.incarnation, w.version))
+            .only(move |w| l.admits(w.incarnation, w.last))
+            .on_refused(move |_| {
                 n.weights.fetch_add(1, Ordering::Relaxed);
-            }
-            ok
-        });
+            });
         let weights = wire::subscribe_latest(session, &run.weights(), counters.clone(), weights_keep)?;
         Ok(Self {
             run: run.clone(),

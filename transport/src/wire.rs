@@ -170,6 +170,7 @@ type OrderFn<M> = dyn Fn(&M) -> (u64, u64) + Send + Sync;
 pub struct Keep<M> {
     order: Box<OrderFn<M>>,
     accept: Box<dyn Fn(&M) -> bool + Send + Sync>,
+    refused: Box<dyn Fn(&M) + Send + Sync>,
 }
 
 impl<M> Keep<M> {
@@ -178,6 +179,7 @@ impl<M> Keep<M> {
         Self {
             order: Box::new(order),
             accept: Box::new(|_| true),
+            refused: Box::new(|_| {}),
         }
     }
 
@@ -185,6 +187,14 @@ impl<M> Keep<M> {
     pub fn only(self, accept: impl Fn(&M) -> bool + Send + Sync + 'static) -> Self {
         Self {
             accept: Box::new(accept),
+            ..self
+        }
+    }
+
+    /// Call `f` on each arriving message `accept` refuses (not on reads of the held one).
+    pub fn on_refused(self, f: impl Fn(&M) + Send + Sync + 'static) -> Self {
+        Self {
+            refused: Box::new(f),
             ..self
         }
     }
@@ -200,6 +210,7 @@ impl<M> Keep<M> {
 /// whether `m` was kept.
 fn keep_newer<M>(slot: &Mutex<Option<M>>, m: M, keep: &Keep<M>) -> bool {
     if !keep.accepts(&m) {
+        (keep.refused)(&m);
         return false;
     }
     let mut g = slot.lock().unwrap_or_else(|e| e.into_inner());
@@ -636,7 +647,13 @@ mod tests {
         // Allowed: heartbeats of the id in `live` (as actors allow only the live learner's).
         let live = Arc::new(AtomicU64::new(3));
         let l = live.clone();
-        let keep = Keep::newest(|h: &Heartbeat| (0, h.seq)).only(move |h| u64::from(h.id) == l.load(Ordering::SeqCst));
+        let refusals = Arc::new(AtomicU64::new(0));
+        let r = refusals.clone();
+        let keep = Keep::newest(|h: &Heartbeat| (0, h.seq))
+            .only(move |h| u64::from(h.id) == l.load(Ordering::SeqCst))
+            .on_refused(move |_| {
+                r.fetch_add(1, Ordering::SeqCst);
+            });
         let slot = Mutex::new(None);
         assert!(
             !keep_newer(&slot, Heartbeat { id: 9, ..beat(1) }, &keep),
@@ -657,6 +674,11 @@ mod tests {
         assert!(
             g.as_ref().is_some_and(|h| !keep.accepts(h)),
             "held, but not allowed any more"
+        );
+        assert_eq!(
+            refusals.load(Ordering::SeqCst),
+            2,
+            "arrivals refused, not reads of the held one"
         );
     }
 
