@@ -1,5 +1,8 @@
 # Developer entry points. `make help` lists them.
-.PHONY: help test fmt lint unit bench-envs
+.PHONY: help test fmt lint unit bench-envs venv python python-test
+
+VENV ?= .venv
+PY := $(VENV)/bin/python
 
 help:   ## list the targets
 	@grep -E '^[a-z-]+:.*##' $(MAKEFILE_LIST) | sed 's/:.*##/\t/'
@@ -8,6 +11,20 @@ test:   ## the full check CI runs: format, clippy with warnings denied, every te
 	cargo fmt --all -- --check
 	cargo clippy --workspace --all-targets --locked -- -D warnings
 	cargo test --workspace --locked
+	$(MAKE) python-test
+
+venv:   ## the Python venv (.venv): maturin, gymnasium, pytest, TensorBoard's readers (requirements-dev.txt)
+	test -x $(PY) || python3 -m venv $(VENV)
+	$(PY) -m pip install --quiet --disable-pip-version-check -r requirements-dev.txt
+
+python: ## build the Python package (python/) and install it into .venv
+	@test -x $(PY) || { echo "no $(VENV): run \`make venv\` first"; exit 1; }
+	PATH="$(CURDIR)/$(VENV)/bin:$$PATH" $(PY) -m pip install --quiet --disable-pip-version-check \
+		--no-build-isolation --no-deps --force-reinstall ./python
+
+python-test: python ## the Python package's tests (pytest), compared against target/debug/orla
+	cargo build --locked
+	ORLA_BIN="$(CURDIR)/target/debug/orla" $(PY) -m pytest -q python/tests
 
 fmt:    ## format the workspace
 	cargo fmt --all

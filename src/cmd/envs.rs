@@ -23,6 +23,23 @@ pub enum EnvsCommand {
     Render(RenderArgs),
     /// Oracle and uniform-random returns (the ends of the normalised score), with their spread.
     Baseline(BaselineArgs),
+    /// One episode's frames, rewards and gold objects for given actions, one JSON object a step
+    /// (what the Python package's tests compare against).
+    Trace(TraceArgs),
+}
+
+/// Arguments of `envs trace`.
+#[derive(Args)]
+pub struct TraceArgs {
+    /// Environment spec, e.g. `column-balls:balls=4,columns=random`.
+    #[arg(long)]
+    env: String,
+    /// Episode seed.
+    #[arg(long, default_value_t = 0)]
+    seed: u64,
+    /// The actions, comma-separated (the trace stops early if the episode ends).
+    #[arg(long, value_delimiter = ',')]
+    actions: Vec<usize>,
 }
 
 /// Arguments of `envs render`.
@@ -90,6 +107,7 @@ pub fn run(cmd: EnvsCommand) -> Result<()> {
         EnvsCommand::List { json } => list(json),
         EnvsCommand::Render(a) => render(a),
         EnvsCommand::Baseline(a) => baseline(a),
+        EnvsCommand::Trace(a) => trace(a),
     }
 }
 
@@ -167,6 +185,44 @@ fn render(a: RenderArgs) -> Result<()> {
         frames.len().max(1),
         env.spec()
     );
+    Ok(())
+}
+
+/// Prints the state after reset, then one line per step: the action, reward and flags, and the
+/// frame (hex RGB bytes) and gold objects (`[type, cx, cy, x0, y0, x1, y1]`) after it.
+fn trace(a: TraceArgs) -> Result<()> {
+    let mut env = orla_envs::make_str(&a.env)?;
+    env.reset(a.seed);
+    let state = |env: &dyn orla_envs::Env| {
+        let mut objects = Vec::new();
+        env.objects(&mut objects);
+        let objects: Vec<_> = objects
+            .iter()
+            .map(|o| {
+                let b = o.bbox;
+                serde_json::json!([o.type_id, o.center[0], o.center[1], b.x0, b.y0, b.x1, b.y1])
+            })
+            .collect();
+        let frame: String = env.render_new().data().iter().map(|b| format!("{b:02x}")).collect();
+        (frame, objects)
+    };
+    let (frame, objects) = state(env.as_ref());
+    println!(
+        "{}",
+        serde_json::json!({"spec": env.spec().to_string(), "seed": a.seed, "frame": frame, "objects": objects})
+    );
+    for action in a.actions {
+        let step = env.step(action)?;
+        let (frame, objects) = state(env.as_ref());
+        let line = serde_json::json!({
+            "action": action, "reward": step.reward, "terminated": step.terminated,
+            "truncated": step.truncated, "frame": frame, "objects": objects,
+        });
+        println!("{line}");
+        if step.done() {
+            break;
+        }
+    }
     Ok(())
 }
 
