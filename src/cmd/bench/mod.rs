@@ -13,6 +13,7 @@ use orla_envs::Frame;
 mod extractor;
 mod learner;
 mod report;
+mod training;
 mod transport;
 
 pub use report::{median_of, Report};
@@ -72,6 +73,25 @@ pub enum BenchCommand {
         #[arg(long)]
         peer: Option<String>,
     },
+    /// A serial training loop's frames/s (Column-Balls CNN-DQN), beside a CleanRL-style PyTorch
+    /// loop on the same environments with --peer.
+    Training {
+        /// One JSON object a line.
+        #[arg(long)]
+        json: bool,
+        /// Frames of each run.
+        #[arg(long, default_value_t = 12_000)]
+        frames: u64,
+        /// Frames before the timed window opens (past `dqn.learning_starts`).
+        #[arg(long, default_value_t = 4_000)]
+        window_from: u64,
+        /// Threads for tensor maths, ours and the peer's.
+        #[arg(long, default_value_t = 2)]
+        threads: usize,
+        /// A Python with torch and the orla package (see bench/peers/README.md) to run the peer.
+        #[arg(long)]
+        peer: Option<String>,
+    },
     /// One thread count of `bench learner`, in its own process (used by `bench learner`).
     #[command(hide = true)]
     LearnerChild {
@@ -101,6 +121,21 @@ pub fn run(cmd: BenchCommand) -> Result<()> {
             seconds,
             peer,
         } => extractor::run(&Report::new(json), json, steps, seconds, peer.as_deref()),
+        BenchCommand::Training {
+            json,
+            frames,
+            window_from,
+            threads,
+            peer,
+        } => training::run(
+            &Report::new(json),
+            &training::TrainingBench {
+                frames,
+                window_from,
+                threads,
+                peer: peer.as_deref(),
+            },
+        ),
         BenchCommand::LearnerChild { threads, seconds } => learner::measure_here(&Report::new(true), threads, seconds),
     }
 }
