@@ -6,16 +6,19 @@
 #
 #   deploy/launch.sh CONFIG [--actors-per-instance N] [--connect ENDPOINT] [--port P]
 #                           [--run-dir DIR] [--run-id ID] [--set KEY=VALUE]... [--no-restart-learner]
+#                           [--secure KEYS_DIR]
 #   deploy/launch.sh --resume RUN_DIR [the same options but --run-dir]
 #
 # A role that exits non-zero or is killed is restarted after 1 s, then 2, 4... up to 30 s (back to
 # 1 s once it has run for a minute); the learner is restarted with --resume RUN_DIR. With
 # --no-restart-learner a dead learner stops the whole run instead (exit status 3). A clean exit is
 # final: the learner's ends the run. Environment: ORLA (the binary; default target/release/orla if
-# built, else `orla` on PATH). See deploy/README.md for actors on other machines.
+# built, else `orla` on PATH). --secure KEYS_DIR (from `orla keys init`) runs every role with the
+# secure profile: TLS with its role's certificate, its password, access control on the router. See
+# deploy/README.md for actors on other machines.
 set -euo pipefail
 
-usage() { sed -n '2,15p' "$0" | sed 's/^# \{0,1\}//'; exit "${1:-2}"; }
+usage() { sed -n '2,18p' "$0" | sed 's/^# \{0,1\}//'; exit "${1:-2}"; }
 [[ $# -ge 1 ]] || usage
 [[ "$1" == "-h" || "$1" == "--help" ]] && usage 0
 resume=""
@@ -28,7 +31,7 @@ else
 fi
 [[ -f "$config" ]] || { echo "launch.sh: config $config: no such file" >&2; exit 2; }
 
-per=""; connect=""; port=""; run_dir=""; run_id=""; sets=(); restart_learner=1
+per=""; connect=""; port=""; run_dir=""; run_id=""; sets=(); restart_learner=1; secure=""
 while [[ $# -gt 0 ]]; do
   case "$1" in
     --actors-per-instance) per=$2; shift 2 ;;
@@ -38,6 +41,7 @@ while [[ $# -gt 0 ]]; do
     --run-id) run_id=$2; shift 2 ;;
     --set) sets+=(--set "$2"); shift 2 ;;
     --no-restart-learner) restart_learner=0; shift ;;
+    --secure) secure=$2; shift 2 ;;
     -h|--help) usage 0 ;;
     *) echo "launch.sh: unknown argument $1" >&2; usage ;;
   esac
@@ -71,8 +75,15 @@ else
 fi
 mkdir -p "$run_dir/logs"
 logs="$run_dir/logs"
-endpoint=${connect:-tcp/127.0.0.1:$port}
-common=(--run-id "$run_id" --connect "$endpoint" "${sets[@]}")
+if [[ -n "$secure" ]]; then
+  [[ -f "$secure/ca.pem" ]] || { echo "launch.sh: --secure $secure: no keys there (make them with: orla keys init $secure)" >&2; exit 2; }
+  endpoint=${connect:-tls/localhost:$port}
+  security=(--secure "$secure")
+else
+  endpoint=${connect:-tcp/127.0.0.1:$port}
+  security=()
+fi
+common=(--run-id "$run_id" --connect "$endpoint" "${security[@]}" "${sets[@]}")
 [[ -n "$per" ]] && common+=(--set "distributed.actors_per_instance=$per")
 per=${per:-1}
 
@@ -134,7 +145,7 @@ learner_cmd() {
 }
 
 if [[ -z "$connect" ]]; then
-  supervise router "$logs/router.log" -1 "$orla" router --listen "$endpoint"
+  supervise router "$logs/router.log" -1 "$orla" router --listen "$endpoint" "${security[@]}"
 fi
 learner_restarts=-1
 [[ $restart_learner -eq 0 ]] && learner_restarts=0

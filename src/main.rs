@@ -30,6 +30,9 @@ enum Command {
     Actor(cmd::cluster::ActorArgs),
     /// A Zenoh router (what `zenohd` does), so a deployment needs no other binary.
     Router(cmd::cluster::RouterArgs),
+    /// The secure profile's keys: `orla keys init DIR`, then `--secure DIR` on every role.
+    #[command(subcommand)]
+    Keys(cmd::keys::KeysCommand),
     /// The object extractor: collect frames, train experts, label, train the detector, measure.
     #[command(subcommand)]
     Extractor(cmd::extractor::ExtractorCommand),
@@ -96,6 +99,7 @@ fn main() -> std::process::ExitCode {
         Command::Learner(a) => cmd::cluster::learner(a),
         Command::Actor(a) => cmd::cluster::actor(a),
         Command::Router(a) => cmd::cluster::router(a),
+        Command::Keys(c) => cmd::keys::run(c),
         Command::Extractor(c) => cmd::extractor::run(c),
         Command::Eval(a) => cmd::train::eval(a),
         Command::Coverage(a) => cmd::train::coverage(a),

@@ -135,6 +135,8 @@ struct Run {
     endpoint: String,
     dir: PathBuf,
     sets: Vec<String>,
+    /// More flags for every role (e.g. `--secure DIR`).
+    flags: Vec<String>,
 }
 
 impl Run {
@@ -156,6 +158,7 @@ impl Run {
             endpoint: endpoint.to_string(),
             dir: dir.to_path_buf(),
             sets,
+            flags: Vec::new(),
         }
     }
 
@@ -172,7 +175,21 @@ impl Run {
             a.push("--set".into());
             a.push(s.clone());
         }
+        a.extend(self.flags.iter().cloned());
         a
+    }
+
+    /// Start the learner, one actor per training instance and the eval actor, and wait (bounded)
+    /// for the learner to finish successfully; every process is gone when this returns.
+    fn run_to_end(&self) {
+        let mut learner = self.learner();
+        let _actors: Vec<Proc> = (0..3).map(|i| self.actor(i)).collect();
+        let _eval = self.eval_actor();
+        assert!(
+            learner.wait(Duration::from_secs(240)).success(),
+            "{}",
+            learner.log_text()
+        );
     }
 
     fn learner(&self) -> Proc {
@@ -537,16 +554,7 @@ fn a_resumed_run_continues_counters_weights_and_files_without_overwriting() {
     let _router = router(port);
     let out = scratch("resume");
     let run = Run::new("resume", &format!("tcp/127.0.0.1:{port}"), &out.join("run"), 2000);
-    {
-        let mut learner = run.learner();
-        let _actors: Vec<Proc> = (0..3).map(|i| run.actor(i)).collect();
-        let _eval = run.eval_actor();
-        assert!(
-            learner.wait(Duration::from_secs(240)).success(),
-            "{}",
-            learner.log_text()
-        );
-    }
+    run.run_to_end();
     let config_before = std::fs::read(run.dir.join("config.toml")).unwrap();
     let metrics_before = std::fs::read_to_string(run.dir.join("metrics.jsonl")).unwrap();
     let eval_before = std::fs::read_to_string(run.dir.join("eval.jsonl")).unwrap();
@@ -718,6 +726,73 @@ fn orla_train_runs_the_whole_cluster_in_one_process_for_graphs_pixels_and_random
         );
         assert!(p.log_text().contains("finished"), "{}", p.log_text());
     }
+}
+
+#[test]
+fn the_secure_profile_runs_separate_processes_over_tls_and_orla_train_in_one() {
+    let _turn = ONE_AT_A_TIME.lock().unwrap_or_else(|e| e.into_inner());
+    let out = scratch("secure");
+    let keys = out.join("keys");
+    let keys_arg = keys.display().to_string();
+    let made = util::orla(&["keys", "init", &keys_arg]);
+    assert!(made.status.success(), "{}", util::stderr(&made));
+    let again = util::orla(&["keys", "init", &keys_arg]);
+    assert!(!again.status.success() && util::stderr(&again).contains("already holds keys"));
+
+    // Router, learner, three actors and the eval actor, each a process proving its role over TLS.
+    let port = free_port();
+    let _router = Proc::start(
+        "router",
+        &[
+            "router".into(),
+            "--secure".into(),
+            keys_arg.clone(),
+            "--listen".into(),
+            format!("tls/localhost:{port}"),
+        ],
+    );
+    let mut run = Run::new("secure", &format!("tls/localhost:{port}"), &out.join("run"), 4000);
+    run.flags = vec!["--secure".into(), keys_arg.clone()];
+    run.run_to_end();
+    let m = metrics(&run.dir);
+    assert!(
+        last_u64(&m, "frames") >= 4000 && last_u64(&m, "updates") > 0,
+        "{:?}",
+        m.last()
+    );
+    assert_eq!(m.last().unwrap()["net/garbage"], 0);
+    let final_evals = evals(&run.dir)
+        .iter()
+        .filter(|r| r["frames"].as_u64() >= Some(4000))
+        .count();
+    assert_eq!(final_evals, 5, "the final evaluation of every instance");
+
+    // `orla train --secure`: every in-process role with its own credentials.
+    let mut args: Vec<String> = [
+        "train",
+        "--quiet",
+        "--secure",
+        &keys_arg,
+        "--config",
+        "configs/column-balls/ggat-dqn.toml",
+    ]
+    .map(String::from)
+    .to_vec();
+    for s in [
+        format!("run.out_dir={}", out.display()),
+        "run.name=one-process".into(),
+        "train.frames=3000".into(),
+        "train.eval_every=3000".into(),
+        "train.eval_episodes=1".into(),
+        "train.baseline_episodes=2".into(),
+        "dqn.learning_starts=200".into(),
+    ] {
+        args.extend(["--set".into(), s]);
+    }
+    let mut p = Proc::start("orla train --secure", &args);
+    assert!(p.wait(Duration::from_secs(300)).success(), "{}", p.log_text());
+    let e = evals(&out.join("one-process"));
+    assert_eq!(e.iter().filter(|r| r["frames"].as_u64() >= Some(3000)).count(), 5);
 }
 
 /// The `checkpoint.json` the run's `checkpoints/latest` names, if there is one.

@@ -16,6 +16,7 @@ use orla_actor::{ActorRole, ActorSettings, ActorSummary};
 use orla_learner::config::Method;
 use orla_learner::distributed::{self, LearnerSettings};
 use orla_learner::harness::{Progress, RunSummary};
+use orla_transport::secure::RoleKind;
 use orla_transport::{router, Mode, Shutdown, ZenohArgs};
 use zenoh::Wait;
 
@@ -76,7 +77,11 @@ pub fn run_local(
     observer: impl FnMut(&Progress) + Send + 'static,
 ) -> Result<RunSummary, ClusterError> {
     let port = router::free_local_port().map_err(|e| ClusterError::Router(format!("no free local port: {e}")))?;
-    let local = format!("tcp/127.0.0.1:{port}");
+    // Under the secure profile the roles reach the router by the name its certificate carries.
+    let local = match run.zenoh.secure {
+        Some(_) => format!("tls/localhost:{port}"),
+        None => format!("tcp/127.0.0.1:{port}"),
+    };
     let mut router_args = run.zenoh.clone();
     router_args.mode = Some(Mode::Router);
     router_args.connect.clear();
@@ -86,7 +91,10 @@ pub fn run_local(
     tracing::info!(listen = ?router_args.listen, run = %run.learner.run_id, "embedded router up");
 
     let (tx, rx) = mpsc::channel::<Finished>();
-    let client = ZenohArgs::client_of(&local);
+    let client = ZenohArgs {
+        secure: run.zenoh.secure.clone(),
+        ..ZenohArgs::client_of(&local)
+    };
     let mut handles = vec![spawn_learner(&run, &client, shutdown, tx.clone(), observer)?];
     if run.learner.resolved.config.method.kind == Method::Orla {
         handles.push(spawn_extractor(&run, &client, shutdown, tx.clone())?);
@@ -141,7 +149,7 @@ fn spawn_learner(
     let (settings, shutdown) = (run.learner.clone(), shutdown.clone());
     spawn_role(
         "learner".into(),
-        client,
+        &client.as_kind(RoleKind::Learner),
         tx,
         move |session| distributed::run(&settings, session, &shutdown, &mut observer),
         |e| Err(e.into()),
@@ -167,7 +175,7 @@ fn spawn_extractor(
     let shutdown = shutdown.clone();
     spawn_role(
         "extractor".into(),
-        client,
+        &client.as_kind(RoleKind::Extractor),
         tx,
         move |session| orla_extractor::service::run(&settings, session, &shutdown),
         |e| Err(orla_extractor::ExtractorError::invalid("service", e.to_string())),
@@ -203,9 +211,13 @@ fn spawn_actors(
             ActorRole::Eval => "eval-actor".to_string(),
         };
         let shutdown = shutdown.clone();
+        let kind = match role {
+            ActorRole::Train { .. } => RoleKind::Actor,
+            ActorRole::Eval => RoleKind::Eval,
+        };
         handles.push(spawn_role(
             name,
-            client,
+            &client.as_kind(kind),
             tx.clone(),
             move |session| orla_actor::run(&settings, session, &shutdown),
             |e| Err(e.into()),

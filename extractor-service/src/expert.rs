@@ -164,7 +164,7 @@ impl ExpertConfig {
     }
 
     fn validate(&self) -> Result<(), ExtractorError> {
-        if self.width == 0 || self.height == 0 || self.width % 8 != 0 || self.height % 8 != 0 {
+        if self.width == 0 || self.height == 0 || !self.width.is_multiple_of(8) || !self.height.is_multiple_of(8) {
             return Err(ExtractorError::invalid(
                 "frame size",
                 format!(
@@ -859,7 +859,7 @@ impl Expert {
             last_loss = parts;
             step += 1;
             let annealed = f >= self.cfg.anneal_fraction as f64;
-            if step % opts.eval_every == 0 && annealed {
+            if step.is_multiple_of(opts.eval_every) && annealed {
                 let v = self.validation_loss(val, opts.val_frames)?.reconstruction;
                 last_val = Some(v);
                 if best.as_ref().is_none_or(|(_, b, _)| v < *b) {

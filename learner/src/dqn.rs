@@ -245,7 +245,7 @@ impl Dqn {
         self.updates += 1;
 
         // 6. Target sync.
-        if self.updates % self.cfg.target_sync == 0 {
+        if self.updates.is_multiple_of(self.cfg.target_sync) {
             self.target.copy_from(&self.online)?;
         }
         Ok(UpdateStats {

@@ -80,7 +80,7 @@ impl GatConfig {
         if self.in_dim == 0 || self.hidden == 0 || self.heads == 0 || self.layers == 0 {
             return bad(format!("in_dim, hidden, heads and layers must be positive: {self:?}"));
         }
-        if self.concat && self.hidden % self.heads != 0 {
+        if self.concat && !self.hidden.is_multiple_of(self.heads) {
             return bad(format!(
                 "hidden {} is not divisible by heads {} (concat)",
                 self.hidden, self.heads

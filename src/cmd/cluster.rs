@@ -7,6 +7,7 @@ use anyhow::Result;
 use clap::Args;
 use orla_actor::{ActorRole, ActorSettings};
 use orla_learner::distributed;
+use orla_transport::secure::RoleKind;
 use orla_transport::{router, Mode, Shutdown};
 use zenoh::Wait;
 
@@ -25,7 +26,7 @@ pub struct RouterArgs {
 pub fn router(a: RouterArgs) -> Result<()> {
     let shutdown = Shutdown::new();
     stop_on_signals(&shutdown);
-    router::run(&a.zenoh.args(), &shutdown)?;
+    router::run(&a.zenoh.args(RoleKind::Router), &shutdown)?;
     Ok(())
 }
 
@@ -60,7 +61,7 @@ pub fn learner(a: LearnerArgs) -> Result<()> {
     let settings = learner_settings(&a.run, a.run_dir, a.resume, None)?;
     let shutdown = Shutdown::new();
     stop_on_signals(&shutdown);
-    let session = orla_transport::open(&a.zenoh.role_args(), Mode::Client)?;
+    let session = orla_transport::open(&a.zenoh.role_args(RoleKind::Learner), Mode::Client)?;
     let summary = distributed::run(&settings, &session, &shutdown, &mut |_| {});
     let _ = session.close().wait();
     report(&summary?);
@@ -105,7 +106,11 @@ pub fn actor(a: ActorArgs) -> Result<()> {
     let id = a.id.unwrap_or(a.instance.unwrap_or(0) as u32);
     let shutdown = Shutdown::new();
     stop_on_signals(&shutdown);
-    let session = orla_transport::open(&a.zenoh.role_args(), Mode::Client)?;
+    let kind = match role {
+        ActorRole::Train { .. } => RoleKind::Actor,
+        ActorRole::Eval => RoleKind::Eval,
+    };
+    let session = orla_transport::open(&a.zenoh.role_args(kind), Mode::Client)?;
     let settings = ActorSettings {
         resolved,
         run_id,

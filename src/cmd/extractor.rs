@@ -490,7 +490,7 @@ impl Printer {
             p.val_reconstruction.map_or("-".into(), |v| format!("{v:.4}")),
             p.seconds_per_step
         ));
-        if bar.is_hidden() && p.step % 50 == 0 {
+        if bar.is_hidden() && p.step.is_multiple_of(50) {
             eprintln!(
                 "step {} ({:.0}%): rec {:.4} mask {:.4} bg-mass {:.3} val {:?}",
                 p.step,
@@ -528,7 +528,8 @@ fn serve(a: &ServeArgs) -> Result<()> {
     };
     let shutdown = orla_transport::Shutdown::new();
     super::signals::stop_on_signals(&shutdown);
-    let session = orla_transport::open(&a.zenoh.role_args(), orla_transport::Mode::Client)?;
+    let kind = orla_transport::secure::RoleKind::Extractor;
+    let session = orla_transport::open(&a.zenoh.role_args(kind), orla_transport::Mode::Client)?;
     let result = orla_extractor::service::run(&settings, &session, &shutdown);
     let _ = zenoh::Wait::wait(session.close());
     let s = result?;

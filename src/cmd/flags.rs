@@ -9,6 +9,7 @@ use clap::Args;
 use orla_learner::config::{Resolved, TrainConfig};
 use orla_learner::distributed::LearnerSettings;
 use orla_proto::RunId;
+use orla_transport::secure::{RoleKind, SecureProfile};
 use orla_transport::{Mode, ZenohArgs};
 
 /// The Zenoh flags every distributed subcommand takes.
@@ -25,34 +26,50 @@ pub struct ZenohFlags {
     /// Endpoint to listen on (repeatable), e.g. `tcp/0.0.0.0:7447`.
     #[arg(long, value_name = "ENDPOINT")]
     listen: Vec<String>,
-    /// A Zenoh JSON5 configuration file (TLS, user/password, access control...), applied before
-    /// the flags above.
+    /// A Zenoh JSON5 configuration file, merged over orla's defaults key by key (what it sets
+    /// wins; the flags above win over it).
     #[arg(long, value_name = "FILE")]
     zenoh_config: Option<PathBuf>,
     /// Turn multicast scouting on (off by default: explicit endpoints only).
     #[arg(long)]
     multicast_scouting: bool,
+    /// The secure profile: the keys directory of `orla keys init` (TLS with this role's
+    /// certificate, its password, access control on routers; endpoints must be `tls/`).
+    #[arg(long, value_name = "DIR")]
+    secure: Option<PathBuf>,
 }
 
 impl ZenohFlags {
-    /// The flags as the transport takes them.
-    pub fn args(&self) -> ZenohArgs {
+    /// The flags as the transport takes them, for a session of `kind` (what it proves under
+    /// `--secure`).
+    pub fn args(&self, kind: RoleKind) -> ZenohArgs {
         ZenohArgs {
             mode: self.mode,
             connect: self.connect.clone(),
             listen: self.listen.clone(),
             config_file: self.zenoh_config.clone(),
             multicast_scouting: self.multicast_scouting,
+            secure: self.secure.as_ref().map(|dir| SecureProfile { dir: dir.clone(), kind }),
         }
     }
 
-    /// The flags of a role that talks through a router (learner, actors).
-    pub(crate) fn role_args(&self) -> ZenohArgs {
-        let mut a = self.args();
+    /// The flags of a role of `kind` that talks through a router (learner, actors, extractor):
+    /// with no endpoint given, the local router (`tls/localhost:7447` under `--secure`).
+    pub(crate) fn role_args(&self, kind: RoleKind) -> ZenohArgs {
+        let mut a = self.args(kind);
         if a.connect.is_empty() && a.config_file.is_none() && a.mode.unwrap_or(Mode::Client) == Mode::Client {
-            a.connect.push("tcp/127.0.0.1:7447".into());
+            a.connect.push(default_router_endpoint(a.secure.is_some()).into());
         }
         a
+    }
+}
+
+/// Where a role finds the local router when no endpoint is given.
+pub fn default_router_endpoint(secure: bool) -> &'static str {
+    if secure {
+        "tls/localhost:7447"
+    } else {
+        "tcp/127.0.0.1:7447"
     }
 }
 

@@ -7,6 +7,7 @@ pub mod envs;
 pub mod extractor;
 mod flags;
 mod images;
+pub mod keys;
 mod print;
 pub mod report;
 mod signals;

@@ -72,7 +72,7 @@ pub fn train(a: TrainArgs) -> Result<()> {
     } else {
         Some(orla_cluster::LocalRun {
             learner: learner_settings(&a.run, None, a.resume.clone(), Some(default))?,
-            zenoh: a.zenoh.args(),
+            zenoh: a.zenoh.args(orla_transport::secure::RoleKind::Router),
         })
     };
     let resolved = match &local {

@@ -334,7 +334,7 @@ impl<'a> Learner<'a> {
             self.last_stats = Some(self.dqn.update(&batch)?);
             done_now += 1;
             self.intake.count_update();
-            if self.dqn.updates() % weights_every == 0 {
+            if self.dqn.updates().is_multiple_of(weights_every) {
                 self.publish_weights(false)?;
             }
         }

@@ -83,7 +83,7 @@ mod tests {
 
     /// The serial loop's rule as it was written before the schedule existed.
     fn serial_rule(frames: u64, learning_starts: u64, train_every: u64) -> bool {
-        frames >= learning_starts && frames % train_every == 0
+        frames >= learning_starts && frames.is_multiple_of(train_every)
     }
 
     #[test]

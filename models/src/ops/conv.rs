@@ -175,7 +175,7 @@ impl Phases {
 fn to_phases(x: &[f32], nb: usize, g: &Geometry, ph: Phases, xs: &mut [f32]) {
     let (s, hw, pq) = (g.stride, g.h * g.w, ph.hs * ph.ws);
     // Without padding and with sizes divisible by the stride, every phase pixel is written below.
-    let covered = g.pad == 0 && g.h % s == 0 && g.w % s == 0;
+    let covered = g.pad == 0 && g.h.is_multiple_of(s) && g.w.is_multiple_of(s);
     for_chunks(&mut xs[..nb * g.cin * ph.plane(g)], ph.plane(g), |p, dst| {
         if !covered {
             dst.fill(0.0);

@@ -1,0 +1,569 @@
+//! The secure profile: one directory of keys turns on, for every role, TLS with mutual
+//! certificates, user/password authentication and (on routers) access control by role.
+//!
+//! `orla keys init DIR` ([`init`]) writes a private CA, one certificate and key per role kind
+//! ([`RoleKind`]: the certificate's common name is `orla-<kind>`), one password per kind and the
+//! routers' user dictionary. `--secure DIR` then makes a role's session ([`SecureProfile::apply`])
+//! connect over `tls/` only, prove its kind twice (certificate and password), and, on a router,
+//! deny by default and allow each kind only the messages its role sends and receives
+//! ([`access_control`]; deploy/README.md lists the rules beside their JSON5).
+
+use std::path::{Path, PathBuf};
+
+use crate::{Result, TransportError};
+
+/// The kinds of participant a run has; each has its own certificate, password and rules.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash)]
+pub enum RoleKind {
+    /// A Zenoh router (also what routers present to each other).
+    Router,
+    /// The learner: the run's authority on weights and credit.
+    Learner,
+    /// A training actor.
+    Actor,
+    /// The eval actor.
+    Eval,
+    /// An extractor service replica.
+    Extractor,
+    /// A read-only observer of metrics and membership.
+    Watcher,
+}
+
+impl RoleKind {
+    /// Every kind.
+    pub const ALL: [RoleKind; 6] = [
+        RoleKind::Router,
+        RoleKind::Learner,
+        RoleKind::Actor,
+        RoleKind::Eval,
+        RoleKind::Extractor,
+        RoleKind::Watcher,
+    ];
+
+    /// The kind's name: its user name and the stem of its files.
+    pub fn name(self) -> &'static str {
+        match self {
+            RoleKind::Router => "router",
+            RoleKind::Learner => "learner",
+            RoleKind::Actor => "actor",
+            RoleKind::Eval => "eval",
+            RoleKind::Extractor => "extractor",
+            RoleKind::Watcher => "watcher",
+        }
+    }
+
+    /// The common name of the kind's certificate.
+    pub fn common_name(self) -> String {
+        format!("orla-{}", self.name())
+    }
+}
+
+/// The files of a keys directory.
+#[derive(Debug, Clone)]
+pub struct KeysDir {
+    dir: PathBuf,
+}
+
+impl KeysDir {
+    /// The keys directory `dir` (nothing is read yet).
+    pub fn new(dir: impl Into<PathBuf>) -> Self {
+        Self { dir: dir.into() }
+    }
+
+    /// The directory.
+    pub fn dir(&self) -> &Path {
+        &self.dir
+    }
+
+    /// The CA certificate every role verifies its peers with.
+    pub fn ca(&self) -> PathBuf {
+        self.dir.join("ca.pem")
+    }
+
+    /// A kind's certificate.
+    pub fn certificate(&self, kind: RoleKind) -> PathBuf {
+        self.dir.join(format!("{}.pem", kind.name()))
+    }
+
+    /// A kind's private key.
+    pub fn key(&self, kind: RoleKind) -> PathBuf {
+        self.dir.join(format!("{}.key", kind.name()))
+    }
+
+    /// A kind's password.
+    pub fn password(&self, kind: RoleKind) -> PathBuf {
+        self.dir.join(format!("{}.password", kind.name()))
+    }
+
+    /// The routers' `user:password` dictionary.
+    pub fn users(&self) -> PathBuf {
+        self.dir.join("users.txt")
+    }
+
+    /// The files a kind's session needs.
+    fn needed_by(&self, kind: RoleKind) -> Vec<PathBuf> {
+        let mut files = vec![self.ca(), self.certificate(kind), self.key(kind), self.password(kind)];
+        if kind == RoleKind::Router {
+            files.push(self.users());
+        }
+        files
+    }
+}
+
+fn io_error(path: &Path, e: std::io::Error) -> TransportError {
+    TransportError::Config(format!("{}: {e}", path.display()))
+}
+
+fn keygen_error(e: rcgen::Error) -> TransportError {
+    TransportError::Config(format!("generating keys: {e}"))
+}
+
+/// Random bytes from the operating system, as hex.
+fn random_hex(bytes: usize) -> Result<String> {
+    use ring::rand::SecureRandom;
+    let mut buf = vec![0u8; bytes];
+    ring::rand::SystemRandom::new()
+        .fill(&mut buf)
+        .map_err(|_| TransportError::Config("the operating system gave no random bytes".into()))?;
+    Ok(buf.iter().map(|b| format!("{b:02x}")).collect())
+}
+
+/// Write `contents` to `path`, readable by its owner only (keys and passwords).
+fn write_private(path: &Path, contents: &str) -> Result<()> {
+    use std::io::Write;
+    #[cfg(unix)]
+    use std::os::unix::fs::OpenOptionsExt;
+    let mut options = std::fs::OpenOptions::new();
+    options.write(true).create_new(true);
+    #[cfg(unix)]
+    options.mode(0o600);
+    let mut f = options.open(path).map_err(|e| io_error(path, e))?;
+    f.write_all(contents.as_bytes()).map_err(|e| io_error(path, e))
+}
+
+/// Create a keys directory: a CA, a certificate, key and password per [`RoleKind`], and the
+/// routers' user dictionary. The router's certificate names `router_hosts` (the names and
+/// addresses clients connect to; `localhost` and `127.0.0.1` are always included). Refuses a
+/// directory that already holds a CA, so keys are never overwritten by accident. Returns the files
+/// written.
+pub fn init(dir: &Path, router_hosts: &[String]) -> Result<Vec<PathBuf>> {
+    use rcgen::{
+        BasicConstraints, CertificateParams, DnType, ExtendedKeyUsagePurpose, IsCa, Issuer, KeyPair, KeyUsagePurpose,
+    };
+    let keys = KeysDir::new(dir);
+    if keys.ca().exists() {
+        return Err(TransportError::Config(format!(
+            "{} already holds keys ({} exists): remove the directory to make new ones",
+            dir.display(),
+            keys.ca().display()
+        )));
+    }
+    std::fs::create_dir_all(dir).map_err(|e| io_error(dir, e))?;
+
+    let mut ca_params = CertificateParams::new(Vec::<String>::new()).map_err(keygen_error)?;
+    ca_params.distinguished_name.push(DnType::CommonName, "orla-ca");
+    ca_params.is_ca = IsCa::Ca(BasicConstraints::Unconstrained);
+    ca_params.key_usages = vec![
+        KeyUsagePurpose::KeyCertSign,
+        KeyUsagePurpose::CrlSign,
+        KeyUsagePurpose::DigitalSignature,
+    ];
+    let ca_key = KeyPair::generate().map_err(keygen_error)?;
+    let ca_cert = ca_params.self_signed(&ca_key).map_err(keygen_error)?;
+    let issuer = Issuer::new(ca_params, ca_key);
+    let mut written = vec![keys.ca()];
+    std::fs::write(keys.ca(), ca_cert.pem()).map_err(|e| io_error(&keys.ca(), e))?;
+
+    let mut users = String::new();
+    for kind in RoleKind::ALL {
+        // Every kind's certificate names the local host, so that any role may also serve TLS
+        // locally; the router's also names the hosts clients reach it by.
+        let mut names = vec!["localhost".to_string(), "127.0.0.1".to_string()];
+        if kind == RoleKind::Router {
+            names.extend(
+                router_hosts
+                    .iter()
+                    .filter(|h| !names.contains(h))
+                    .cloned()
+                    .collect::<Vec<_>>(),
+            );
+        }
+        let mut params = CertificateParams::new(names).map_err(keygen_error)?;
+        params.distinguished_name.push(DnType::CommonName, kind.common_name());
+        params.use_authority_key_identifier_extension = true;
+        params.key_usages = vec![KeyUsagePurpose::DigitalSignature, KeyUsagePurpose::KeyEncipherment];
+        params.extended_key_usages = vec![ExtendedKeyUsagePurpose::ServerAuth, ExtendedKeyUsagePurpose::ClientAuth];
+        let key = KeyPair::generate().map_err(keygen_error)?;
+        let cert = params.signed_by(&key, &issuer).map_err(keygen_error)?;
+        std::fs::write(keys.certificate(kind), cert.pem()).map_err(|e| io_error(&keys.certificate(kind), e))?;
+        write_private(&keys.key(kind), &key.serialize_pem())?;
+        let password = random_hex(24)?;
+        write_private(&keys.password(kind), &password)?;
+        users.push_str(&format!("{}:{password}\n", kind.name()));
+        written.extend([keys.certificate(kind), keys.key(kind), keys.password(kind)]);
+    }
+    write_private(&keys.users(), &users)?;
+    written.push(keys.users());
+    Ok(written)
+}
+
+/// A role's use of a keys directory.
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub struct SecureProfile {
+    /// The keys directory.
+    pub dir: PathBuf,
+    /// Which kind this session proves it is.
+    pub kind: RoleKind,
+}
+
+impl SecureProfile {
+    /// Turn the profile on in `c`: TLS with this kind's certificate and mutual authentication,
+    /// this kind's user and password and, for a router, the listening certificate, the user
+    /// dictionary and [`access_control`]. Every file is checked first, and a missing one named.
+    pub fn apply(&self, c: &mut zenoh::Config) -> Result<()> {
+        let keys = KeysDir::new(&self.dir);
+        for f in keys.needed_by(self.kind) {
+            if !f.is_file() {
+                return Err(TransportError::Config(format!(
+                    "--secure {}: {} is missing (make the directory with `orla keys init {}`)",
+                    self.dir.display(),
+                    f.display(),
+                    self.dir.display()
+                )));
+            }
+        }
+        let path = |p: PathBuf| serde_json::Value::String(p.display().to_string()).to_string();
+        let password_file = keys.password(self.kind);
+        let password = std::fs::read_to_string(&password_file).map_err(|e| io_error(&password_file, e))?;
+        let mut settings = vec![
+            ("transport/link/tls/root_ca_certificate", path(keys.ca())),
+            ("transport/link/tls/enable_mtls", "true".to_string()),
+            (
+                "transport/link/tls/connect_certificate",
+                path(keys.certificate(self.kind)),
+            ),
+            ("transport/link/tls/connect_private_key", path(keys.key(self.kind))),
+            (
+                "transport/auth/usrpwd/user",
+                serde_json::Value::from(self.kind.name()).to_string(),
+            ),
+            (
+                "transport/auth/usrpwd/password",
+                serde_json::Value::from(password.trim()).to_string(),
+            ),
+        ];
+        if self.kind == RoleKind::Router {
+            settings.extend([
+                (
+                    "transport/link/tls/listen_certificate",
+                    path(keys.certificate(RoleKind::Router)),
+                ),
+                (
+                    "transport/link/tls/listen_private_key",
+                    path(keys.key(RoleKind::Router)),
+                ),
+                ("transport/auth/usrpwd/dictionary_file", path(keys.users())),
+                ("access_control", access_control().to_string()),
+            ]);
+        }
+        for (key, value) in settings {
+            c.insert_json5(key, &value)
+                .map_err(|e| TransportError::Config(format!("--secure: {key}: {e}")))?;
+        }
+        Ok(())
+    }
+}
+
+/// Every endpoint of a secure session must be TLS: an error naming the first that is not.
+pub fn check_endpoints(endpoints: &[String]) -> Result<()> {
+    match endpoints.iter().find(|e| !e.starts_with("tls/")) {
+        Some(e) => Err(TransportError::Config(format!(
+            "--secure talks TLS only: endpoint `{e}` must be `tls/HOST:PORT`"
+        ))),
+        None => Ok(()),
+    }
+}
+
+/// One access-control rule: `messages` on `key_exprs` in `flows` (`ingress`: from the client to
+/// the router; `egress`: from the router to it). A declaration is allowed only where a rule's key
+/// expression includes the declared one, so a publisher's `*-matching` rule (the subscribers'
+/// declarations reaching it, without which its puts go nowhere) names the subscribers' own
+/// expressions (`orla/*/eval/**`, not `orla/*/eval/*`).
+fn rule(id: &str, messages: &[&str], flows: &[&str], key_exprs: &[&str]) -> serde_json::Value {
+    serde_json::json!({"id": id, "messages": messages, "flows": flows, "permission": "allow", "key_exprs": key_exprs})
+}
+
+/// The routers' access control: deny by default; each kind (identified by its certificate's
+/// common name and its user name together) may send and receive only what its role does.
+pub fn access_control() -> serde_json::Value {
+    const IN: &[&str] = &["ingress"];
+    const OUT: &[&str] = &["egress"];
+    const BOTH: &[&str] = &["ingress", "egress"];
+    // Membership: every role declares its token and may watch everyone's.
+    let membership = |id: &str, own: &'static str| {
+        vec![
+            rule(&format!("{id}-token"), &["liveliness_token"], IN, &[own]),
+            rule(
+                &format!("{id}-membership"),
+                &["declare_liveliness_subscriber", "liveliness_query"],
+                IN,
+                &["orla/*/alive/**"],
+            ),
+            rule(
+                &format!("{id}-membership-in"),
+                &["liveliness_token", "reply"],
+                OUT,
+                &["orla/*/alive/**"],
+            ),
+        ]
+    };
+    let mut rules = vec![
+        // Routers relay everything to each other.
+        rule(
+            "router-all",
+            &[
+                "put",
+                "delete",
+                "declare_subscriber",
+                "query",
+                "reply",
+                "declare_queryable",
+                "liveliness_token",
+                "liveliness_query",
+                "declare_liveliness_subscriber",
+            ],
+            BOTH,
+            &["orla/**"],
+        ),
+        // The learner: weights and credit out, the weights queryable, experience and evals in.
+        rule(
+            "learner-publish",
+            &["put"],
+            IN,
+            &["orla/*/weights", "orla/*/credit", "orla/*/metrics/learner/*"],
+        ),
+        rule(
+            "learner-publish-matching",
+            &["declare_subscriber"],
+            OUT,
+            &["orla/*/weights", "orla/*/credit", "orla/*/metrics/**"],
+        ),
+        rule(
+            "learner-weights-latest",
+            &["declare_queryable", "reply"],
+            IN,
+            &["orla/*/weights/latest"],
+        ),
+        rule(
+            "learner-weights-latest-query",
+            &["query"],
+            OUT,
+            &["orla/*/weights/latest"],
+        ),
+        rule(
+            "learner-receive",
+            &["declare_subscriber"],
+            IN,
+            &["orla/*/experience/**", "orla/*/eval/**"],
+        ),
+        rule(
+            "learner-receive-in",
+            &["put"],
+            OUT,
+            &["orla/*/experience/**", "orla/*/eval/**"],
+        ),
+        // Training actors: experience out; weights, credit and detections in.
+        rule(
+            "actor-publish",
+            &["put"],
+            IN,
+            &["orla/*/experience/**", "orla/*/metrics/actor/*"],
+        ),
+        rule(
+            "actor-publish-matching",
+            &["declare_subscriber"],
+            OUT,
+            &["orla/*/experience/**", "orla/*/metrics/**"],
+        ),
+        rule(
+            "actor-follow",
+            &["declare_subscriber"],
+            IN,
+            &["orla/*/weights", "orla/*/credit"],
+        ),
+        rule("actor-follow-in", &["put"], OUT, &["orla/*/weights", "orla/*/credit"]),
+        rule(
+            "actor-query",
+            &["query"],
+            IN,
+            &["orla/*/weights/latest", "orla/*/extractor/detect"],
+        ),
+        rule(
+            "actor-query-in",
+            &["reply"],
+            OUT,
+            &["orla/*/weights/latest", "orla/*/extractor/detect"],
+        ),
+        rule(
+            "actor-query-matching",
+            &["declare_queryable"],
+            OUT,
+            &["orla/*/weights/latest", "orla/*/extractor/detect"],
+        ),
+        // The eval actor: eval results out; weights in.
+        rule(
+            "eval-publish",
+            &["put"],
+            IN,
+            &["orla/*/eval/*", "orla/*/metrics/eval/*"],
+        ),
+        rule(
+            "eval-publish-matching",
+            &["declare_subscriber"],
+            OUT,
+            &["orla/*/eval/**", "orla/*/metrics/**"],
+        ),
+        rule(
+            "eval-follow",
+            &["declare_subscriber"],
+            IN,
+            &["orla/*/weights", "orla/*/credit"],
+        ),
+        rule("eval-follow-in", &["put"], OUT, &["orla/*/weights", "orla/*/credit"]),
+        rule(
+            "eval-query",
+            &["query"],
+            IN,
+            &["orla/*/weights/latest", "orla/*/extractor/detect"],
+        ),
+        rule(
+            "eval-query-in",
+            &["reply"],
+            OUT,
+            &["orla/*/weights/latest", "orla/*/extractor/detect"],
+        ),
+        rule(
+            "eval-query-matching",
+            &["declare_queryable"],
+            OUT,
+            &["orla/*/weights/latest", "orla/*/extractor/detect"],
+        ),
+        // An extractor replica: answers detection queries.
+        rule(
+            "extractor-serve",
+            &["declare_queryable", "reply"],
+            IN,
+            &["orla/*/extractor/detect"],
+        ),
+        rule("extractor-serve-in", &["query"], OUT, &["orla/*/extractor/detect"]),
+        rule("extractor-publish", &["put"], IN, &["orla/*/metrics/extractor/*"]),
+        rule(
+            "extractor-publish-matching",
+            &["declare_subscriber"],
+            OUT,
+            &["orla/*/metrics/**"],
+        ),
+        // A watcher: metrics and membership, read only.
+        rule("watcher-read", &["declare_subscriber"], IN, &["orla/*/metrics/**"]),
+        rule("watcher-read-in", &["put"], OUT, &["orla/*/metrics/**"]),
+    ];
+    for (kind, own) in [
+        ("learner", "orla/*/alive/learner/*"),
+        ("actor", "orla/*/alive/actor/*"),
+        ("eval", "orla/*/alive/eval/*"),
+        ("extractor", "orla/*/alive/extractor/*"),
+    ] {
+        rules.extend(membership(kind, own));
+    }
+    rules.push(rule(
+        "watcher-membership",
+        &["declare_liveliness_subscriber", "liveliness_query"],
+        IN,
+        &["orla/*/alive/**"],
+    ));
+    rules.push(rule(
+        "watcher-membership-in",
+        &["liveliness_token", "reply"],
+        OUT,
+        &["orla/*/alive/**"],
+    ));
+    let ids = |prefix: &str| -> Vec<String> {
+        rules
+            .iter()
+            .filter_map(|r| r["id"].as_str())
+            .filter(|id| id.starts_with(&format!("{prefix}-")))
+            .map(str::to_string)
+            .collect()
+    };
+    let subjects: Vec<serde_json::Value> = RoleKind::ALL
+        .iter()
+        .map(|k| {
+            serde_json::json!({
+                "id": k.name(),
+                "cert_common_names": [k.common_name()],
+                "usernames": [k.name()],
+            })
+        })
+        .collect();
+    let policies: Vec<serde_json::Value> = RoleKind::ALL
+        .iter()
+        .map(|k| serde_json::json!({"id": k.name(), "rules": ids(k.name()), "subjects": [k.name()]}))
+        .collect();
+    serde_json::json!({
+        "enabled": true,
+        "default_permission": "deny",
+        "rules": rules,
+        "subjects": subjects,
+        "policies": policies,
+    })
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn every_kind_has_rules_and_the_config_accepts_them() {
+        let acl = access_control();
+        for p in acl["policies"].as_array().unwrap() {
+            assert!(!p["rules"].as_array().unwrap().is_empty(), "{p}");
+        }
+        let mut c = zenoh::Config::default();
+        c.insert_json5("access_control", &acl.to_string()).unwrap();
+    }
+
+    #[test]
+    fn init_writes_every_file_once_and_refuses_to_overwrite() {
+        let dir = std::env::temp_dir().join(format!("orla-keys-test-{}", std::process::id()));
+        let _ = std::fs::remove_dir_all(&dir);
+        let files = init(&dir, &["node1".into()]).unwrap();
+        assert_eq!(files.len(), 2 + 3 * RoleKind::ALL.len());
+        let keys = KeysDir::new(&dir);
+        for kind in RoleKind::ALL {
+            for f in keys.needed_by(kind) {
+                assert!(f.is_file(), "{}", f.display());
+            }
+        }
+        let users = std::fs::read_to_string(keys.users()).unwrap();
+        assert_eq!(users.lines().count(), RoleKind::ALL.len());
+        let e = init(&dir, &[]).unwrap_err().to_string();
+        assert!(e.contains("already holds keys"), "{e}");
+        let mut c = zenoh::Config::default();
+        SecureProfile {
+            dir: dir.clone(),
+            kind: RoleKind::Router,
+        }
+        .apply(&mut c)
+        .unwrap();
+        assert_eq!(c.get_json("transport/link/tls/enable_mtls").unwrap(), "true");
+        std::fs::remove_dir_all(&dir).unwrap();
+        let e = SecureProfile {
+            dir,
+            kind: RoleKind::Actor,
+        }
+        .apply(&mut c)
+        .unwrap_err()
+        .to_string();
+        assert!(e.contains("ca.pem is missing"), "{e}");
+    }
+}

@@ -1,0 +1,247 @@
+//! The secure profile against hostile clients, on a real TLS router: each test has a positive
+//! control (the allowed sender's message arrives), so a refusal is the router's, not a broken link.
+
+use std::path::{Path, PathBuf};
+use std::sync::mpsc;
+use std::time::Duration;
+
+use orla_transport::secure::{self, RoleKind, SecureProfile};
+use orla_transport::{open, Mode, ZenohArgs};
+use zenoh::Wait;
+
+/// A keys directory and a secure router on a free port, for one test.
+struct Secure {
+    keys: PathBuf,
+    endpoint: String,
+    _router: zenoh::Session,
+}
+
+impl Secure {
+    fn start(name: &str) -> Secure {
+        let keys = std::env::temp_dir().join(format!("orla-secure-{name}-{}", std::process::id()));
+        let _ = std::fs::remove_dir_all(&keys);
+        secure::init(&keys, &[]).unwrap();
+        let port = orla_transport::router::free_local_port().unwrap();
+        let endpoint = format!("tls/localhost:{port}");
+        let router = open(
+            &ZenohArgs {
+                mode: Some(Mode::Router),
+                listen: vec![endpoint.clone()],
+                secure: Some(SecureProfile {
+                    dir: keys.clone(),
+                    kind: RoleKind::Router,
+                }),
+                ..ZenohArgs::default()
+            },
+            Mode::Router,
+        )
+        .unwrap();
+        Secure {
+            keys,
+            endpoint,
+            _router: router,
+        }
+    }
+
+    fn client_args(&self, kind: RoleKind, keys: &Path) -> ZenohArgs {
+        ZenohArgs {
+            mode: Some(Mode::Client),
+            connect: vec![self.endpoint.clone()],
+            secure: Some(SecureProfile {
+                dir: keys.to_path_buf(),
+                kind,
+            }),
+            ..ZenohArgs::default()
+        }
+    }
+
+    fn client(&self, kind: RoleKind) -> zenoh::Session {
+        open(&self.client_args(kind, &self.keys), Mode::Client).unwrap()
+    }
+}
+
+impl Drop for Secure {
+    fn drop(&mut self) {
+        let _ = std::fs::remove_dir_all(&self.keys);
+    }
+}
+
+/// A subscriber on `key` whose payloads arrive on the returned channel.
+fn listen(session: &zenoh::Session, key: &str) -> (zenoh::pubsub::Subscriber<()>, mpsc::Receiver<Vec<u8>>) {
+    let (tx, rx) = mpsc::channel();
+    let sub = session
+        .declare_subscriber(key)
+        .callback(move |s| {
+            let _ = tx.send(s.payload().to_bytes().to_vec());
+        })
+        .wait()
+        .unwrap();
+    (sub, rx)
+}
+
+/// Put `payload` on `key` from `session` until `rx` sees `payload` or `wait` passes (declarations
+/// take a moment to reach the router); whether it arrived.
+fn delivered(
+    session: &zenoh::Session,
+    key: &str,
+    payload: &[u8],
+    rx: &mpsc::Receiver<Vec<u8>>,
+    wait: Duration,
+) -> bool {
+    let deadline = std::time::Instant::now() + wait;
+    while std::time::Instant::now() < deadline {
+        session.put(key, payload.to_vec()).wait().unwrap();
+        while let Ok(got) = rx.recv_timeout(Duration::from_millis(100)) {
+            if got == payload {
+                return true;
+            }
+        }
+    }
+    false
+}
+
+const ARRIVES: Duration = Duration::from_secs(5);
+const REFUSED: Duration = Duration::from_secs(2);
+
+/// The allowed sender's message arrives (within [`ARRIVES`]).
+fn arrives(session: &zenoh::Session, key: &str, payload: &[u8], rx: &mpsc::Receiver<Vec<u8>>) -> bool {
+    delivered(session, key, payload, rx, ARRIVES)
+}
+
+/// A forbidden sender's message does not arrive (in [`REFUSED`] of trying).
+fn blocked(session: &zenoh::Session, key: &str, payload: &[u8], rx: &mpsc::Receiver<Vec<u8>>) -> bool {
+    !delivered(session, key, payload, rx, REFUSED)
+}
+
+#[test]
+fn only_the_learner_may_put_weights_and_credit() {
+    let s = Secure::start("control");
+    let actor = s.client(RoleKind::Actor);
+    let (_w, weights) = listen(&actor, "orla/run/weights");
+    let (_c, credit) = listen(&actor, "orla/run/credit");
+    let learner = s.client(RoleKind::Learner);
+    assert!(arrives(&learner, "orla/run/weights", b"learner weights", &weights));
+    assert!(arrives(&learner, "orla/run/credit", b"learner credit", &credit));
+    for kind in [RoleKind::Actor, RoleKind::Eval, RoleKind::Extractor, RoleKind::Watcher] {
+        let hostile = s.client(kind);
+        assert!(
+            blocked(&hostile, "orla/run/weights", b"forged weights", &weights),
+            "{kind:?} put weights"
+        );
+        assert!(
+            blocked(&hostile, "orla/run/credit", b"forged credit", &credit),
+            "{kind:?} put credit"
+        );
+    }
+}
+
+#[test]
+fn only_the_eval_actor_may_put_eval_results_and_only_actors_experience() {
+    let s = Secure::start("eval");
+    let learner = s.client(RoleKind::Learner);
+    let (_e, evals) = listen(&learner, "orla/run/eval/**");
+    let (_x, experience) = listen(&learner, "orla/run/experience/**");
+    let eval = s.client(RoleKind::Eval);
+    let actor = s.client(RoleKind::Actor);
+    assert!(arrives(&eval, "orla/run/eval/0", b"real eval", &evals));
+    assert!(arrives(&actor, "orla/run/experience/0/0", b"real chunk", &experience));
+    assert!(blocked(&actor, "orla/run/eval/0", b"forged eval", &evals));
+    let watcher = s.client(RoleKind::Watcher);
+    assert!(blocked(&watcher, "orla/run/eval/0", b"forged eval", &evals));
+    assert!(blocked(&eval, "orla/run/experience/0/0", b"forged chunk", &experience));
+}
+
+#[test]
+fn a_watcher_reads_metrics_and_nothing_else() {
+    let s = Secure::start("watcher");
+    let watcher = s.client(RoleKind::Watcher);
+    let (_m, metrics) = listen(&watcher, "orla/run/metrics/**");
+    let (_w, weights) = listen(&watcher, "orla/run/weights");
+    let (_x, experience) = listen(&watcher, "orla/run/experience/**");
+    let learner = s.client(RoleKind::Learner);
+    assert!(arrives(&learner, "orla/run/metrics/learner/0", b"metrics", &metrics));
+    assert!(blocked(&learner, "orla/run/weights", b"weights", &weights));
+    let actor = s.client(RoleKind::Actor);
+    assert!(blocked(&actor, "orla/run/experience/0/0", b"chunk", &experience));
+}
+
+/// A client session that must not open, with a short connect timeout (so the refusal is quick)
+/// and `extra` more JSON5 settings; Zenoh's reason.
+fn refused(args: &ZenohArgs, dir: &Path, extra: &str) -> String {
+    let file = dir.join("refused.json5");
+    std::fs::write(&file, format!("{{ connect: {{ timeout_ms: 1500 }}, {extra} }}")).unwrap();
+    let args = ZenohArgs {
+        config_file: Some(file),
+        ..args.clone()
+    };
+    match open(&args, Mode::Client) {
+        Ok(_) => panic!("a session opened with {args:?}"),
+        Err(e) => e.to_string(),
+    }
+}
+
+#[test]
+fn no_certificate_a_wrong_password_or_plain_tcp_cannot_connect() {
+    let s = Secure::start("refused");
+    let scratch = std::env::temp_dir().join(format!("orla-secure-scratch-{}", std::process::id()));
+    let _ = std::fs::remove_dir_all(&scratch);
+    std::fs::create_dir_all(&scratch).unwrap();
+
+    // The control: the same short timeout with the right credentials opens.
+    let file = scratch.join("short.json5");
+    std::fs::write(&file, "{ connect: { timeout_ms: 1500 } }").unwrap();
+    let good = ZenohArgs {
+        config_file: Some(file),
+        ..s.client_args(RoleKind::Actor, &s.keys)
+    };
+    open(&good, Mode::Client).unwrap();
+
+    // A wrong password: the actor's files with another password.
+    let wrong = scratch.join("wrong-password");
+    std::fs::create_dir_all(&wrong).unwrap();
+    for f in ["ca.pem", "actor.pem", "actor.key"] {
+        std::fs::copy(s.keys.join(f), wrong.join(f)).unwrap();
+    }
+    std::fs::write(wrong.join("actor.password"), "not-the-password").unwrap();
+    refused(&s.client_args(RoleKind::Actor, &wrong), &scratch, "");
+
+    // No client certificate: TLS that trusts the CA but presents nothing.
+    let e = refused(
+        &ZenohArgs {
+            mode: Some(Mode::Client),
+            connect: vec![s.endpoint.clone()],
+            ..ZenohArgs::default()
+        },
+        &scratch,
+        &format!(
+            "transport: {{ link: {{ tls: {{ root_ca_certificate: '{}' }} }} }}",
+            s.keys.join("ca.pem").display()
+        ),
+    );
+    assert!(e.contains("cannot open"), "{e}");
+
+    // Plain TCP to the TLS port.
+    let tcp = s.endpoint.replacen("tls/", "tcp/", 1);
+    refused(
+        &ZenohArgs {
+            mode: Some(Mode::Client),
+            connect: vec![tcp],
+            ..ZenohArgs::default()
+        },
+        &scratch,
+        "",
+    );
+
+    // And a secure session refuses to be pointed at a plain endpoint at all.
+    let e = open(
+        &ZenohArgs {
+            connect: vec!["tcp/localhost:7447".into()],
+            ..s.client_args(RoleKind::Actor, &s.keys)
+        },
+        Mode::Client,
+    )
+    .unwrap_err()
+    .to_string();
+    assert!(e.contains("TLS only"), "{e}");
+    std::fs::remove_dir_all(&scratch).unwrap();
+}
