@@ -245,3 +245,96 @@ fn no_certificate_a_wrong_password_or_plain_tcp_cannot_connect() {
     assert!(e.contains("TLS only"), "{e}");
     std::fs::remove_dir_all(&scratch).unwrap();
 }
+
+/// The Python that runs `hostile_client.py`: `ORLA_PYTHON`, else the repository's `.venv` (what
+/// `make venv` and .ci/run make); `None` when neither has the Zenoh binding.
+fn python_with_zenoh() -> Option<PathBuf> {
+    let candidates = [
+        std::env::var_os("ORLA_PYTHON").map(PathBuf::from),
+        Some(Path::new(env!("CARGO_MANIFEST_DIR")).join("../.venv/bin/python")),
+    ];
+    candidates.into_iter().flatten().find(|p| {
+        std::process::Command::new(p)
+            .args(["-c", "import zenoh"])
+            .output()
+            .is_ok_and(|o| o.status.success())
+    })
+}
+
+/// Run the Python client as `kind`, putting `puts` (`KEY=PAYLOAD`); what it printed.
+fn python_client(python: &Path, s: &Secure, kind: RoleKind, puts: &[&str]) -> String {
+    let script = Path::new(env!("CARGO_MANIFEST_DIR")).join("tests/hostile_client.py");
+    let out = std::process::Command::new(python)
+        .arg(script)
+        .args([s.endpoint.as_str(), &s.keys.display().to_string(), kind.name()])
+        .args(puts)
+        .output()
+        .unwrap();
+    String::from_utf8_lossy(&out.stdout).into_owned() + &String::from_utf8_lossy(&out.stderr)
+}
+
+#[test]
+fn a_python_zenoh_client_with_actor_credentials_is_refused_weights_credit_and_evals() {
+    let Some(python) = python_with_zenoh() else {
+        eprintln!("SKIPPED: no Python with eclipse-zenoh (run `make venv` or set ORLA_PYTHON)");
+        return;
+    };
+    let s = Secure::start("python");
+    let actor = s.client(RoleKind::Actor);
+    let (_w, weights) = listen(&actor, "orla/run/weights");
+    let (_c, credit) = listen(&actor, "orla/run/credit");
+    let learner = s.client(RoleKind::Learner);
+    let (_e, evals) = listen(&learner, "orla/run/eval/**");
+    // Wait until the subscriptions are in place: orla's own learner gets through.
+    assert!(arrives(&learner, "orla/run/weights", b"warm-up", &weights));
+    let drain = |rx: &mpsc::Receiver<Vec<u8>>| while rx.recv_timeout(Duration::from_millis(200)).is_ok() {};
+    drain(&weights);
+
+    let puts = [
+        "orla/run/weights=forged-weights",
+        "orla/run/credit=forged-credit",
+        "orla/run/eval/0=forged-eval",
+    ];
+    let log = python_client(&python, &s, RoleKind::Actor, &puts);
+    assert!(log.contains("opened") && log.contains("put orla/run/eval/0"), "{log}");
+    let got: Vec<Vec<u8>> = [&weights, &credit, &evals]
+        .iter()
+        .flat_map(|rx| std::iter::from_fn(|| rx.recv_timeout(Duration::from_millis(300)).ok()))
+        .collect();
+    assert!(
+        got.iter().all(|p| !p.starts_with(b"forged")),
+        "forged messages arrived: {got:?}"
+    );
+
+    // The control: the same client with the learner's and the eval actor's credentials gets through.
+    let log = python_client(&python, &s, RoleKind::Learner, &["orla/run/weights=python-learner"]);
+    assert!(log.contains("opened"), "{log}");
+    let w: Vec<Vec<u8>> = std::iter::from_fn(|| weights.recv_timeout(Duration::from_millis(300)).ok()).collect();
+    assert!(w.iter().any(|p| p == b"python-learner"), "{log}");
+    let log = python_client(&python, &s, RoleKind::Eval, &["orla/run/eval/0=python-eval"]);
+    assert!(log.contains("opened"), "{log}");
+    let e: Vec<Vec<u8>> = std::iter::from_fn(|| evals.recv_timeout(Duration::from_millis(300)).ok()).collect();
+    assert!(e.iter().any(|p| p == b"python-eval"), "{log}");
+
+    // And with a wrong password it never connects.
+    let wrong = std::env::temp_dir().join(format!("orla-secure-python-wrong-{}", std::process::id()));
+    let _ = std::fs::remove_dir_all(&wrong);
+    std::fs::create_dir_all(&wrong).unwrap();
+    for f in ["ca.pem", "actor.pem", "actor.key"] {
+        std::fs::copy(s.keys.join(f), wrong.join(f)).unwrap();
+    }
+    std::fs::write(wrong.join("actor.password"), "guess").unwrap();
+    let script = Path::new(env!("CARGO_MANIFEST_DIR")).join("tests/hostile_client.py");
+    let out = std::process::Command::new(&python)
+        .arg(script)
+        .args([
+            s.endpoint.as_str(),
+            &wrong.display().to_string(),
+            "actor",
+            "orla/run/weights=x",
+        ])
+        .output()
+        .unwrap();
+    assert_eq!(out.status.code(), Some(3), "{}", String::from_utf8_lossy(&out.stdout));
+    std::fs::remove_dir_all(&wrong).unwrap();
+}
