@@ -795,6 +795,28 @@ fn the_secure_profile_runs_separate_processes_over_tls_and_orla_train_in_one() {
     assert_eq!(e.iter().filter(|r| r["frames"].as_u64() >= Some(3000)).count(), 5);
 }
 
+#[test]
+fn two_hosts_in_network_namespaces_survive_a_cut_link_and_a_killed_router_under_the_secure_profile() {
+    let _turn = ONE_AT_A_TIME.lock().unwrap_or_else(|e| e.into_inner());
+    let script = Path::new(env!("CARGO_MANIFEST_DIR")).join("deploy/netns-check.sh");
+    let out = Command::new(&script)
+        .arg("30000")
+        .env("ORLA", env!("CARGO_BIN_EXE_orla"))
+        .output()
+        .expect("deploy/netns-check.sh runs");
+    let log = format!(
+        "{}{}",
+        String::from_utf8_lossy(&out.stdout),
+        String::from_utf8_lossy(&out.stderr)
+    );
+    match out.status.code() {
+        // Not root, or no iproute2: the script says why.
+        Some(77) => eprintln!("{log}"),
+        Some(0) => assert!(log.contains("finished") && log.contains("final evaluation"), "{log}"),
+        _ => panic!("the two-host run did not survive:\n{log}"),
+    }
+}
+
 /// The `checkpoint.json` the run's `checkpoints/latest` names, if there is one.
 fn latest_checkpoint(run_dir: &Path) -> Option<serde_json::Value> {
     let name = std::fs::read_to_string(run_dir.join("checkpoints/latest")).ok()?;

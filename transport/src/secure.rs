@@ -495,14 +495,18 @@ pub fn access_control() -> serde_json::Value {
             .map(str::to_string)
             .collect()
     };
+    // A client proves its kind twice: certificate and password. Between two routers only the one
+    // that connects sends a password, so the accepted side's peer has none on the connecting
+    // router's end: routers are known by their certificate alone (mutual TLS with the run's CA).
     let subjects: Vec<serde_json::Value> = RoleKind::ALL
         .iter()
-        .map(|k| {
-            serde_json::json!({
+        .map(|&k| match k {
+            RoleKind::Router => serde_json::json!({"id": k.name(), "cert_common_names": [k.common_name()]}),
+            _ => serde_json::json!({
                 "id": k.name(),
                 "cert_common_names": [k.common_name()],
                 "usernames": [k.name()],
-            })
+            }),
         })
         .collect();
     let policies: Vec<serde_json::Value> = RoleKind::ALL
