@@ -57,6 +57,9 @@ pub enum BenchCommand {
         /// Seconds to measure each figure.
         #[arg(long, default_value_t = 3.0)]
         seconds: f64,
+        /// Every session with the secure profile (fresh keys; figures named `transport-secure/`).
+        #[arg(long)]
+        secure: bool,
     },
     /// Expert training step (batch 16) and detector frames/s (batch 1, 16), beside PyTorch with --peer.
     Extractor {
@@ -108,7 +111,7 @@ pub enum BenchCommand {
 pub fn run(cmd: BenchCommand) -> Result<()> {
     match cmd {
         BenchCommand::Envs { json, seconds, repeats } => envs(&Report::new(json), seconds, repeats.max(1)),
-        BenchCommand::Transport { json, seconds } => transport::run(&Report::new(json), seconds),
+        BenchCommand::Transport { json, seconds, secure } => transport::run(&Report::new(json), seconds, secure),
         BenchCommand::Learner {
             json,
             seconds,

@@ -6,16 +6,35 @@ use anyhow::{Context, Result};
 /// Prints bench results as a table or as JSON lines.
 pub struct Report {
     json: bool,
+    /// Names starting with `.0` are printed starting with `.1` instead.
+    rename: Option<(String, String)>,
 }
 
 impl Report {
     /// A report in the chosen format.
     pub fn new(json: bool) -> Self {
-        Self { json }
+        Self { json, rename: None }
+    }
+
+    /// The same report, printing names that start with `from` as starting with `to` (one bench
+    /// measured under another setting keeps its figures apart).
+    pub fn renamed(&self, from: &str, to: &str) -> Self {
+        Self {
+            json: self.json,
+            rename: Some((from.to_string(), to.to_string())),
+        }
+    }
+
+    fn name<'a>(&self, bench: &'a str) -> std::borrow::Cow<'a, str> {
+        match &self.rename {
+            Some((from, to)) if bench.starts_with(from.as_str()) => format!("{to}{}", &bench[from.len()..]).into(),
+            _ => bench.into(),
+        }
     }
 
     /// Print one figure.
     pub fn figure(&self, bench: &str, value: f64, unit: &str) {
+        let bench = &*self.name(bench);
         if self.json {
             println!("{}", serde_json::json!({"bench": bench, "value": value, "unit": unit}));
         } else {
@@ -27,6 +46,8 @@ impl Report {
     /// Print one figure measured once or more: the median, and with several values their range
     /// (JSON: every value under `values`). An error naming `bench` when there are no values.
     pub fn summary(&self, bench: &str, values: &[f64], unit: &str) -> Result<()> {
+        let renamed = self.name(bench);
+        let bench = &*renamed;
         let median = median_of(values, bench)?;
         let mut sorted = values.to_vec();
         sorted.sort_by(f64::total_cmp);

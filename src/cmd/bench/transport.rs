@@ -8,6 +8,12 @@
 //!   decoded the weights and loaded them into its network; raw Zenoh: until each has the bytes.
 //! - **Latest-weights query**: `get` on the learner's queryable until the weights are decoded;
 //!   raw Zenoh: a `get` answered with bytes of the same size, and with 8 bytes.
+//!
+//! With `--secure` every session uses the secure profile (fresh keys in a temporary directory, TLS
+//! to the router, the learner's and actors' credentials, the router's access control), and the
+//! figures are named `transport-secure/...`. Every key is one the access control lets the learner
+//! and actors use (`orla/<run>/experience/...`, `.../weights`, `.../weights/latest`), so raw and
+//! orla figures cross the same rules.
 
 use std::sync::atomic::{AtomicU64, Ordering};
 use std::sync::{Arc, Mutex};
@@ -93,20 +99,42 @@ fn sample_chunk(seq: u64) -> Result<ExperienceChunk> {
     })
 }
 
-/// Run the transport benches.
-pub fn run(report: &Report, seconds: f64) -> Result<()> {
+/// Run the transport benches, with the secure profile if `secure`.
+pub fn run(report: &Report, seconds: f64, secure: bool) -> Result<()> {
+    use orla_transport::secure::{RoleKind, SecureProfile};
+    let keys = std::env::temp_dir().join(format!("orla-bench-keys-{}", std::process::id()));
+    let profile = |kind| {
+        secure.then(|| SecureProfile {
+            dir: keys.clone(),
+            kind,
+        })
+    };
+    if secure {
+        let _ = std::fs::remove_dir_all(&keys);
+        orla_transport::secure::init(&keys, &[])?;
+    }
+    let report = &report.renamed("transport/", if secure { "transport-secure/" } else { "transport/" });
     let port = router::free_local_port()?;
-    let endpoint = format!("tcp/127.0.0.1:{port}");
+    let endpoint = match secure {
+        true => format!("tls/localhost:{port}"),
+        false => format!("tcp/127.0.0.1:{port}"),
+    };
     let router_args = ZenohArgs {
         mode: Some(Mode::Router),
         listen: vec![endpoint.clone()],
+        secure: profile(RoleKind::Router),
         ..ZenohArgs::default()
     };
     let router_session = orla_transport::open(&router_args, Mode::Router).context("bench router")?;
-    let client = ZenohArgs::client_of(&endpoint);
-    let open = || orla_transport::open(&client, Mode::Client);
-    let learner = open()?;
-    let actors: Vec<Session> = (0..ACTORS).map(|_| open()).collect::<Result<_, _>>()?;
+    let open = |kind| {
+        let client = ZenohArgs {
+            secure: profile(kind),
+            ..ZenohArgs::client_of(&endpoint)
+        };
+        orla_transport::open(&client, Mode::Client)
+    };
+    let learner = open(RoleKind::Learner)?;
+    let actors: Vec<Session> = (0..ACTORS).map(|_| open(RoleKind::Actor)).collect::<Result<_, _>>()?;
 
     ingest(report, &actors[0], &learner, seconds)?;
     for (name, spec) in [("gat", gat_spec()), ("cnn", cnn_spec())] {
@@ -116,6 +144,9 @@ pub fn run(report: &Report, seconds: f64) -> Result<()> {
 
     for s in actors.into_iter().chain([learner, router_session]) {
         let _ = s.close().wait();
+    }
+    if secure {
+        let _ = std::fs::remove_dir_all(&keys);
     }
     Ok(())
 }
@@ -132,7 +163,7 @@ fn ingest(report: &Report, actor: &Session, learner: &Session, seconds: f64) -> 
     );
 
     // Raw Zenoh: count the samples.
-    let key = "orla/bench/raw/experience";
+    let key = "orla/bench-raw/experience/0/0";
     let got = Arc::new(AtomicU64::new(0));
     let g = got.clone();
     let sub = learner
@@ -149,7 +180,7 @@ fn ingest(report: &Report, actor: &Session, learner: &Session, seconds: f64) -> 
     report.figure("transport/ingest_raw_zenoh", raw * CHUNK as f64, "transitions/s");
 
     // orla: decode + validate on Zenoh's thread, then the learner's intake.
-    let key = "orla/bench/orla/experience";
+    let key = "orla/bench/experience/0/0";
     let counters = Counters::new();
     let inbox = wire::subscribe::<ExperienceChunk>(learner, key, wire::Bound::messages(1 << 16), counters.clone())?;
     let ingested = Arc::new(AtomicU64::new(0));
@@ -245,7 +276,7 @@ fn broadcast(
     let rounds = ((seconds * 20.0) as usize).clamp(5, 200);
 
     for orla in [false, true] {
-        let key = format!("orla/bench/{}/weights/{name}", if orla { "orla" } else { "raw" });
+        let key = format!("orla/bench-{}-{name}/weights", if orla { "orla" } else { "raw" });
         // Each actor records when it has the version (raw: the bytes; orla: decoded and loaded).
         let seen: Arc<Mutex<Vec<u64>>> = Arc::new(Mutex::new(vec![0; actors.len()]));
         let mut keep = Vec::new();
@@ -323,11 +354,11 @@ fn query(report: &Report, learner: &Session, actor: &Session, seconds: f64) -> R
     })?;
     let size = bytes.len();
     let slot: LatestBytes = Arc::new(Mutex::new(Some(Arc::new(bytes))));
-    let _q = wire::serve_latest(learner, "orla/bench/orla/weights/latest", slot)?;
+    let _q = wire::serve_latest(learner, "orla/bench/weights/latest", slot)?;
     let small: LatestBytes = Arc::new(Mutex::new(Some(Arc::new(vec![0u8; 8]))));
-    let _q8 = wire::serve_latest(learner, "orla/bench/raw/small", small)?;
+    let _q8 = wire::serve_latest(learner, "orla/bench-raw-small/weights/latest", small)?;
     let same: LatestBytes = Arc::new(Mutex::new(Some(Arc::new(vec![0u8; size]))));
-    let _qs = wire::serve_latest(learner, "orla/bench/raw/same", same)?;
+    let _qs = wire::serve_latest(learner, "orla/bench-raw-same/weights/latest", same)?;
     std::thread::sleep(Duration::from_millis(300));
     let rounds = ((seconds * 200.0) as usize).clamp(20, 2000);
     let raw = |key: &str| -> Result<f64> {
@@ -345,19 +376,14 @@ fn query(report: &Report, learner: &Session, actor: &Session, seconds: f64) -> R
         }
         median_of(&lat, &format!("raw zenoh queries on {key}"))
     };
-    let raw8 = raw("orla/bench/raw/small")?;
-    let raw_same = raw("orla/bench/raw/same")?;
+    let raw8 = raw("orla/bench-raw-small/weights/latest")?;
+    let raw_same = raw("orla/bench-raw-same/weights/latest")?;
     let counters = Counters::new();
     let mut lat = Vec::with_capacity(rounds);
     for _ in 0..rounds {
         let t0 = Instant::now();
-        let w = wire::query_latest::<Weights>(
-            actor,
-            "orla/bench/orla/weights/latest",
-            Duration::from_secs(5),
-            &counters,
-        )?
-        .context("the queryable did not answer")?;
+        let w = wire::query_latest::<Weights>(actor, "orla/bench/weights/latest", Duration::from_secs(5), &counters)?
+            .context("the queryable did not answer")?;
         std::hint::black_box(w);
         lat.push(t0.elapsed().as_secs_f64() * 1e6);
     }
