@@ -30,6 +30,8 @@ enum Command {
     Actor(cmd::cluster::ActorArgs),
     /// A Zenoh router (what `zenohd` does), so a deployment needs no other binary.
     Router(cmd::cluster::RouterArgs),
+    /// A live view of a distributed run: the roles up and the learner's rates.
+    Watch(cmd::watch::WatchArgs),
     /// The secure profile's keys: `orla keys init DIR`, then `--secure DIR` on every role.
     #[command(subcommand)]
     Keys(cmd::keys::KeysCommand),
@@ -100,6 +102,7 @@ fn main() -> std::process::ExitCode {
         Command::Actor(a) => cmd::cluster::actor(a),
         Command::Router(a) => cmd::cluster::router(a),
         Command::Keys(c) => cmd::keys::run(c),
+        Command::Watch(a) => cmd::watch::run(a),
         Command::Extractor(c) => cmd::extractor::run(c),
         Command::Eval(a) => cmd::train::eval(a),
         Command::Coverage(a) => cmd::train::coverage(a),

@@ -753,7 +753,31 @@ fn the_secure_profile_runs_separate_processes_over_tls_and_orla_train_in_one() {
     );
     let mut run = Run::new("secure", &format!("tls/localhost:{port}"), &out.join("run"), 4000);
     run.flags = vec!["--secure".into(), keys_arg.clone()];
-    run.run_to_end();
+    let mut learner = run.learner();
+    let _actors: Vec<Proc> = (0..3).map(|i| run.actor(i)).collect();
+    let _eval = run.eval_actor();
+    // A watcher (the kind that may read only metrics and membership) sees the run.
+    let watch = util::orla(&[
+        "watch",
+        "--once",
+        "--secure",
+        &keys_arg,
+        "--connect",
+        &run.endpoint,
+        "--run-id",
+        &run.id,
+    ]);
+    let view = util::stdout(&watch);
+    assert!(watch.status.success(), "{view}{}", util::stderr(&watch));
+    assert!(
+        view.contains("learner 1 (incarnation") && view.contains("learner/0: frames"),
+        "{view}"
+    );
+    assert!(
+        learner.wait(Duration::from_secs(240)).success(),
+        "{}",
+        learner.log_text()
+    );
     let m = metrics(&run.dir);
     assert!(
         last_u64(&m, "frames") >= 4000 && last_u64(&m, "updates") > 0,

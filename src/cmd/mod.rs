@@ -13,3 +13,4 @@ pub mod report;
 mod signals;
 pub mod sweep;
 pub mod train;
+pub mod watch;

@@ -1,0 +1,154 @@
+//! `orla watch`: a live view of a distributed run from any machine that reaches a router: which
+//! roles are up (liveliness tokens) and what the learner's metrics say, refreshed every interval.
+//! Under `--secure` it joins as a watcher, the kind that may read metrics and membership only.
+
+use std::collections::{BTreeMap, BTreeSet};
+use std::sync::{Arc, Mutex};
+use std::time::{Duration, Instant};
+
+use anyhow::{Context, Result};
+use clap::Args;
+use orla_learner::records::MetricsLine;
+use orla_proto::RunId;
+use orla_transport::secure::RoleKind;
+use orla_transport::wire::{self, Membership};
+use orla_transport::{Mode, Shutdown};
+use zenoh::Wait;
+
+use super::flags::ZenohFlags;
+use super::signals::stop_on_signals;
+
+/// Arguments of `orla watch`.
+#[derive(Args)]
+pub struct WatchArgs {
+    /// The run to watch.
+    #[arg(long)]
+    run_id: String,
+    /// Seconds between two views.
+    #[arg(long, default_value_t = 2.0)]
+    interval: f64,
+    /// Print one view as soon as the learner's metrics and token have been seen, then exit
+    /// (an error after --wait seconds without them).
+    #[arg(long)]
+    once: bool,
+    /// With --once: how long to wait for the learner.
+    #[arg(long, default_value_t = 30.0)]
+    wait: f64,
+    #[command(flatten)]
+    zenoh: ZenohFlags,
+}
+
+/// What the watcher has seen: the live tokens and the newest metrics line of each role.
+#[derive(Default)]
+struct Seen {
+    alive: BTreeSet<String>,
+    metrics: BTreeMap<String, MetricsLine>,
+}
+
+/// Run `orla watch` until Ctrl-C (or once).
+pub fn run(a: WatchArgs) -> Result<()> {
+    let run = RunId::new(&a.run_id).context("--run-id")?;
+    let shutdown = Shutdown::new();
+    stop_on_signals(&shutdown);
+    let session = orla_transport::open(&a.zenoh.role_args(RoleKind::Watcher), Mode::Client)?;
+    let seen = Arc::new(Mutex::new(Seen::default()));
+    let members = {
+        let seen = seen.clone();
+        wire::on_members(&session, &run.alive_all(), move |m| {
+            let mut s = seen.lock().unwrap_or_else(|e| e.into_inner());
+            match m {
+                Membership::Joined(k) => s.alive.insert(k),
+                Membership::Left(k) => s.alive.remove(&k),
+            };
+        })?
+    };
+    let metrics = {
+        let seen = seen.clone();
+        session
+            .declare_subscriber(run.metrics_all())
+            .callback(move |sample| {
+                let bytes = sample.payload().to_bytes();
+                // The learner's metrics lines (the records' own type); anything else is not shown.
+                if let Ok(v) = serde_json::from_slice::<MetricsLine>(&bytes) {
+                    let mut s = seen.lock().unwrap_or_else(|e| e.into_inner());
+                    s.metrics.insert(sample.key_expr().as_str().to_string(), v);
+                }
+            })
+            .wait()
+            .map_err(|e| anyhow::anyhow!("cannot subscribe to {}: {e}", run.metrics_all()))?
+    };
+    let interval = Duration::from_secs_f64(a.interval.max(0.1));
+    let started = Instant::now();
+    let result = loop {
+        if shutdown.wait_timeout(if a.once { Duration::from_millis(100) } else { interval }) {
+            break Ok(());
+        }
+        let s = seen.lock().unwrap_or_else(|e| e.into_inner());
+        let learner_seen = s.alive.iter().any(|k| run.parse_learner_alive(k).is_some()) && !s.metrics.is_empty();
+        if a.once && !learner_seen {
+            if started.elapsed().as_secs_f64() > a.wait {
+                break Err(anyhow::anyhow!(
+                    "no learner of run `{run}` seen in {} s (its token and metrics)",
+                    a.wait
+                ));
+            }
+            continue;
+        }
+        print!("{}", view(&run, &s));
+        if a.once {
+            break Ok(());
+        }
+    };
+    drop((members, metrics));
+    let _ = session.close().wait();
+    result
+}
+
+/// One view: the roles up, then the learner's counters and rates.
+fn view(run: &RunId, s: &Seen) -> String {
+    let mut roles: BTreeMap<&str, Vec<String>> = BTreeMap::new();
+    for key in &s.alive {
+        if let Some(incarnation) = run.parse_learner_alive(key) {
+            roles
+                .entry("learner")
+                .or_default()
+                .push(format!("incarnation {incarnation}"));
+        } else if let Some((role, id)) = run.parse_alive(key) {
+            roles.entry(role.as_str()).or_default().push(id.to_string());
+        }
+    }
+    let mut out = format!("run {run}: ");
+    let up: Vec<String> = roles
+        .iter()
+        .map(|(role, ids)| format!("{role} {} ({})", ids.len(), ids.join(", ")))
+        .collect();
+    out.push_str(&if up.is_empty() {
+        "no role up".to_string()
+    } else {
+        up.join("; ")
+    });
+    out.push('\n');
+    for (key, m) in &s.metrics {
+        let role = key.rsplit_once("/metrics/").map_or(key.as_str(), |(_, r)| r);
+        let mut line = format!("  {role}: frames {} ({:.0}/s), updates {}", m.frames, m.fps, m.updates);
+        if let Some(eps) = m.epsilon {
+            line.push_str(&format!(", ε {eps:.3}"));
+        }
+        if let Some(d) = &m.distributed {
+            line.push_str(&format!(
+                " ({:.1}/s), weights {}, policy lag {:.2}, actors {}, eval {}, garbage {}, rejected {}, overflow {}",
+                d.updates_per_s,
+                d.weights_version,
+                d.policy_lag,
+                d.actors,
+                d.eval_actors,
+                d.garbage,
+                d.rejected,
+                d.overflow
+            ));
+        }
+        out.push_str(&line);
+        out.push('\n');
+    }
+    out
+}
