@@ -769,8 +769,9 @@ fn the_secure_profile_runs_separate_processes_over_tls_and_orla_train_in_one() {
     ]);
     let view = util::stdout(&watch);
     assert!(watch.status.success(), "{view}{}", util::stderr(&watch));
+    // The metrics lines stay in the view even if this short run ends while the watcher listens.
     assert!(
-        view.contains("learner 1 (incarnation") && view.contains("learner/0: frames"),
+        view.contains("learner/0: frames") && view.contains("actor 0 (instance 0): frames"),
         "{view}"
     );
     assert!(

@@ -28,6 +28,7 @@
 mod credit;
 mod eval;
 mod link;
+pub mod metrics;
 mod policy;
 mod train;
 

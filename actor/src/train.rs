@@ -19,6 +19,7 @@ use zenoh::Session;
 
 use crate::credit::{credit_decision, CreditBounds, Go};
 use crate::link::{refuse_duplicate, LearnerLink};
+use crate::metrics::MetricsClock;
 use crate::policy::LocalPolicy;
 use crate::{learner_timeout, wait_for_extractor, ActorError, ActorSettings, ActorSummary};
 
@@ -154,7 +155,15 @@ pub(crate) fn train(
         incarnation: link.live().unwrap_or(0),
         floor: 0,
     };
+    let metrics_key = run.metrics(Role::Actor, settings.id);
+    let mut clock = MetricsClock::new();
     while !shutdown.is_triggered() {
+        if let Some(line) = clock.line_if_due(settings.id, instance as u32, sent, policy.version(), link.refused()) {
+            let json = serde_json::to_value(&line).unwrap_or_default();
+            if let Err(e) = wire::put_json(session, &metrics_key, &json) {
+                tracing::debug!(error = %e, "actor metrics not published");
+            }
+        }
         match link.live() {
             None => {
                 tracing::warn!(actor = settings.id, frames = sent, "the learner went away: pausing");
@@ -199,6 +208,7 @@ pub(crate) fn train(
         }
         if policy.refresh(link.weights()) {
             summary.weights_applied = policy.applied;
+            clock.weights_applied();
         }
         let version = policy.version();
         let (transitions, episode_returns) = stepper.play(chunk_len, &policy, random)?;
@@ -210,6 +220,7 @@ pub(crate) fn train(
         let n = transitions.len() as u64;
         sent += n;
         summary.frames += n;
+        let put_at = std::time::Instant::now();
         publisher.put(&ExperienceChunk {
             actor_id: settings.id,
             instance: instance as u32,
@@ -220,6 +231,7 @@ pub(crate) fn train(
             transitions,
             episode_returns,
         })?;
+        clock.sent(put_at.elapsed());
         seq += 1;
         summary.published += 1;
     }

@@ -8,6 +8,7 @@ use std::time::{Duration, Instant};
 
 use anyhow::{Context, Result};
 use clap::Args;
+use orla_actor::metrics::ActorMetrics;
 use orla_learner::records::MetricsLine;
 use orla_proto::RunId;
 use orla_transport::secure::RoleKind;
@@ -18,6 +19,9 @@ use zenoh::Wait;
 use super::flags::ZenohFlags;
 use super::signals::stop_on_signals;
 
+/// How long `--once` watches at least, so that every actor's line (every 2 s) has arrived.
+const ONCE_AFTER: Duration = Duration::from_secs(3);
+
 /// Arguments of `orla watch`.
 #[derive(Args)]
 pub struct WatchArgs {
@@ -27,8 +31,9 @@ pub struct WatchArgs {
     /// Seconds between two views.
     #[arg(long, default_value_t = 2.0)]
     interval: f64,
-    /// Print one view as soon as the learner's metrics and token have been seen, then exit
-    /// (an error after --wait seconds without them).
+    /// Print one view once the learner's metrics and token have been seen and the actors have
+    /// had 3 s to report (they publish every 2 s), then exit (an error after --wait seconds
+    /// without the learner).
     #[arg(long)]
     once: bool,
     /// With --once: how long to wait for the learner.
@@ -43,6 +48,7 @@ pub struct WatchArgs {
 struct Seen {
     alive: BTreeSet<String>,
     metrics: BTreeMap<String, MetricsLine>,
+    actors: BTreeMap<String, ActorMetrics>,
 }
 
 /// Run `orla watch` until Ctrl-C (or once).
@@ -68,10 +74,14 @@ pub fn run(a: WatchArgs) -> Result<()> {
             .declare_subscriber(run.metrics_all())
             .callback(move |sample| {
                 let bytes = sample.payload().to_bytes();
-                // The learner's metrics lines (the records' own type); anything else is not shown.
+                // The learner's metrics lines and the actors' (each their own type); anything else
+                // is not shown.
+                let key = sample.key_expr().as_str().to_string();
+                let mut s = seen.lock().unwrap_or_else(|e| e.into_inner());
                 if let Ok(v) = serde_json::from_slice::<MetricsLine>(&bytes) {
-                    let mut s = seen.lock().unwrap_or_else(|e| e.into_inner());
-                    s.metrics.insert(sample.key_expr().as_str().to_string(), v);
+                    s.metrics.insert(key, v);
+                } else if let Ok(v) = serde_json::from_slice::<ActorMetrics>(&bytes) {
+                    s.actors.insert(key, v);
                 }
             })
             .wait()
@@ -79,13 +89,15 @@ pub fn run(a: WatchArgs) -> Result<()> {
     };
     let interval = Duration::from_secs_f64(a.interval.max(0.1));
     let started = Instant::now();
+    let mut learner_seen = false;
     let result = loop {
         if shutdown.wait_timeout(if a.once { Duration::from_millis(100) } else { interval }) {
             break Ok(());
         }
         let s = seen.lock().unwrap_or_else(|e| e.into_inner());
-        let learner_seen = s.alive.iter().any(|k| run.parse_learner_alive(k).is_some()) && !s.metrics.is_empty();
-        if a.once && !learner_seen {
+        // Once seen, seen: a short run may end while --once is still listening to its actors.
+        learner_seen |= s.alive.iter().any(|k| run.parse_learner_alive(k).is_some()) && !s.metrics.is_empty();
+        if a.once && (!learner_seen || started.elapsed() < ONCE_AFTER) {
             if started.elapsed().as_secs_f64() > a.wait {
                 break Err(anyhow::anyhow!(
                     "no learner of run `{run}` seen in {} s (its token and metrics)",
@@ -149,6 +161,12 @@ fn view(run: &RunId, s: &Seen) -> String {
         }
         out.push_str(&line);
         out.push('\n');
+    }
+    for a in s.actors.values() {
+        out.push_str(&format!(
+            "  actor {} (instance {}): frames {} ({:.0}/s), chunk send {:.2} ms, weights {} ({:.1} s old), refused {} credit {} weights\n",
+            a.id, a.instance, a.frames, a.frames_per_s, a.chunk_send_ms, a.weights_version, a.weights_age_s, a.refused.0, a.refused.1
+        ));
     }
     out
 }
