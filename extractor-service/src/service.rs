@@ -61,6 +61,52 @@ pub struct ServiceSummary {
     pub garbage: u64,
     /// Queries refused for a frame size the model does not read.
     pub refused: u64,
+    /// Time spent in the model, in microseconds.
+    pub detect_us: u64,
+}
+
+/// One metrics line of a replica, JSON on `orla/<run>/metrics/extractor/<id>` every 2 s (what
+/// `orla watch` shows).
+#[derive(Debug, Clone, PartialEq, serde::Serialize, serde::Deserialize)]
+pub struct ExtractorMetrics {
+    /// The replica's id.
+    pub id: u32,
+    /// Queries answered per second since the previous line.
+    pub queries_per_s: f64,
+    /// Frames run through the model per second since the previous line.
+    pub frames_per_s: f64,
+    /// Mean frames per model call since the previous line (how much batching the waiting
+    /// queries gave).
+    pub mean_batch_frames: f64,
+    /// Mean model call, in milliseconds, since the previous line.
+    pub mean_detect_ms: f64,
+    /// Queries answered, undecodable and refused so far.
+    pub answered: u64,
+    /// Queries whose payload was not a valid `FrameBatch`, so far.
+    pub garbage: u64,
+    /// Queries refused for their frame size, so far.
+    pub refused: u64,
+}
+
+/// How often a replica publishes its metrics line.
+const METRICS_EVERY: Duration = Duration::from_secs(2);
+
+impl ExtractorMetrics {
+    /// The line for the interval from `before` (at `since`) to `now`.
+    fn between(id: u32, before: &ServiceSummary, now: &ServiceSummary, seconds: f64) -> Self {
+        let batches = now.batches - before.batches;
+        let per_batch = |x: f64| if batches == 0 { 0.0 } else { x / batches as f64 };
+        Self {
+            id,
+            queries_per_s: (now.answered - before.answered) as f64 / seconds,
+            frames_per_s: (now.frames - before.frames) as f64 / seconds,
+            mean_batch_frames: per_batch((now.frames - before.frames) as f64),
+            mean_detect_ms: per_batch((now.detect_us - before.detect_us) as f64 / 1e3),
+            answered: now.answered,
+            garbage: now.garbage,
+            refused: now.refused,
+        }
+    }
 }
 
 /// Serve `settings.model_dir` until `shutdown` is triggered.
@@ -85,8 +131,19 @@ pub fn run(
         .map_err(|e| ExtractorError::invalid("service", e.to_string()))?;
     tracing::info!(key = %settings.run_id.extractor(), model = %settings.model_dir.display(), kind = model.kind(), "extractor service up");
     let mut summary = ServiceSummary::default();
+    let metrics_key = settings.run_id.metrics(Role::Extractor, settings.id);
+    let mut last_line = (Instant::now(), summary.clone());
     while !shutdown.is_triggered() {
         serve_waiting(&model, size, &rx, &mut summary)?;
+        let seconds = last_line.0.elapsed().as_secs_f64();
+        if seconds >= METRICS_EVERY.as_secs_f64() {
+            let line = ExtractorMetrics::between(settings.id, &last_line.1, &summary, seconds);
+            let json = serde_json::to_value(&line).unwrap_or_default();
+            if let Err(e) = orla_transport::wire::put_json(session, &metrics_key, &json) {
+                tracing::debug!(error = %e, "extractor metrics not published");
+            }
+            last_line = (Instant::now(), summary.clone());
+        }
     }
     tracing::info!(?summary, "extractor service down");
     Ok(summary)
@@ -140,7 +197,9 @@ fn serve_waiting(
         set.pixels.extend_from_slice(&b.pixels);
         set.gold.extend((0..b.count).map(|_| Vec::new()));
     }
+    let t0 = Instant::now();
     let found = model.detect(&set)?;
+    summary.detect_us += t0.elapsed().as_micros() as u64;
     summary.batches += 1;
     summary.frames += set.len() as u64;
     let mut offset = 0;
@@ -309,6 +368,35 @@ fn from_proto(d: &orla_proto::Detection) -> Detection {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn a_metrics_line_gives_the_interval_s_rates_and_means() {
+        let before = ServiceSummary {
+            answered: 10,
+            frames: 20,
+            batches: 5,
+            detect_us: 5_000,
+            ..ServiceSummary::default()
+        };
+        let now = ServiceSummary {
+            answered: 30,
+            frames: 80,
+            batches: 15,
+            detect_us: 25_000,
+            garbage: 1,
+            refused: 2,
+        };
+        let m = ExtractorMetrics::between(3, &before, &now, 2.0);
+        assert_eq!((m.queries_per_s, m.frames_per_s), (10.0, 30.0));
+        assert_eq!((m.mean_batch_frames, m.mean_detect_ms), (6.0, 2.0));
+        assert_eq!((m.answered, m.garbage, m.refused), (30, 1, 2));
+        let idle = ExtractorMetrics::between(3, &now, &now, 2.0);
+        assert_eq!(
+            (idle.mean_batch_frames, idle.mean_detect_ms),
+            (0.0, 0.0),
+            "no batch: no mean"
+        );
+    }
     use crate::dataset::collect_frames;
     use crate::detector::{Detector, DetectorConfig};
     use orla_transport::{Mode, ZenohArgs};

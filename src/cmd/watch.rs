@@ -9,6 +9,7 @@ use std::time::{Duration, Instant};
 use anyhow::{Context, Result};
 use clap::Args;
 use orla_actor::metrics::ActorMetrics;
+use orla_extractor::service::ExtractorMetrics;
 use orla_learner::records::MetricsLine;
 use orla_proto::RunId;
 use orla_transport::secure::RoleKind;
@@ -49,6 +50,7 @@ struct Seen {
     alive: BTreeSet<String>,
     metrics: BTreeMap<String, MetricsLine>,
     actors: BTreeMap<String, ActorMetrics>,
+    extractors: BTreeMap<String, ExtractorMetrics>,
 }
 
 /// Run `orla watch` until Ctrl-C (or once).
@@ -82,6 +84,8 @@ pub fn run(a: WatchArgs) -> Result<()> {
                     s.metrics.insert(key, v);
                 } else if let Ok(v) = serde_json::from_slice::<ActorMetrics>(&bytes) {
                     s.actors.insert(key, v);
+                } else if let Ok(v) = serde_json::from_slice::<ExtractorMetrics>(&bytes) {
+                    s.extractors.insert(key, v);
                 }
             })
             .wait()
@@ -161,6 +165,12 @@ fn view(run: &RunId, s: &Seen) -> String {
         }
         out.push_str(&line);
         out.push('\n');
+    }
+    for x in s.extractors.values() {
+        out.push_str(&format!(
+            "  extractor {}: {:.0} queries/s, {:.0} frames/s, {:.1} frames a batch, {:.2} ms a batch; answered {}, garbage {}, refused {}\n",
+            x.id, x.queries_per_s, x.frames_per_s, x.mean_batch_frames, x.mean_detect_ms, x.answered, x.garbage, x.refused
+        ));
     }
     for a in s.actors.values() {
         out.push_str(&format!(
