@@ -18,6 +18,7 @@ use zenoh::Session;
 
 use crate::credit::CreditBounds;
 use crate::link::{refuse_duplicate, LearnerLink};
+use crate::metrics::EvalMetrics;
 use crate::policy::LocalPolicy;
 use crate::train::episode_seed;
 use crate::{learner_timeout, wait_for_extractor, ActorError, ActorSettings, ActorSummary};
@@ -106,6 +107,8 @@ pub(crate) fn evaluate(
     };
     let mut rng = rand::rngs::SmallRng::seed_from_u64(episode_seed(cfg.run.seed, settings.id, 0));
     tracing::info!(eval_actor = settings.id, instances = instances.len(), "eval actor up");
+    let metrics_key = run.metrics(Role::EvalActor, settings.id);
+    let mut evaluations = 0u64;
     while !shutdown.is_triggered() {
         if link.live().is_none() && !policy.last {
             tracing::warn!(eval_actor = settings.id, "the learner went away: pausing");
@@ -129,6 +132,7 @@ pub(crate) fn evaluate(
             continue;
         }
         let (version, frames, last) = (policy.version(), policy.frames, policy.last);
+        let evaluation_started = std::time::Instant::now();
         for inst in &mut instances {
             let net = &policy.net;
             let mut act = |o: &Obs| -> orla_learner::Result<usize> {
@@ -159,6 +163,18 @@ pub(crate) fn evaluate(
             summary.published += 1;
         }
         cadence.evaluated(&policy);
+        evaluations += 1;
+        let line = EvalMetrics {
+            id: settings.id,
+            evaluations,
+            frames,
+            weights_version: version,
+            seconds: evaluation_started.elapsed().as_secs_f64(),
+            last,
+        };
+        if let Err(e) = wire::put_json(session, &metrics_key, &serde_json::to_value(&line).unwrap_or_default()) {
+            tracing::debug!(error = %e, "eval metrics not published");
+        }
         if last {
             break;
         }

@@ -1,6 +1,7 @@
-//! What a training actor says about itself on `orla/<run>/metrics/actor/<id>` (JSON, every few
-//! seconds), for `orla watch` and any other Zenoh client: its rate, how long its chunks take to
-//! send, and how old its weights are.
+//! What the acting roles say about themselves, for `orla watch` and any other Zenoh client: a
+//! training actor on `orla/<run>/metrics/actor/<id>` every 2 s (its rate, how long its chunks take
+//! to send, how old its weights are), the eval actor on `orla/<run>/metrics/eval/<id>` after each
+//! evaluation (which weights, how long it took).
 
 use std::time::{Duration, Instant};
 
@@ -100,4 +101,21 @@ impl MetricsClock {
         };
         Some(line)
     }
+}
+
+/// The eval actor's line, after each evaluation.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct EvalMetrics {
+    /// The eval actor's id.
+    pub id: u32,
+    /// Evaluations done (each over every train and test instance).
+    pub evaluations: u64,
+    /// The learner's frames when the evaluated weights were published.
+    pub frames: u64,
+    /// The evaluated weights' version.
+    pub weights_version: u64,
+    /// Seconds the evaluation took.
+    pub seconds: f64,
+    /// Whether these were the run's last weights.
+    pub last: bool,
 }

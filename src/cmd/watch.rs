@@ -8,7 +8,7 @@ use std::time::{Duration, Instant};
 
 use anyhow::{Context, Result};
 use clap::Args;
-use orla_actor::metrics::ActorMetrics;
+use orla_actor::metrics::{ActorMetrics, EvalMetrics};
 use orla_extractor::service::ExtractorMetrics;
 use orla_learner::records::MetricsLine;
 use orla_proto::RunId;
@@ -51,6 +51,7 @@ struct Seen {
     metrics: BTreeMap<String, MetricsLine>,
     actors: BTreeMap<String, ActorMetrics>,
     extractors: BTreeMap<String, ExtractorMetrics>,
+    evals: BTreeMap<String, EvalMetrics>,
 }
 
 /// Run `orla watch` until Ctrl-C (or once).
@@ -86,6 +87,8 @@ pub fn run(a: WatchArgs) -> Result<()> {
                     s.actors.insert(key, v);
                 } else if let Ok(v) = serde_json::from_slice::<ExtractorMetrics>(&bytes) {
                     s.extractors.insert(key, v);
+                } else if let Ok(v) = serde_json::from_slice::<EvalMetrics>(&bytes) {
+                    s.evals.insert(key, v);
                 }
             })
             .wait()
@@ -165,6 +168,17 @@ fn view(run: &RunId, s: &Seen) -> String {
         }
         out.push_str(&line);
         out.push('\n');
+    }
+    for e in s.evals.values() {
+        out.push_str(&format!(
+            "  eval {}: {} evaluations, the last of weights {} at {} frames in {:.1} s{}\n",
+            e.id,
+            e.evaluations,
+            e.weights_version,
+            e.frames,
+            e.seconds,
+            if e.last { " (the run's last)" } else { "" }
+        ));
     }
     for x in s.extractors.values() {
         out.push_str(&format!(
