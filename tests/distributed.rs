@@ -751,7 +751,8 @@ fn the_secure_profile_runs_separate_processes_over_tls_and_orla_train_in_one() {
             format!("tls/localhost:{port}"),
         ],
     );
-    let mut run = Run::new("secure", &format!("tls/localhost:{port}"), &out.join("run"), 4000);
+    // Long enough (about 10 s) for the watcher below to see it running.
+    let mut run = Run::new("secure", &format!("tls/localhost:{port}"), &out.join("run"), 12000);
     run.flags = vec!["--secure".into(), keys_arg.clone()];
     let mut learner = run.learner();
     let _actors: Vec<Proc> = (0..3).map(|i| run.actor(i)).collect();
@@ -781,14 +782,14 @@ fn the_secure_profile_runs_separate_processes_over_tls_and_orla_train_in_one() {
     );
     let m = metrics(&run.dir);
     assert!(
-        last_u64(&m, "frames") >= 4000 && last_u64(&m, "updates") > 0,
+        last_u64(&m, "frames") >= 12000 && last_u64(&m, "updates") > 0,
         "{:?}",
         m.last()
     );
     assert_eq!(m.last().unwrap()["net/garbage"], 0);
     let final_evals = evals(&run.dir)
         .iter()
-        .filter(|r| r["frames"].as_u64() >= Some(4000))
+        .filter(|r| r["frames"].as_u64() >= Some(12000))
         .count();
     assert_eq!(final_evals, 5, "the final evaluation of every instance");
 

@@ -42,10 +42,11 @@ pub(crate) struct MetricsClock {
 }
 
 impl MetricsClock {
+    /// A clock whose first line is due at once (a watcher sees a new actor without waiting).
     pub(crate) fn new() -> Self {
         let now = Instant::now();
         Self {
-            last_line: now,
+            last_line: now.checked_sub(EVERY).unwrap_or(now),
             frames_at_last_line: 0,
             send_time: Duration::ZERO,
             sends: 0,
