@@ -11,7 +11,7 @@ use clap::Args;
 use orla_actor::metrics::{ActorMetrics, EvalMetrics};
 use orla_extractor::service::ExtractorMetrics;
 use orla_learner::records::MetricsLine;
-use orla_proto::RunId;
+use orla_proto::{Role, RunId};
 use orla_transport::secure::RoleKind;
 use orla_transport::wire::{self, Membership};
 use orla_transport::{Mode, Shutdown};
@@ -80,15 +80,27 @@ pub fn run(a: WatchArgs) -> Result<()> {
                 // The learner's metrics lines and the actors' (each their own type); anything else
                 // is not shown.
                 let key = sample.key_expr().as_str().to_string();
+                // The key names the role (`.../metrics/<role>/<id>`), and so which line type to
+                // read; a line that does not read as its role's is not shown.
+                let role = key.rsplit('/').nth(1).unwrap_or("").to_string();
                 let mut s = seen.lock().unwrap_or_else(|e| e.into_inner());
-                if let Ok(v) = serde_json::from_slice::<MetricsLine>(&bytes) {
-                    s.metrics.insert(key, v);
-                } else if let Ok(v) = serde_json::from_slice::<ActorMetrics>(&bytes) {
-                    s.actors.insert(key, v);
-                } else if let Ok(v) = serde_json::from_slice::<ExtractorMetrics>(&bytes) {
-                    s.extractors.insert(key, v);
-                } else if let Ok(v) = serde_json::from_slice::<EvalMetrics>(&bytes) {
-                    s.evals.insert(key, v);
+                let shown = match role.as_str() {
+                    r if r == Role::Learner.as_str() => serde_json::from_slice(&bytes).map(|v| {
+                        s.metrics.insert(key, v);
+                    }),
+                    r if r == Role::Actor.as_str() => serde_json::from_slice(&bytes).map(|v| {
+                        s.actors.insert(key, v);
+                    }),
+                    r if r == Role::EvalActor.as_str() => serde_json::from_slice(&bytes).map(|v| {
+                        s.evals.insert(key, v);
+                    }),
+                    r if r == Role::Extractor.as_str() => serde_json::from_slice(&bytes).map(|v| {
+                        s.extractors.insert(key, v);
+                    }),
+                    _ => return,
+                };
+                if let Err(e) = shown {
+                    tracing::debug!(%role, error = %e, "a metrics line that is not its role's");
                 }
             })
             .wait()
