@@ -77,8 +77,6 @@ pub fn run(a: WatchArgs) -> Result<()> {
             .declare_subscriber(run.metrics_all())
             .callback(move |sample| {
                 let bytes = sample.payload().to_bytes();
-                // The learner's metrics lines and the actors' (each their own type); anything else
-                // is not shown.
                 let key = sample.key_expr().as_str().to_string();
                 // The key names the role (`.../metrics/<role>/<id>`), and so which line type to
                 // read; a line that does not read as its role's is not shown.
