@@ -1,8 +1,10 @@
 # Developer entry points. `make help` lists them.
-.PHONY: help test fmt lint unit bench-envs venv python python-test
+.PHONY: help test fmt lint unit bench-envs venv python python-test venv-atari atari-test
 
 VENV ?= .venv
 PY := $(VENV)/bin/python
+ATARI_VENV ?= .venv-atari
+ATARI_PY := $(ATARI_VENV)/bin/python
 
 help:   ## list the targets
 	@grep -E '^[a-z-]+:.*##' $(MAKEFILE_LIST) | sed 's/:.*##/\t/'
@@ -12,6 +14,7 @@ test:   ## the full check CI runs: format, clippy with warnings denied, every te
 	cargo clippy --workspace --all-targets --locked -- -D warnings
 	cargo test --workspace --locked
 	$(MAKE) python-test
+	$(MAKE) atari-test
 
 venv:   ## the Python venv (.venv): maturin, gymnasium, pytest, TensorBoard's readers (requirements-dev.txt)
 	test -x $(PY) || python3 -m venv $(VENV)
@@ -25,6 +28,16 @@ python: ## build the Python package (python/) and install it into .venv
 python-test: python ## the Python package's tests (pytest), compared against target/debug/orla
 	cargo build --locked
 	ORLA_BIN="$(CURDIR)/target/debug/orla" $(PY) -m pytest -q python/tests
+
+venv-atari: ## the Atari venv (.venv-atari): OCAtari, HackAtari, ALE (requirements-atari.txt) and the orla package
+	test -x $(ATARI_PY) || python3 -m venv $(ATARI_VENV)
+	$(ATARI_PY) -m pip install --quiet --disable-pip-version-check -r requirements-atari.txt
+	PATH="$(CURDIR)/$(ATARI_VENV)/bin:$$PATH" $(ATARI_PY) -m pip install --quiet --disable-pip-version-check \
+		--no-build-isolation --no-deps --force-reinstall ./python
+
+atari-test: venv-atari ## the real-game tests (python/tests/test_atari.py) in .venv-atari
+	cargo build --locked
+	ORLA_BIN="$(CURDIR)/target/debug/orla" ORLA_PYTHON="$(CURDIR)/$(ATARI_PY)" $(ATARI_PY) -m pytest -q python/tests/test_atari.py
 
 fmt:    ## format the workspace
 	cargo fmt --all

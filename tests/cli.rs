@@ -17,13 +17,35 @@ fn envs_list_names_every_domain_with_its_suites() {
             "diagonal-balls",
             "multitype-balls",
             "navigation",
-            "pizza"
+            "pizza",
+            "gym",
+            "ocatari",
+            "hackatari"
         ]
     );
     for v in &lines {
-        assert!(!v["train"].as_array().unwrap().is_empty());
-        assert!(!v["test"].as_array().unwrap().is_empty());
-        assert!(!v["actions"].as_array().unwrap().is_empty());
+        let external = v["external"].as_bool().unwrap();
+        assert_eq!(
+            external,
+            ["gym", "ocatari", "hackatari"].contains(&v["domain"].as_str().unwrap())
+        );
+        // The built-in domains declare suites and actions; an external family's come from its
+        // configs and its environment's server.
+        for field in ["train", "test", "actions"] {
+            assert_eq!(
+                v[field].as_array().unwrap().is_empty(),
+                external,
+                "{field} of {}",
+                v["domain"]
+            );
+        }
+        let keys: Vec<&str> = v["params"]
+            .as_array()
+            .unwrap()
+            .iter()
+            .map(|p| p["key"].as_str().unwrap())
+            .collect();
+        assert_eq!(keys.first() == Some(&"id"), external, "{keys:?}");
     }
     let text = orla(&["envs", "list"]);
     assert!(stdout(&text).contains("column-balls:balls=4,columns=random"));

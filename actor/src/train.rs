@@ -48,10 +48,10 @@ struct Stepper {
 }
 
 impl Stepper {
-    fn new(mut env: Box<dyn Env>, mut source: Box<dyn StateSource>, seed: u64, id: u32) -> Self {
-        env.reset(episode_seed(seed, id, 0));
+    fn new(mut env: Box<dyn Env>, mut source: Box<dyn StateSource>, seed: u64, id: u32) -> Result<Self, ActorError> {
+        env.reset(episode_seed(seed, id, 0)).map_err(LearnerError::from)?;
         let obs = source.reset(env.as_ref());
-        Self {
+        Ok(Self {
             obs_wire: to_proto(&obs),
             obs,
             rng: rand::rngs::SmallRng::seed_from_u64(episode_seed(seed, id, u64::MAX)),
@@ -61,7 +61,7 @@ impl Stepper {
             id,
             episode: 0,
             ep_return: 0.0,
-        }
+        })
     }
 
     /// Play `n` steps ε-greedily with `policy` (uniformly at random for method `random`): the
@@ -96,7 +96,9 @@ impl Stepper {
             if step.done() {
                 returns.push(std::mem::take(&mut self.ep_return));
                 self.episode += 1;
-                self.env.reset(episode_seed(self.seed, self.id, self.episode));
+                self.env
+                    .reset(episode_seed(self.seed, self.id, self.episode))
+                    .map_err(LearnerError::from)?;
                 self.obs = self.source.reset(self.env.as_ref());
                 self.obs_wire = to_proto(&self.obs);
             }
@@ -149,7 +151,7 @@ pub(crate) fn train(
     policy.refresh(link.weights());
     tracing::info!(actor = settings.id, instance, spec = %spec, version = policy.version(), "actor up");
 
-    let mut stepper = Stepper::new(env, source, cfg.run.seed, settings.id);
+    let mut stepper = Stepper::new(env, source, cfg.run.seed, settings.id)?;
     let (mut seq, mut sent) = (0u64, 0u64);
     let mut following = Following {
         incarnation: link.live().unwrap_or(0),

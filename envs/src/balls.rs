@@ -492,7 +492,7 @@ impl Balls {
             running: false,
         };
         // A well-defined (seed 0) state before the first reset, for `objects`; stepping still errors.
-        env.reset(0);
+        env.reset(0).expect("a built-in domain's reset cannot fail");
         env.running = false;
         Ok(env)
     }
@@ -594,7 +594,7 @@ impl Env for Balls {
         self.size
     }
 
-    fn reset(&mut self, seed: u64) {
+    fn reset(&mut self, seed: u64) -> Result<(), EnvError> {
         self.rng = SmallRng::seed_from_u64(seed);
         let (lo, hi) = self.paddle_range();
         self.paddle_x = self.rng.random_range(lo..=hi);
@@ -612,6 +612,7 @@ impl Env for Balls {
         self.steps = 0;
         self.events = 0;
         self.running = true;
+        Ok(())
     }
 
     fn step(&mut self, action: usize) -> Result<Step, EnvError> {
@@ -679,7 +680,14 @@ impl Env for Balls {
         }
     }
 
-    fn oracle_action(&mut self) -> usize {
+    fn oracle_action(&mut self) -> Option<usize> {
+        Some(self.scripted_oracle())
+    }
+}
+
+impl Balls {
+    /// The scripted oracle's action in the current state (it reads the gold state).
+    fn scripted_oracle(&mut self) -> usize {
         let chase = match self.variant {
             Variant::Column | Variant::Diagonal => BallKind::Plain,
             Variant::Multitype => BallKind::Green,
@@ -735,7 +743,7 @@ mod tests {
     fn a_catch_gives_plus_one_and_the_ball_bounces_back_up() {
         for spec in ["column-balls", "diagonal-balls"] {
             let mut env = balls(spec);
-            env.reset(3);
+            env.reset(3).unwrap();
             env.paddle_x = 24.0;
             place(&mut env, 0, (24.0, 41.0), (0.0, 2.0));
             let s = env.step(0).unwrap();
@@ -748,7 +756,7 @@ mod tests {
         }
         // The catch window is the horizontal overlap: |dx| < 8/2 + 2.
         let mut env = balls("column-balls");
-        env.reset(0);
+        env.reset(0).unwrap();
         env.paddle_x = 24.0;
         place(&mut env, 0, (29.9, 41.0), (0.0, 2.0));
         assert_eq!(env.step(0).unwrap().reward, 1.0);
@@ -757,7 +765,7 @@ mod tests {
     #[test]
     fn a_miss_gives_minus_one_and_respawns_in_the_same_column() {
         let mut env = balls("column-balls:balls=3");
-        env.reset(5);
+        env.reset(5).unwrap();
         env.paddle_x = 4.0;
         place(&mut env, 2, (40.0, 41.0), (0.0, 2.0));
         let s = env.step(1).unwrap();
@@ -768,7 +776,7 @@ mod tests {
         assert_eq!(b.vy.abs(), 2.0);
 
         let mut env = balls("diagonal-balls");
-        env.reset(5);
+        env.reset(5).unwrap();
         env.paddle_x = 4.0;
         place(&mut env, 0, (40.0, 41.0), (1.0, 1.8));
         assert_eq!(env.step(0).unwrap().reward, -1.0);
@@ -783,14 +791,14 @@ mod tests {
     #[test]
     fn balls_bounce_off_the_top_and_diagonal_ones_off_the_walls() {
         let mut env = balls("column-balls");
-        env.reset(0);
+        env.reset(0).unwrap();
         place(&mut env, 0, (24.0, 3.0), (0.0, -2.0));
         env.step(0).unwrap();
         let b = env.balls()[0];
         assert_eq!((b.y, b.vy), (3.0, 2.0));
 
         let mut env = balls("diagonal-balls");
-        env.reset(0);
+        env.reset(0).unwrap();
         place(&mut env, 0, (45.0, 20.0), (1.5, 1.0));
         env.step(0).unwrap();
         let b = env.balls()[0];
@@ -814,7 +822,7 @@ mod tests {
         ] {
             let mut env = balls(spec);
             for seed in 0..50 {
-                env.reset(seed);
+                env.reset(seed).unwrap();
                 for b in env.balls() {
                     let (k, x) = b.next_landing();
                     let mut c = *b;
@@ -844,7 +852,7 @@ mod tests {
                 assert!((-limit..=limit).contains(&r), "{spec}: {r}");
             }
             let mut env = balls(spec);
-            env.reset(9);
+            env.reset(9).unwrap();
             let mut rng = SmallRng::seed_from_u64(4);
             let last = loop {
                 let s = env.step(rng.random_range(0..3)).unwrap();
@@ -861,7 +869,7 @@ mod tests {
     #[test]
     fn simultaneous_landings_past_the_budget_are_not_scored() {
         let mut env = balls("column-balls:balls=2,events=1");
-        env.reset(0);
+        env.reset(0).unwrap();
         env.paddle_x = 24.0;
         place(&mut env, 0, (12.0, 41.0), (0.0, 2.0));
         place(&mut env, 1, (36.0, 41.0), (0.0, 2.0));
@@ -874,7 +882,7 @@ mod tests {
     fn step_limit_truncates_and_bad_actions_are_refused() {
         let mut env = balls("column-balls:max_steps=10");
         assert!(matches!(env.step(0), Err(EnvError::NotRunning { .. })), "before reset");
-        env.reset(0);
+        env.reset(0).unwrap();
         assert!(matches!(
             env.step(3),
             Err(EnvError::InvalidAction {
@@ -896,7 +904,7 @@ mod tests {
     #[test]
     fn paddle_moves_and_is_clamped_to_the_walls() {
         let mut env = balls("column-balls");
-        env.reset(0);
+        env.reset(0).unwrap();
         env.paddle_x = 24.0;
         env.step(2).unwrap();
         assert_eq!(env.paddle_x(), 27.0);
@@ -921,7 +929,7 @@ mod tests {
             (1, false, 1.0),  // red reaches the floor
         ];
         for (i, caught, reward) in cases {
-            env.reset(1);
+            env.reset(1).unwrap();
             env.paddle_x = 24.0;
             // Keep the other ball far from the line.
             place(&mut env, 1 - i, (10.0, 10.0), (1.0, -1.5));
@@ -940,12 +948,12 @@ mod tests {
             let mut env = make_str(spec).unwrap();
             let len = if spec.contains("300") { 300 } else { 1000 };
             for policy in [Baseline::Random, Baseline::Oracle] {
-                env.reset(7);
+                env.reset(7).unwrap();
                 let mut rng = SmallRng::seed_from_u64(7);
                 let mut n = 0;
                 loop {
                     let a = match policy {
-                        Baseline::Oracle => env.oracle_action(),
+                        Baseline::Oracle => env.oracle_action().unwrap(),
                         Baseline::Random => rng.random_range(0..3),
                     };
                     let s = env.step(a).unwrap();
@@ -966,7 +974,7 @@ mod tests {
         for n in 1..=3 {
             let mut env = balls(&format!("column-balls:balls={n}"));
             for seed in 0..20 {
-                env.reset(seed);
+                env.reset(seed).unwrap();
                 let xs: Vec<f32> = env.balls().iter().map(|b| b.x).collect();
                 let want: Vec<f32> = (0..n).map(|i| fixed_column(i, n)).collect();
                 assert_eq!(xs, want, "balls={n} seed {seed}");
@@ -982,7 +990,7 @@ mod tests {
         let mut env = balls("column-balls:balls=4,columns=random,events=1000");
         let mut firsts = Vec::new();
         for seed in 0..20 {
-            env.reset(seed);
+            env.reset(seed).unwrap();
             let cols: Vec<f32> = env.balls().iter().map(|b| b.x).collect();
             assert!(cols.iter().all(|x| (BALL_RADIUS..=WORLD - BALL_RADIUS).contains(x)));
             // Columns are kept for the whole episode, across misses.
@@ -999,7 +1007,7 @@ mod tests {
         let mut env = balls("column-balls");
         let mut starts = Vec::new();
         for seed in 0..20 {
-            env.reset(seed);
+            env.reset(seed).unwrap();
             starts.push((env.balls()[0].y, env.balls()[0].vy > 0.0));
         }
         assert!(starts.iter().any(|s| s.1) && starts.iter().any(|s| !s.1));
@@ -1008,7 +1016,7 @@ mod tests {
     }
 
     fn trace(env: &mut dyn Env, seed: u64, steps: usize) -> Vec<Vec<GoldObject>> {
-        env.reset(seed);
+        env.reset(seed).unwrap();
         let mut rng = SmallRng::seed_from_u64(99);
         let mut out = Vec::new();
         for _ in 0..steps {
@@ -1051,7 +1059,7 @@ mod tests {
             let mut env = make_str(spec).unwrap();
             let size = env.frame_size();
             let info = env.info();
-            env.reset(2);
+            env.reset(2).unwrap();
             let mut frame = Frame::new(size);
             let mut objs = Vec::new();
             for _ in 0..400 {
@@ -1077,9 +1085,9 @@ mod tests {
                         );
                     }
                 }
-                let a = env.oracle_action();
+                let a = env.oracle_action().unwrap();
                 if env.step(a).unwrap().done() {
-                    env.reset(3);
+                    env.reset(3).unwrap();
                 }
             }
         }

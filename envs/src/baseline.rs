@@ -71,7 +71,7 @@ pub enum Baseline {
 
 /// Run one episode from `seed` with `policy`; returns the undiscounted return.
 pub fn episode_return(env: &mut dyn Env, policy: Baseline, seed: u64) -> Result<f64, EnvError> {
-    env.reset(seed);
+    env.reset(seed)?;
     // The random policy's draws come from their own stream so that they do not shift the
     // environment's, and are reproducible from the same seed.
     let mut rng = rand::rngs::SmallRng::seed_from_u64(seed ^ 0x9e37_79b9_7f4a_7c15);
@@ -79,7 +79,9 @@ pub fn episode_return(env: &mut dyn Env, policy: Baseline, seed: u64) -> Result<
     let mut total = 0.0;
     loop {
         let action = match policy {
-            Baseline::Oracle => env.oracle_action(),
+            Baseline::Oracle => env.oracle_action().ok_or_else(|| EnvError::NoOracle {
+                spec: env.spec().to_string(),
+            })?,
             Baseline::Random => rng.random_range(0..num_actions),
         };
         let step = env.step(action)?;

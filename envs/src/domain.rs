@@ -16,6 +16,12 @@ pub enum Domain {
     Navigation,
     /// Collect pizzas on a 6×6 grid before reaching the goal.
     Pizza,
+    /// Any Gymnasium environment, run in a Python process (`crate::external`).
+    Gym,
+    /// An Atari game through OCAtari, with its objects as gold (`crate::external`).
+    OcAtari,
+    /// A HackAtari variant of an Atari game (`crate::external`).
+    HackAtari,
 }
 
 impl Domain {
@@ -28,7 +34,16 @@ impl Domain {
         Domain::Pizza,
     ];
 
-    /// The domain's static description.
+    /// The external families: environments run in a Python process.
+    pub const EXTERNAL: [Domain; 3] = [Domain::Gym, Domain::OcAtari, Domain::HackAtari];
+
+    /// Whether instances of this domain run in an external process (and take an id first).
+    pub fn is_external(self) -> bool {
+        Domain::EXTERNAL.contains(&self)
+    }
+
+    /// The domain's static description (for an external family, the family's: its instances'
+    /// actions and types come from their servers, through [`crate::Env::info`]).
     pub fn info(self) -> &'static DomainInfo {
         match self {
             Domain::ColumnBalls => &crate::balls::COLUMN_BALLS,
@@ -36,6 +51,9 @@ impl Domain {
             Domain::MultitypeBalls => &crate::balls::MULTITYPE_BALLS,
             Domain::Navigation => &crate::navigation::NAVIGATION,
             Domain::Pizza => &crate::pizza::PIZZA,
+            Domain::Gym => &crate::external::GYM,
+            Domain::OcAtari => &crate::external::OCATARI,
+            Domain::HackAtari => &crate::external::HACKATARI,
         }
     }
 
@@ -46,7 +64,10 @@ impl Domain {
 
     /// The domain called `name`.
     pub fn from_name(name: &str) -> Option<Domain> {
-        Domain::ALL.into_iter().find(|d| d.name() == name)
+        Domain::ALL
+            .into_iter()
+            .chain(Domain::EXTERNAL)
+            .find(|d| d.name() == name)
     }
 
     /// The training instances, parsed.
@@ -73,6 +94,7 @@ pub fn make(spec: &EnvSpec) -> Result<Box<dyn Env>, SpecError> {
         Domain::ColumnBalls | Domain::DiagonalBalls | Domain::MultitypeBalls => crate::balls::make(spec),
         Domain::Navigation => Ok(Box::new(crate::navigation::Navigation::new(spec)?)),
         Domain::Pizza => Ok(Box::new(crate::pizza::Pizza::new(spec)?)),
+        Domain::Gym | Domain::OcAtari | Domain::HackAtari => Ok(Box::new(crate::external::ExternalEnv::start(spec)?)),
     }
 }
 

@@ -39,6 +39,20 @@ pub enum EnvError {
         /// The domain.
         domain: &'static str,
     },
+    /// The oracle was asked for on an environment that has none (an external environment).
+    #[error("`{spec}` has no scripted oracle (for the normalised score, give `best_return=R` in its spec)")]
+    NoOracle {
+        /// The instance, as a spec string.
+        spec: String,
+    },
+    /// An external environment's process failed, answered out of protocol or did not answer.
+    #[error("external environment `{spec}`: {reason}")]
+    External {
+        /// The instance, as a spec string.
+        spec: String,
+        /// What went wrong, with the process's exit status and last stderr lines where known.
+        reason: String,
+    },
 }
 
 /// One instance of a domain: seeded per episode, rendered on demand, with its gold objects and a
@@ -56,8 +70,9 @@ pub trait Env: Send {
     /// The size of rendered frames.
     fn frame_size(&self) -> FrameSize;
 
-    /// Start a new episode whose random draws all come from `seed`.
-    fn reset(&mut self, seed: u64);
+    /// Start a new episode whose random draws all come from `seed`. Only an external
+    /// environment can fail here (its process is gone or broke the protocol).
+    fn reset(&mut self, seed: u64) -> Result<(), EnvError>;
 
     /// Apply `action`. Errors for an action out of range or when no episode is running.
     fn step(&mut self, action: usize) -> Result<Step, EnvError>;
@@ -68,8 +83,15 @@ pub trait Env: Send {
     /// Append the gold objects of the current state to `out`, in draw order.
     fn objects(&self, out: &mut Vec<GoldObject>);
 
-    /// The action the scripted oracle takes in the current state.
-    fn oracle_action(&mut self) -> usize;
+    /// The action the scripted oracle takes in the current state; `None` for an environment
+    /// with no scripted oracle (an external one).
+    fn oracle_action(&mut self) -> Option<usize>;
+
+    /// The return the normalised score calls 1 when the environment has no oracle to measure it
+    /// (an external environment's `best_return`); `None` for the built-in domains.
+    fn best_return(&self) -> Option<f64> {
+        None
+    }
 
     /// Draw the current state into `frame` (which must have [`Env::frame_size`]).
     fn render(&self, frame: &mut Frame) {

@@ -8,6 +8,10 @@
 //! are the two ends of the normalised score every later result is reported in; [`stats::median`]
 //! is the one median the workspace uses.
 //!
+//! Any Gymnasium environment, OCAtari's and HackAtari's Atari games included, is an instance too
+//! (`gym:ID`, `ocatari:GAME`, `hackatari:GAME`): it runs in a Python process behind the same
+//! [`Env`] trait ([`external`]).
+//!
 //! This crate depends on neither candle nor zenoh: it is plain, fast, deterministic Rust, so that it
 //! can be used from the learner, the actors, the extractor's data collection and the tests alike.
 //!
@@ -19,6 +23,7 @@ pub mod balls;
 pub mod baseline;
 mod domain;
 mod env;
+pub mod external;
 mod frame;
 mod info;
 pub mod navigation;

@@ -210,7 +210,7 @@ impl Env for Navigation {
         self.size
     }
 
-    fn reset(&mut self, seed: u64) {
+    fn reset(&mut self, seed: u64) -> Result<(), EnvError> {
         let mut rng = rand::rngs::SmallRng::seed_from_u64(seed);
         let c = self.grid / 2;
         self.robot = (c, c);
@@ -232,6 +232,7 @@ impl Env for Navigation {
         };
         self.steps = 0;
         self.running = true;
+        Ok(())
     }
 
     fn step(&mut self, action: usize) -> Result<Step, EnvError> {
@@ -269,7 +270,14 @@ impl Env for Navigation {
         out.push(GoldObject::new(types::ROBOT, self.cell_box(self.robot)));
     }
 
-    fn oracle_action(&mut self) -> usize {
+    fn oracle_action(&mut self) -> Option<usize> {
+        Some(self.scripted_oracle())
+    }
+}
+
+impl Navigation {
+    /// The scripted oracle's action in the current state (it reads the gold state).
+    fn scripted_oracle(&mut self) -> usize {
         toward(self.robot, self.goal)
     }
 }
@@ -305,7 +313,7 @@ mod tests {
     #[test]
     fn reaching_the_goal_gives_zero_and_ends() {
         let mut env = nav("navigation:goal=7:5");
-        env.reset(0);
+        env.reset(0).unwrap();
         assert_eq!(env.robot(), (5, 5));
         let s = env.step(3).unwrap();
         assert_eq!((s.reward, s.done()), (-1.0, false));
@@ -317,7 +325,7 @@ mod tests {
     #[test]
     fn walls_hold_the_robot_and_the_step_limit_truncates() {
         let mut env = nav("navigation:goal=0:0,max_steps=8");
-        env.reset(1);
+        env.reset(1).unwrap();
         let mut last = None;
         for _ in 0..8 {
             last = Some(env.step(1).unwrap()); // down, into the bottom wall
@@ -326,7 +334,7 @@ mod tests {
         let s = last.unwrap();
         assert!(s.truncated && !s.terminated);
         assert!(matches!(env.step(9), Err(EnvError::NotRunning { .. })));
-        env.reset(1);
+        env.reset(1).unwrap();
         assert!(matches!(env.step(4), Err(EnvError::InvalidAction { action: 4, .. })));
     }
 
@@ -336,10 +344,10 @@ mod tests {
         let mut any = nav("navigation:goal=any");
         let mut far_seen = false;
         for seed in 0..2000 {
-            near.reset(seed);
+            near.reset(seed).unwrap();
             let (x, y) = near.goal();
             assert!((x - 5).abs() <= 2 && (y - 5).abs() <= 2 && (x, y) != (5, 5));
-            any.reset(seed);
+            any.reset(seed).unwrap();
             let (x, y) = any.goal();
             assert!((0..11).contains(&x) && (0..11).contains(&y) && (x, y) != (5, 5));
             far_seen |= (x - 5).abs() + (y - 5).abs() > 4;

@@ -344,7 +344,7 @@ impl Env for Pizza {
         self.size
     }
 
-    fn reset(&mut self, seed: u64) {
+    fn reset(&mut self, seed: u64) -> Result<(), EnvError> {
         let mut rng = rand::rngs::SmallRng::seed_from_u64(seed);
         // A partial Fisher–Yates shuffle from the identity: the first 2 + pizzas cells are a uniform
         // draw of distinct cells, the same for the same seed whatever came before.
@@ -365,6 +365,7 @@ impl Env for Pizza {
         self.steps = 0;
         self.running = true;
         self.planner.valid = false;
+        Ok(())
     }
 
     fn step(&mut self, action: usize) -> Result<Step, EnvError> {
@@ -416,7 +417,14 @@ impl Env for Pizza {
         out.push(GoldObject::new(types::ROBOT, self.robot_box()));
     }
 
-    fn oracle_action(&mut self) -> usize {
+    fn oracle_action(&mut self) -> Option<usize> {
+        Some(self.scripted_oracle())
+    }
+}
+
+impl Pizza {
+    /// The scripted oracle's action in the current state (it reads the gold state).
+    fn scripted_oracle(&mut self) -> usize {
         if !self.running {
             return 0;
         }
@@ -444,7 +452,7 @@ mod tests {
     /// Start an episode with a chosen layout (the spec's pizza count must match).
     fn place(env: &mut Pizza, robot: (i32, i32), goal: (i32, i32), pizzas: &[(i32, i32)]) {
         assert_eq!(pizzas.len(), env.num_pizzas);
-        env.reset(0);
+        env.reset(0).unwrap();
         env.robot = robot;
         env.goal = goal;
         env.pizzas[..pizzas.len()].copy_from_slice(pizzas);
@@ -532,7 +540,7 @@ mod tests {
         assert_eq!((s.reward, s.terminated, s.truncated), (5.0, true, false));
         assert!(matches!(env.step(0), Err(EnvError::NotRunning { .. })));
         assert_eq!(
-            env.oracle_action(),
+            env.oracle_action().unwrap(),
             0,
             "the oracle answers without panicking after the end"
         );
@@ -566,7 +574,7 @@ mod tests {
         let mut env = pizza("pizza:pizzas=5");
         let mut layouts = std::collections::HashSet::new();
         for seed in 0..200 {
-            env.reset(seed);
+            env.reset(seed).unwrap();
             let mut all: Vec<(i32, i32)> = vec![env.robot(), env.goal()];
             all.extend_from_slice(env.pizzas());
             assert!(all.iter().all(|&(x, y)| (0..6).contains(&x) && (0..6).contains(&y)));
@@ -584,10 +592,10 @@ mod tests {
         // The same seed and actions give the same episode, whatever ran before.
         let mut a = pizza("pizza:pizzas=3");
         let mut b = pizza("pizza:pizzas=3");
-        b.reset(99);
+        b.reset(99).unwrap();
         b.step(1).unwrap();
-        a.reset(7);
-        b.reset(7);
+        a.reset(7).unwrap();
+        b.reset(7).unwrap();
         for i in 0..30 {
             let (ra, rb) = (a.step(i % 4), b.step(i % 4));
             assert_eq!(ra, rb);
@@ -606,7 +614,7 @@ mod tests {
         let mut total = 0.0;
         let mut path = Vec::new();
         loop {
-            let a = env.oracle_action();
+            let a = env.oracle_action().unwrap();
             path.push(a);
             let s = env.step(a).unwrap();
             total += s.reward;
@@ -629,7 +637,7 @@ mod tests {
                 for max_steps in [3, 8, 14, 100] {
                     let mut env = pizza(&format!("pizza:grid={grid},pizzas={pizzas},max_steps={max_steps}"));
                     for seed in 0..40 {
-                        env.reset(seed);
+                        env.reset(seed).unwrap();
                         let want = brute_force(&env);
                         let got = episode_return(&mut env, Baseline::Oracle, seed).unwrap();
                         assert_eq!(
@@ -674,7 +682,7 @@ mod tests {
             let size = env.frame_size();
             let mut frame = crate::Frame::new(size);
             for seed in 0..10 {
-                env.reset(seed);
+                env.reset(seed).unwrap();
                 loop {
                     env.render(&mut frame);
                     objects.clear();
@@ -709,7 +717,7 @@ mod tests {
                             covered_seen += 1;
                         }
                     }
-                    let a = env.oracle_action();
+                    let a = env.oracle_action().unwrap();
                     if env.step(a).unwrap().done() {
                         break;
                     }

@@ -48,6 +48,15 @@ pub enum SpecError {
         /// What would have been accepted.
         expected: String,
     },
+    /// The spec names an external environment whose server could not be started (see
+    /// `orla_envs::external`).
+    #[error("could not start external environment `{spec}`: {reason}")]
+    Start {
+        /// The spec as given.
+        spec: String,
+        /// Why, with the server's exit status and last stderr lines where known.
+        reason: String,
+    },
     /// The spec string is not `domain[:key=value,...]`.
     #[error("malformed env spec `{spec}`: {reason}")]
     Malformed {
@@ -69,7 +78,8 @@ impl EnvSpec {
     /// Parse `domain[:key=value,...]`, checking the domain and that every key is one it declares.
     ///
     /// Only the first `:` separates the domain from its parameters, so a value may contain `:`
-    /// (Navigation's `goal=3:7`).
+    /// (Navigation's `goal=3:7`). The external families (`gym`, `ocatari`, `hackatari`) take the
+    /// environment's id first, without `id=` (`gym:ALE/Pong-v5,frameskip=4`); it is required.
     pub fn parse(text: &str) -> Result<Self, SpecError> {
         let malformed = |reason: &str| SpecError::Malformed {
             spec: text.to_string(),
@@ -86,17 +96,24 @@ impl EnvSpec {
         let domain = Domain::from_name(name).ok_or_else(|| SpecError::UnknownDomain {
             spec: text.to_string(),
             name: name.to_string(),
-            known: Domain::ALL.iter().map(|d| d.name()).collect::<Vec<_>>().join(", "),
+            known: Domain::ALL
+                .iter()
+                .chain(&Domain::EXTERNAL)
+                .map(|d| d.name())
+                .collect::<Vec<_>>()
+                .join(", "),
         })?;
         let mut params = BTreeMap::new();
         if let Some(rest) = rest {
-            for pair in rest.split(',') {
+            for (i, pair) in rest.split(',').enumerate() {
                 let pair = pair.trim();
                 if pair.is_empty() {
                     return Err(malformed("empty `key=value` entry (stray comma?)"));
                 }
-                let Some((key, value)) = pair.split_once('=') else {
-                    return Err(malformed(&format!("`{pair}` is not `key=value`")));
+                let (key, value) = match pair.split_once('=') {
+                    Some(kv) => kv,
+                    None if i == 0 && domain.is_external() => ("id", pair),
+                    None => return Err(malformed(&format!("`{pair}` is not `key=value`"))),
                 };
                 let (key, value) = (key.trim(), value.trim());
                 if key.is_empty() || value.is_empty() {
@@ -115,6 +132,13 @@ impl EnvSpec {
                     return Err(malformed(&format!("key `{key}` given twice")));
                 }
             }
+        }
+        if domain.is_external() && !params.contains_key("id") {
+            let example = if domain == Domain::Gym { "ALE/Pong-v5" } else { "Pong" };
+            let name = domain.name();
+            return Err(malformed(&format!(
+                "`{name}` needs the environment's id first, e.g. `{name}:{example}`"
+            )));
         }
         Ok(Self { domain, params })
     }
@@ -151,9 +175,17 @@ impl fmt::Display for EnvSpec {
     /// The canonical form: the domain, then the given keys in sorted order.
     fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
         f.write_str(self.domain.name())?;
-        for (i, (k, v)) in self.params.iter().enumerate() {
-            f.write_str(if i == 0 { ":" } else { "," })?;
-            write!(f, "{k}={v}")?;
+        let mut sep = ":";
+        if let Some(id) = self.params.get("id").filter(|_| self.domain.is_external()) {
+            write!(f, ":{id}")?;
+            sep = ",";
+        }
+        for (k, v) in &self.params {
+            if k == "id" && self.domain.is_external() {
+                continue;
+            }
+            write!(f, "{sep}{k}={v}")?;
+            sep = ",";
         }
         Ok(())
     }
@@ -225,10 +257,18 @@ impl Params<'_> {
         self.bad(key, value, expected.to_string())
     }
 
-    /// The frame size from the common `width` and `height` keys.
+    /// The frame size from the common `width` and `height` keys (defaults: the domain's).
     pub fn frame_size(&self) -> Result<crate::FrameSize, SpecError> {
-        let width = self.int("width", 48, 16, 1024)?;
-        let height = self.int("height", 48, 16, 1024)?;
+        let default = |key: &str| {
+            let params = self.spec.domain.info().params;
+            params
+                .iter()
+                .find(|p| p.key == key)
+                .and_then(|p| p.default.parse().ok())
+                .unwrap_or(48)
+        };
+        let width = self.int("width", default("width"), 16, 1024)?;
+        let height = self.int("height", default("height"), 16, 1024)?;
         for (key, v) in [("width", width), ("height", height)] {
             if v % 16 != 0 {
                 return Err(self.bad(key, &v.to_string(), "a multiple of 16 in 16..=1024".into()));
@@ -288,5 +328,34 @@ mod tests {
         let e = p.frame_size().unwrap_err();
         assert!(e.to_string().contains("multiple of 16"), "{e}");
         assert_eq!(p.int("max_steps", 7, 1, 9).unwrap(), 7, "absent keys take the default");
+    }
+
+    #[test]
+    fn external_specs_take_their_id_first() {
+        let s = EnvSpec::parse("gym:ALE/Pong-v5, frameskip=4").unwrap();
+        assert_eq!(s.get("id"), Some("ALE/Pong-v5"));
+        assert_eq!(s.to_string(), "gym:ALE/Pong-v5,frameskip=4");
+        assert_eq!(EnvSpec::parse(&s.to_string()).unwrap(), s);
+        let h = EnvSpec::parse("hackatari:Pong,modifs=lazy_enemy+up_drift,sticky=0").unwrap();
+        assert_eq!(h.to_string(), "hackatari:Pong,modifs=lazy_enemy+up_drift,sticky=0");
+        assert_eq!(
+            EnvSpec::parse("gym:my_envs:Toy-v0").unwrap().get("id"),
+            Some("my_envs:Toy-v0")
+        );
+        let size = EnvSpec::parse("ocatari:Pong").unwrap().params().frame_size().unwrap();
+        assert_eq!((size.width, size.height), (96, 128), "the family's default size");
+
+        let e = EnvSpec::parse("ocatari:frameskip=4").unwrap_err();
+        assert!(e.to_string().contains("id first"), "{e}");
+        let e = EnvSpec::parse("gym:ALE/Pong-v5,modifs=x").unwrap_err();
+        assert!(
+            matches!(e, SpecError::UnknownKey { .. }),
+            "modifs is HackAtari's only: {e}"
+        );
+        let e = EnvSpec::parse("column-balls:4").unwrap_err();
+        assert!(
+            matches!(e, SpecError::Malformed { .. }),
+            "built-in domains have no id: {e}"
+        );
     }
 }

@@ -69,7 +69,7 @@ fn every_gold_object_is_drawn_where_it_is_listed() {
         let info = env.info();
         let mut frame = Frame::new(env.frame_size());
         let mut objects: Vec<GoldObject> = Vec::new();
-        env.reset(7);
+        env.reset(7).unwrap();
         for step in 0..60 {
             objects.clear();
             env.objects(&mut objects);
@@ -108,7 +108,7 @@ fn every_gold_object_is_drawn_where_it_is_listed() {
                 }
             }
             if env.step(step % env.num_actions()).unwrap().done() {
-                env.reset(step as u64);
+                env.reset(step as u64).unwrap();
             }
         }
     }
@@ -119,7 +119,7 @@ fn episodes_are_a_function_of_the_seed() {
     for spec in all_instances() {
         let trace = |seed: u64| {
             let mut env = make(&spec).unwrap();
-            env.reset(seed);
+            env.reset(seed).unwrap();
             let mut out = Vec::new();
             for i in 0..200usize {
                 let mut objects = Vec::new();
@@ -160,8 +160,8 @@ fn oracle_beats_random_everywhere_and_tests_are_harder_for_the_oracle() {
 fn frame_size_is_configurable_and_scales_the_objects() {
     let mut small = orla_envs::make_str("column-balls:balls=2").unwrap();
     let mut big = orla_envs::make_str("column-balls:balls=2,width=96,height=96").unwrap();
-    small.reset(5);
-    big.reset(5);
+    small.reset(5).unwrap();
+    big.reset(5).unwrap();
     let (mut a, mut b) = (Vec::new(), Vec::new());
     small.objects(&mut a);
     big.objects(&mut b);

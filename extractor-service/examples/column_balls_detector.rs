@@ -34,13 +34,13 @@ fn collect(spec: &str, n: usize, every: usize, seed: u64) -> Res<(Vec<u8>, Vec<V
     let mut frame = Frame::new(env.frame_size());
     let (mut pixels, mut gold) = (Vec::new(), Vec::new());
     let mut episode = seed * 1000;
-    env.reset(episode);
+    env.reset(episode).unwrap();
     while gold.len() < n {
         for _ in 0..every {
             let a = rng.random_range(0..env.num_actions());
             if env.step(a)?.done() {
                 episode += 1;
-                env.reset(episode);
+                env.reset(episode).unwrap();
             }
         }
         env.render(&mut frame);

@@ -199,7 +199,7 @@ mod tests {
                 })
                 .collect()
         };
-        env.reset(1);
+        env.reset(1).unwrap();
         env.objects(&mut objects);
         let mut before = detections(&objects);
         let mut out = Vec::new();
@@ -216,7 +216,7 @@ mod tests {
                 action,
             });
             if step.done() {
-                env.reset(2 + k as u64);
+                env.reset(2 + k as u64).unwrap();
                 objects.clear();
                 env.objects(&mut objects);
                 before = detections(&objects);

@@ -257,7 +257,8 @@ pub fn collect_frames(spec: &EnvSpec, episodes: u32, max_frames: usize, seed: u6
     let actions = env.num_actions();
     let mut objects = Vec::new();
     'episodes: for episode in 0..episodes {
-        env.reset(seed.wrapping_mul(1_000_003).wrapping_add(episode as u64));
+        env.reset(seed.wrapping_mul(1_000_003).wrapping_add(episode as u64))
+            .map_err(|e| ExtractorError::invalid("env", e.to_string()))?;
         loop {
             if set.len() >= max_frames {
                 break 'episodes;

@@ -444,14 +444,14 @@ mod tests {
         for (spec, k) in [("multitype-balls:green=2,red=2", 3), ("column-balls:balls=3", 2)] {
             let mut env = orla_envs::make_str(spec).unwrap();
             let size = env.frame_size();
-            env.reset(3);
+            env.reset(3).unwrap();
             let mut rng = StdRng::seed_from_u64(4);
             let (mut frames, mut gold) = (Vec::new(), Vec::new());
             for _ in 0..60 {
                 for _ in 0..3 {
                     let a = rng.random_range(0..env.num_actions());
                     if env.step(a).unwrap().done() {
-                        env.reset(rng.random());
+                        env.reset(rng.random()).unwrap();
                     }
                 }
                 frames.push(env.render_new());

@@ -458,7 +458,12 @@ impl TrainConfig {
             value: self.env.domain.clone(),
             reason: format!(
                 "unknown domain (known: {})",
-                Domain::ALL.iter().map(|d| d.name()).collect::<Vec<_>>().join(", ")
+                Domain::ALL
+                    .iter()
+                    .chain(&Domain::EXTERNAL)
+                    .map(|d| d.name())
+                    .collect::<Vec<_>>()
+                    .join(", ")
             ),
         })?;
         if self.env.train.is_empty() {
@@ -474,7 +479,19 @@ impl TrainConfig {
         };
         let train = parse("env.train", &self.env.train)?;
         let test = parse("env.test", &self.env.test)?;
-        for spec in train.iter().chain(&test) {
+        if train.is_empty() {
+            return Err(ConfigError::Invalid {
+                field: "env.train",
+                value: String::new(),
+                reason: format!(
+                    "`{}` has no built-in suites: list the training instances",
+                    domain.name()
+                ),
+            });
+        }
+        // Build each built-in instance once, so a bad value fails here. External instances are
+        // only parsed: building one starts its Python process, which the run does anyway.
+        for spec in train.iter().chain(&test).filter(|s| !s.domain().is_external()) {
             orla_envs::make(spec).map_err(|source| ConfigError::Spec { field: "env", source })?;
         }
         orla_proto::RunId::new(&self.run.name).map_err(|e| ConfigError::Invalid {

@@ -290,7 +290,7 @@ mod tests {
         let mut out = Vec::new();
         for (half, spec) in specs.iter().enumerate() {
             let mut env = orla_envs::make_str(spec).unwrap();
-            env.reset(3);
+            env.reset(3).unwrap();
             let mut obs = src.reset(env.as_ref());
             for i in 0..3 {
                 let action = (i + half) % 3;

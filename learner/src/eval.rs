@@ -24,7 +24,7 @@ pub fn episode_returns(
 ) -> Result<Vec<f64>> {
     let mut out = Vec::with_capacity(episodes);
     for i in 0..episodes as u64 {
-        env.reset(seed0 + i);
+        env.reset(seed0 + i)?;
         let mut obs = source.reset(env);
         let mut total = 0.0;
         loop {
@@ -41,13 +41,15 @@ pub fn episode_returns(
     Ok(out)
 }
 
-/// Measure the two ends of the normalised score for `spec` over `episodes` evaluation seeds.
+/// Measure the two ends of the normalised score for `spec` over `episodes` evaluation seeds (the
+/// upper end of an external environment is its spec's `best_return`).
 pub fn ends(spec: &EnvSpec, episodes: usize) -> Result<Ends> {
     let mut env = orla_envs::make(spec)?;
-    let o = Stats::of(&returns(env.as_mut(), Baseline::Oracle, episodes, EVAL_SEED_BASE)?);
+    // An external environment has no oracle to run: its spec declares the upper end.
+    let oracle = match env.best_return() {
+        Some(best) => best,
+        None => Stats::of(&returns(env.as_mut(), Baseline::Oracle, episodes, EVAL_SEED_BASE)?).mean,
+    };
     let r = Stats::of(&returns(env.as_mut(), Baseline::Random, episodes, EVAL_SEED_BASE)?);
-    Ok(Ends {
-        oracle: o.mean,
-        random: r.mean,
-    })
+    Ok(Ends { oracle, random: r.mean })
 }

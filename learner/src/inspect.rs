@@ -124,7 +124,7 @@ pub fn coverage(checkpoint: &Path, base: &EnvSpec, extractor: Option<&Path>) -> 
     };
     for ((x, y), spec) in &cells {
         let (mut env, mut source) = instance(spec, net.spec(), extractor.as_ref())?;
-        env.reset(EVAL_SEED_BASE);
+        env.reset(EVAL_SEED_BASE)?;
         let (ok, steps) = reached_goal(env.as_mut(), source.as_mut(), &net)?;
         if ok {
             map.steps_to_reached.push(f64::from(steps));

@@ -433,7 +433,7 @@ mod tests {
         let mut ppo = Ppo::new(spec, cfg, 1).unwrap();
         let mut env = env;
         let mut src = crate::setup::source_for(&spec, env.as_ref()).unwrap();
-        env.reset(2);
+        env.reset(2).unwrap();
         let obs = src.reset(env.as_ref());
         let prob = |ppo: &Ppo, a: usize| {
             let (logits, _) = ppo.policy().logits_and_value(&obs).unwrap();

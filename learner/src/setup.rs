@@ -322,7 +322,7 @@ mod tests {
             };
             assert_eq!((feature_dim, relative_to), (if on { 9 } else { 7 }, on.then_some(0)));
             let mut source = source_for(&spec, env.as_ref()).unwrap();
-            env.reset(1);
+            env.reset(1).unwrap();
             let Obs::Graph(g) = source.reset(env.as_ref()) else {
                 panic!("a graph")
             };

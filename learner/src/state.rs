@@ -247,7 +247,7 @@ mod tests {
     fn gold_graph_has_one_node_per_object_and_velocities_after_a_step() {
         let mut env = orla_envs::make_str("column-balls:balls=3").unwrap();
         let mut src = GoldGraphSource::new(2, env.frame_size(), 10.0, None);
-        env.reset(0);
+        env.reset(0).unwrap();
         let Obs::Graph(g0) = src.reset(env.as_ref()) else {
             panic!("graph")
         };
@@ -264,7 +264,7 @@ mod tests {
     fn pixel_stack_is_chw_oldest_first() {
         let mut env = orla_envs::make_str("navigation:goal=7:5").unwrap();
         let mut src = PixelSource::new(2);
-        env.reset(0);
+        env.reset(0).unwrap();
         let Obs::Pixels(p0) = src.reset(env.as_ref()) else {
             panic!("pixels")
         };

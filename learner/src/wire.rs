@@ -146,7 +146,7 @@ mod tests {
     fn pixel_stacks_round_trip_and_share_frames() {
         let mut env = orla_envs::make_str("column-balls:balls=2").unwrap();
         let mut src = PixelSource::new(4);
-        env.reset(3);
+        env.reset(3).unwrap();
         let o0 = src.reset(env.as_ref());
         env.step(1).unwrap();
         let o1 = src.observe(env.as_ref());
@@ -173,7 +173,7 @@ mod tests {
     fn graphs_round_trip_and_mismatches_are_named() {
         let mut env = orla_envs::make_str("column-balls:balls=3").unwrap();
         let mut src = GoldGraphSource::new(2, env.frame_size(), 10.0, None);
-        env.reset(0);
+        env.reset(0).unwrap();
         let o = src.reset(env.as_ref());
         let spec = NetSpec {
             input: NetInput::Graph {

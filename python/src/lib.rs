@@ -25,8 +25,22 @@ fn spec_error(e: SpecError) -> PyErr {
 fn env_error(e: EnvError) -> PyErr {
     match e {
         EnvError::InvalidAction { .. } => PyValueError::new_err(e.to_string()),
-        EnvError::NotRunning { .. } => PyRuntimeError::new_err(e.to_string()),
+        EnvError::NotRunning { .. } | EnvError::NoOracle { .. } | EnvError::External { .. } => {
+            PyRuntimeError::new_err(e.to_string())
+        }
     }
+}
+
+/// The built-in domain instance `spec` names. The external families (`gym:`, `ocatari:`,
+/// `hackatari:`) are refused: from Python, make those environments directly.
+fn make_builtin(spec: &str) -> PyResult<Box<dyn orla_envs::Env>> {
+    let parsed = orla_envs::EnvSpec::parse(spec).map_err(spec_error)?;
+    if parsed.domain().is_external() {
+        return Err(PyValueError::new_err(format!(
+            "`{spec}` is an external environment, already Python: make it with gymnasium (or OCAtari) directly"
+        )));
+    }
+    orla_envs::make(&parsed).map_err(spec_error)
 }
 
 /// An action from Python as an index: negative values are refused here, values past the action

@@ -6,7 +6,7 @@ use orla_envs::{Frame, GoldObject};
 use pyo3::prelude::*;
 use pyo3::types::{PyByteArray, PyBytes};
 
-use crate::{action_index, env_error, spec_error};
+use crate::{action_index, env_error};
 
 /// One instance of a domain, named by its spec string.
 #[pyclass(module = "orla._orla")]
@@ -57,7 +57,7 @@ impl Env {
     /// Build the instance `spec` names (`ValueError` with the domain's message if it is refused).
     #[new]
     fn new(spec: &str) -> PyResult<Self> {
-        let env = orla_envs::make_str(spec).map_err(spec_error)?;
+        let env = crate::make_builtin(spec)?;
         let frame = Frame::new(env.frame_size());
         Ok(Self {
             inner: Mutex::new(Inner {
@@ -100,8 +100,8 @@ impl Env {
     }
 
     /// Start an episode whose random draws all come from `seed`.
-    fn reset(&mut self, seed: u64) {
-        self.inner().env.reset(seed);
+    fn reset(&mut self, seed: u64) -> PyResult<()> {
+        self.inner().env.reset(seed).map_err(env_error)
     }
 
     /// Apply `action`: `(reward, terminated, truncated)`.
@@ -127,7 +127,12 @@ impl Env {
     }
 
     /// The action the domain's scripted oracle takes now.
-    fn oracle_action(&mut self) -> usize {
-        self.inner().env.oracle_action()
+    fn oracle_action(&mut self) -> PyResult<usize> {
+        let env = &mut self.inner().env;
+        env.oracle_action().ok_or_else(|| {
+            env_error(orla_envs::EnvError::NoOracle {
+                spec: env.spec().to_string(),
+            })
+        })
     }
 }

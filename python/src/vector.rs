@@ -13,7 +13,7 @@ use pyo3::prelude::*;
 use pyo3::types::{PyByteArray, PyBytes};
 
 use crate::single::{objects_bytes, ObjectBytes};
-use crate::{action_index, env_error, spec_error};
+use crate::{action_index, env_error};
 
 /// The seed of an instance's next episode after one seeded `seed` (SplitMix64's output function).
 fn next_episode_seed(seed: u64) -> u64 {
@@ -85,7 +85,7 @@ impl VecEnv {
         }
         let mut slots: Vec<Slot> = Vec::with_capacity(specs.len());
         for spec in &specs {
-            let env = orla_envs::make_str(spec).map_err(spec_error)?;
+            let env = crate::make_builtin(spec)?;
             if let Some(first) = slots.first() {
                 let (a, b) = (first.env.as_ref(), env.as_ref());
                 if a.frame_size() != b.frame_size() || a.num_actions() != b.num_actions() {
@@ -161,7 +161,7 @@ impl VecEnv {
             )));
         }
         for (slot, seed) in inner.slots.iter_mut().zip(seeds) {
-            slot.env.reset(seed);
+            slot.env.reset(seed).map_err(env_error)?;
             slot.episode_seed = seed;
             slot.ended = false;
         }
@@ -203,7 +203,7 @@ impl VecEnv {
         for (i, (slot, action)) in inner.slots.iter_mut().zip(indices).enumerate() {
             if slot.ended {
                 slot.episode_seed = next_episode_seed(slot.episode_seed);
-                slot.env.reset(slot.episode_seed);
+                slot.env.reset(slot.episode_seed).map_err(env_error)?;
                 slot.ended = false;
                 rewards.extend_from_slice(&0f32.to_le_bytes());
                 continue;
@@ -237,7 +237,17 @@ impl VecEnv {
     }
 
     /// The oracle's action in every instance.
-    fn oracle_actions(&mut self) -> Vec<usize> {
-        self.inner().slots.iter_mut().map(|s| s.env.oracle_action()).collect()
+    fn oracle_actions(&mut self) -> PyResult<Vec<usize>> {
+        self.inner()
+            .slots
+            .iter_mut()
+            .map(|s| {
+                s.env.oracle_action().ok_or_else(|| {
+                    env_error(orla_envs::EnvError::NoOracle {
+                        spec: s.env.spec().to_string(),
+                    })
+                })
+            })
+            .collect()
     }
 }

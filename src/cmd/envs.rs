@@ -112,7 +112,7 @@ pub fn run(cmd: EnvsCommand) -> Result<()> {
 }
 
 fn list(json: bool) -> Result<()> {
-    for d in Domain::ALL {
+    for d in Domain::ALL.into_iter().chain(Domain::EXTERNAL) {
         let info = d.info();
         if json {
             let params: Vec<_> = info
@@ -122,6 +122,7 @@ fn list(json: bool) -> Result<()> {
                 .collect();
             let line = serde_json::json!({
                 "domain": info.name,
+                "external": d.is_external(),
                 "summary": info.summary,
                 "actions": info.action_names,
                 "types": info.type_names,
@@ -133,10 +134,15 @@ fn list(json: bool) -> Result<()> {
             continue;
         }
         println!("{}: {}", info.name, info.summary);
-        println!("  actions: {}", info.action_names.join(", "));
-        println!("  object types: {}", info.type_names.join(", "));
-        println!("  train: {}", info.train_suite.join("  "));
-        println!("  test:  {}", info.test_suite.join("  "));
+        if d.is_external() {
+            println!("  actions and object types: the environment's (orla.envserver announces them)");
+            println!("  train, test: no suites; list the instances in the config's env.train and env.test");
+        } else {
+            println!("  actions: {}", info.action_names.join(", "));
+            println!("  object types: {}", info.type_names.join(", "));
+            println!("  train: {}", info.train_suite.join("  "));
+            println!("  test:  {}", info.test_suite.join("  "));
+        }
         println!("  parameters:");
         for p in info.params {
             println!("    {:<13} default {:<7} {}", p.key, p.default, p.doc);
@@ -149,7 +155,7 @@ fn list(json: bool) -> Result<()> {
 fn render(a: RenderArgs) -> Result<()> {
     let kind = images::kind_of(&a.out)?;
     let mut env = orla_envs::make_str(&a.env)?;
-    env.reset(a.seed);
+    env.reset(a.seed)?;
     let mut rng = rand::rngs::SmallRng::seed_from_u64(a.seed ^ 0x5eed);
     let mut objects = Vec::new();
     let snapshot = |env: &dyn orla_envs::Env, objects: &mut Vec<_>| {
@@ -165,7 +171,9 @@ fn render(a: RenderArgs) -> Result<()> {
         }
         let action = match a.policy {
             PolicyArg::Random => rng.random_range(0..env.num_actions()),
-            PolicyArg::Oracle => env.oracle_action(),
+            PolicyArg::Oracle => env
+                .oracle_action()
+                .with_context(|| format!("`{}` has no scripted oracle", env.spec()))?,
         };
         done = env.step(action)?.done();
         if matches!(kind, images::ImageKind::Gif) {
@@ -192,7 +200,7 @@ fn render(a: RenderArgs) -> Result<()> {
 /// frame (hex RGB bytes) and gold objects (`[type, cx, cy, x0, y0, x1, y1]`) after it.
 fn trace(a: TraceArgs) -> Result<()> {
     let mut env = orla_envs::make_str(&a.env)?;
-    env.reset(a.seed);
+    env.reset(a.seed)?;
     let state = |env: &dyn orla_envs::Env| {
         let mut objects = Vec::new();
         env.objects(&mut objects);

@@ -83,7 +83,8 @@ fn play(model: &Model, spec: &orla_envs::EnvSpec, steps: usize, seed: u64) -> Re
     let mut actions = Vec::with_capacity(steps);
     // Frame i is followed by frame i + 1 unless an episode ended between them.
     let mut continues = Vec::with_capacity(steps);
-    env.reset(seed);
+    env.reset(seed)
+        .map_err(|e| ExtractorError::invalid("env", e.to_string()))?;
     set.push(&env.render_new(), Vec::new());
     for _ in 0..steps {
         let action = (next() % env.num_actions() as u64) as usize;
@@ -93,7 +94,8 @@ fn play(model: &Model, spec: &orla_envs::EnvSpec, steps: usize, seed: u64) -> Re
         actions.push(action);
         continues.push(!step.done());
         if step.done() {
-            env.reset(next());
+            env.reset(next())
+                .map_err(|e| ExtractorError::invalid("env", e.to_string()))?;
         }
         set.push(&env.render_new(), Vec::new());
     }

@@ -380,7 +380,7 @@ mod tests {
         let spec_str = TRAIN[instance as usize];
         let mut env = orla_envs::make_str(spec_str).unwrap();
         let mut src = source_for(&spec(), env.as_ref()).unwrap();
-        env.reset(seq);
+        env.reset(seq).unwrap();
         let mut obs = src.reset(env.as_ref());
         let mut transitions = Vec::new();
         for k in 0..steps {

@@ -170,7 +170,7 @@ impl<'a> SerialDqn<'a> {
         let k = (self.episodes % self.train.len() as u64) as usize;
         let inst = &mut self.train[k];
         inst.env
-            .reset(episode_seed(self.resolved.config.run.seed, self.episodes));
+            .reset(episode_seed(self.resolved.config.run.seed, self.episodes))?;
         let mut obs = inst.source.reset(inst.env.as_ref());
         let mut ep_return = 0.0;
         loop {

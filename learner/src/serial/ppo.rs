@@ -207,7 +207,7 @@ impl<'a> SerialPpo<'a> {
         let obs = match inst.obs.take() {
             Some(o) => o,
             None => {
-                inst.env.reset(episode_seed(seed, self.episodes_started));
+                inst.env.reset(episode_seed(seed, self.episodes_started))?;
                 self.episodes_started += 1;
                 inst.ep_return = 0.0;
                 inst.source.reset(inst.env.as_ref())
@@ -342,7 +342,7 @@ epochs = 2
             .unwrap();
         let mut env = orla_envs::make_str("column-balls:balls=2").unwrap();
         let mut src = crate::setup::source_for(net.spec(), env.as_ref()).unwrap();
-        env.reset(5);
+        env.reset(5).unwrap();
         let obs = src.reset(env.as_ref());
         assert_eq!(net.greedy(&obs).unwrap(), policy.greedy(&obs).unwrap());
         std::fs::remove_dir_all(out).ok();

@@ -32,6 +32,10 @@ pub enum BenchCommand {
         /// Repetitions of each figure; the median is reported.
         #[arg(long, default_value_t = 3)]
         repeats: usize,
+        /// Measure these instances instead of the built-in domains' largest (repeatable; e.g. an
+        /// external `ocatari:Pong`, through its server process).
+        #[arg(long = "env")]
+        envs: Vec<String>,
     },
     /// GAT DQN updates/s, act/s and Nature-CNN updates/s on 1 and 2 threads (beside PyTorch with --peer).
     Learner {
@@ -110,7 +114,12 @@ pub enum BenchCommand {
 /// Run a `bench` subcommand.
 pub fn run(cmd: BenchCommand) -> Result<()> {
     match cmd {
-        BenchCommand::Envs { json, seconds, repeats } => envs(&Report::new(json), seconds, repeats.max(1)),
+        BenchCommand::Envs {
+            json,
+            seconds,
+            repeats,
+            envs: specs,
+        } => envs(&Report::new(json), seconds, repeats.max(1), &specs),
         BenchCommand::Transport { json, seconds, secure } => transport::run(&Report::new(json), seconds, secure),
         BenchCommand::Learner {
             json,
@@ -152,12 +161,17 @@ const BENCH_SPECS: [&str; 5] = [
     "pizza:pizzas=5",
 ];
 
-fn envs(report: &Report, seconds: f64, repeats: usize) -> Result<()> {
+fn envs(report: &Report, seconds: f64, repeats: usize, specs: &[String]) -> Result<()> {
     if cfg!(debug_assertions) {
         eprintln!("warning: this is a debug build; build with --release for meaningful figures");
     }
     let budget = Duration::from_secs_f64(seconds.max(0.01));
-    for spec in BENCH_SPECS {
+    let specs: Vec<&str> = if specs.is_empty() {
+        BENCH_SPECS.to_vec()
+    } else {
+        specs.iter().map(String::as_str).collect()
+    };
+    for spec in specs {
         for render in [false, true] {
             let mut env = orla_envs::make_str(spec)?;
             let mut frame = Frame::new(env.frame_size());
@@ -180,7 +194,7 @@ fn steps_per_second(env: &mut dyn orla_envs::Env, frame: &mut Frame, render: boo
     let mut x: u64 = 0x2545_f491_4f6c_dd1d;
     let n = env.num_actions() as u64;
     let mut seed = 0;
-    env.reset(seed);
+    env.reset(seed)?;
     let start = Instant::now();
     let mut steps: u64 = 0;
     loop {
@@ -190,7 +204,7 @@ fn steps_per_second(env: &mut dyn orla_envs::Env, frame: &mut Frame, render: boo
             x ^= x << 17;
             if env.step((x % n) as usize)?.done() {
                 seed += 1;
-                env.reset(seed);
+                env.reset(seed)?;
             }
             if render {
                 env.render(frame);

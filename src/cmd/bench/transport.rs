@@ -67,7 +67,7 @@ fn sample_chunk(seq: u64) -> Result<ExperienceChunk> {
     let mut env = orla_envs::make_str("column-balls:balls=3")?;
     let mut src = GoldGraphSource::new(2, env.frame_size(), 10.0, None);
     let mut rng = rand::rngs::SmallRng::seed_from_u64(seq);
-    env.reset(seq);
+    env.reset(seq)?;
     let mut obs = to_proto(&src.reset(env.as_ref()));
     let mut transitions = Vec::with_capacity(CHUNK);
     while transitions.len() < CHUNK {
@@ -83,7 +83,7 @@ fn sample_chunk(seq: u64) -> Result<ExperienceChunk> {
             next_obs: next,
         });
         if step.done() {
-            env.reset(seq + 1);
+            env.reset(seq + 1)?;
             obs = to_proto(&src.reset(env.as_ref()));
         }
     }
