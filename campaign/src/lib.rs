@@ -10,6 +10,7 @@
 //! - [`stats`]: IQM, stratified-bootstrap intervals and probability of improvement, as rliable.
 //! - [`report`] and [`figure`]: the Markdown page and its SVG figures.
 
+pub mod claims;
 pub mod figure;
 pub mod report;
 pub mod results;

@@ -10,6 +10,7 @@ use std::collections::BTreeMap;
 use std::fmt::Write as _;
 use std::path::Path;
 
+use crate::claims::{check_relation, claim_verdict, Claim, Relation, MIN_SEEDS};
 use crate::figure::{bands_svg, Band};
 use crate::results::{load, CellResults};
 use crate::stats::{self, Aggregate, Interval};
@@ -47,8 +48,14 @@ fn fmt_interval(i: &Interval) -> String {
     format!("{:.3} [{:.3}, {:.3}]", i.point, i.lo, i.hi)
 }
 
-/// Read the records under `results` and write `results/report.md` and `results/figures/*.svg`.
-pub fn write_report(results: &Path, title: &str, options: ReportOptions) -> Result<ReportSummary, CampaignError> {
+/// Read the records under `results` and write `results/report.md` and `results/figures/*.svg`,
+/// with `claims` (the campaign's) checked first.
+pub fn write_report(
+    results: &Path,
+    title: &str,
+    claims: &[Claim],
+    options: ReportOptions,
+) -> Result<ReportSummary, CampaignError> {
     let cells = load(results)?;
     let mut by_domain: BTreeMap<&str, Vec<&CellResults>> = BTreeMap::new();
     for c in cells.values() {
@@ -80,6 +87,9 @@ pub fn write_report(results: &Path, title: &str, options: ReportOptions) -> Resu
         options.reps,
         options.seed
     );
+    if !claims.is_empty() {
+        claims_table(&mut page, claims, &cells, options);
+    }
     let mut figures = Vec::new();
     for (domain, cells) in &by_domain {
         let _ = writeln!(page, "## {domain}\n");
@@ -109,6 +119,55 @@ pub fn write_report(results: &Path, title: &str, options: ReportOptions) -> Resu
         cells: cells.len(),
         jobs,
     })
+}
+
+/// The paper's claims, each relation with its probability of improvement and verdict.
+fn claims_table(page: &mut String, claims: &[Claim], cells: &BTreeMap<String, CellResults>, options: ReportOptions) {
+    let _ = writeln!(
+        page,
+        "## The paper's claims\n\n\
+         Each claim of the paper as relations between cells, checked on the test instances both \
+         cells share: `A > B` holds when the 95% interval of P(A > B) lies above 0.5, `A ≈ B` when \
+         it contains 0.5 (`≫` is tested as `>`: the records cannot tell \"much better\" apart). \
+         A claim is reproduced when every relation holds and contradicted when one is; a relation \
+         with fewer than {MIN_SEEDS} finished seeds on either side is \"not measured\".\n"
+    );
+    let _ = writeln!(
+        page,
+        "| domain | the paper | relation | seeds | P(A > B) | verdict | claim |"
+    );
+    let _ = writeln!(page, "|---|---|---|---|---|---|---|");
+    for claim in claims {
+        let checks: Vec<_> = claim
+            .relations
+            .iter()
+            .filter_map(|t| Relation::parse(t).ok())
+            .map(|r| check_relation(&r, cells, options.reps, options.seed))
+            .collect();
+        let verdict = claim_verdict(&checks);
+        for (i, c) in checks.iter().enumerate() {
+            let op = match c.relation.order {
+                crate::claims::Order::Better => ">",
+                crate::claims::Order::Same => "≈",
+            };
+            let (first, last) = if i == 0 {
+                (format!("{} | {}", claim.domain, claim.paper), format!("**{verdict}**"))
+            } else {
+                (" | ".to_string(), String::new())
+            };
+            let _ = writeln!(
+                page,
+                "| {first} | {} {op} {} | {} / {} | {} | {} | {last} |",
+                c.relation.left,
+                c.relation.right,
+                c.seeds.0,
+                c.seeds.1,
+                c.p.as_ref().map_or("–".to_string(), fmt_interval),
+                c.verdict
+            );
+        }
+    }
+    let _ = writeln!(page);
 }
 
 /// The per-instance table, the aggregate table and the probabilities of improvement of one domain.
@@ -294,10 +353,24 @@ mod tests {
             job(&root, "d/weak", seed, [0.1 + s, 0.2 + s]);
             job(&root, "d/same", seed, [0.9 + s, 0.8 + s]);
         }
+        for seed in 0..2 {
+            job(&root, "d/few", seed, [0.0, 0.0]);
+        }
         // A job stopped half-way (no job.json) is not read.
         std::fs::create_dir_all(root.join("d/weak/seed9.tmp")).unwrap();
-        let s = write_report(&root, "t", ReportOptions { reps: 500, seed: 1 }).unwrap();
-        assert_eq!((s.cells, s.jobs, s.figures.len()), (3, 12, 1));
+        let claim = |relations: &[&str]| Claim {
+            domain: "d".into(),
+            paper: "as the paper says".into(),
+            relations: relations.iter().map(|r| r.to_string()).collect(),
+        };
+        let claims = [
+            claim(&["d/strong ≫ d/weak", "d/same ≈ d/strong"]),
+            claim(&["d/weak > d/strong"]),
+            claim(&["d/strong > d/missing"]),
+            claim(&["d/strong > d/few"]),
+        ];
+        let s = write_report(&root, "t", &claims, ReportOptions { reps: 500, seed: 1 }).unwrap();
+        assert_eq!((s.cells, s.jobs, s.figures.len()), (4, 14, 1));
         let page = std::fs::read_to_string(&s.page).unwrap();
         assert!(
             page.contains("| strong | 4 | 0.865 ["),
@@ -311,10 +384,31 @@ mod tests {
             page.contains("| same | strong | 0.500 ") && page.contains("not distinguishable"),
             "{page}"
         );
+        let rows: Vec<&str> = page.lines().filter(|l| l.contains("| d/")).collect();
+        assert!(
+            rows[0].contains("| d/strong > d/weak | 4 / 4 | 1.000 [1.000, 1.000] | reproduced | **reproduced** |"),
+            "{rows:?}"
+        );
+        assert!(
+            rows[1].contains("| d/same ≈ d/strong | 4 / 4 | 0.500 [") && rows[1].contains("| reproduced |  |"),
+            "{rows:?}"
+        );
+        assert!(
+            rows[2].contains("| d/weak > d/strong | 4 / 4 | 0.000 [0.000, 0.000] | contradicted | **contradicted** |"),
+            "{rows:?}"
+        );
+        assert!(
+            rows[3].contains("| d/strong > d/missing | 4 / 0 | – | not measured | **not measured** |"),
+            "{rows:?}"
+        );
+        assert!(
+            rows[4].contains("| d/strong > d/few | 4 / 2 | – | not measured |"),
+            "two seeds are too few: {rows:?}"
+        );
         let svg = std::fs::read_to_string(&s.figures[0]).unwrap();
-        assert_eq!(svg.matches("<polyline").count(), 3);
+        assert_eq!(svg.matches("<polyline").count(), 4);
         // The page is a function of the records: written twice, identical.
-        write_report(&root, "t", ReportOptions { reps: 500, seed: 1 }).unwrap();
+        write_report(&root, "t", &claims, ReportOptions { reps: 500, seed: 1 }).unwrap();
         assert_eq!(std::fs::read_to_string(&s.page).unwrap(), page);
         std::fs::remove_dir_all(&root).ok();
     }

@@ -81,6 +81,9 @@ pub struct Campaign {
     /// Its cells, in the order they run.
     #[serde(rename = "cell")]
     pub cells: Vec<Cell>,
+    /// The paper's claims the report checks against the cells (`crate::claims`).
+    #[serde(default, rename = "claim")]
+    pub claims: Vec<crate::claims::Claim>,
 }
 
 /// One run of one cell with one seed.
@@ -173,6 +176,22 @@ impl Campaign {
                     "cell `{}`: `{s}`: the sweep sets run.seed, run.name and run.out_dir itself",
                     c.name
                 )));
+            }
+        }
+        for claim in &self.claims {
+            if claim.relations.is_empty() {
+                return Err(bad(format!("claim `{}` has no relations", claim.paper)));
+            }
+            for text in &claim.relations {
+                let r = crate::claims::Relation::parse(text).map_err(&bad)?;
+                for side in [&r.left, &r.right] {
+                    if !names.contains(side.as_str()) {
+                        return Err(bad(format!(
+                            "claim `{}`: `{side}` is not a cell of the campaign",
+                            claim.paper
+                        )));
+                    }
+                }
             }
         }
         Ok(())
@@ -282,6 +301,18 @@ seeds = [3]
             (OK.replace("train.frames=1000", "run.seed=4"), "sets run.seed"),
             (OK.replace("seeds = [3]", "seeds = [3]\nfoo = 1"), "unknown field"),
             (OK.replace("column-balls/random\"", "../escape\""), "cell name"),
+            (
+                OK.to_string() + "[[claim]]\ndomain = \"d\"\npaper = \"p\"\nrelations = [\"column-balls/ggat-dqn > column-balls/cnn\"]\n",
+                "`column-balls/cnn` is not a cell",
+            ),
+            (
+                OK.to_string() + "[[claim]]\ndomain = \"d\"\npaper = \"p\"\nrelations = [\"column-balls/ggat-dqn < column-balls/random\"]\n",
+                "not `cell OP cell`",
+            ),
+            (
+                OK.to_string() + "[[claim]]\ndomain = \"d\"\npaper = \"p\"\nrelations = []\n",
+                "no relations",
+            ),
         ] {
             let e = Campaign::parse(&text, "t.toml").unwrap_err().to_string();
             assert!(e.contains(want), "{want}: {e}");

@@ -6,6 +6,7 @@ use std::path::PathBuf;
 use anyhow::Result;
 use clap::Args;
 use orla_campaign::report::{write_report, ReportOptions};
+use orla_campaign::spec::Campaign;
 
 /// Arguments of `orla report`.
 #[derive(Args)]
@@ -21,6 +22,10 @@ pub struct ReportArgs {
     /// The bootstrap's seed (pinned, so the page is a function of the records).
     #[arg(long, default_value_t = 0)]
     seed: u64,
+    /// The campaign file whose `[[claim]]`s the page checks. Default:
+    /// `configs/campaigns/<folder name>.toml` when it exists.
+    #[arg(long)]
+    campaign: Option<PathBuf>,
 }
 
 /// Run `orla report`.
@@ -34,7 +39,16 @@ pub fn run(a: ReportArgs) -> Result<()> {
         reps: a.reps,
         seed: a.seed,
     };
-    let s = write_report(&a.dir, &title, options)?;
+    let default_campaign = PathBuf::from("configs/campaigns").join(format!("{name}.toml"));
+    let campaign = match a.campaign {
+        Some(path) => Some(path),
+        None => default_campaign.is_file().then_some(default_campaign),
+    };
+    let claims = match &campaign {
+        Some(path) => Campaign::load(path)?.claims,
+        None => Vec::new(),
+    };
+    let s = write_report(&a.dir, &title, &claims, options)?;
     println!(
         "wrote {} ({} cells, {} jobs) and {} figures",
         s.page.display(),
