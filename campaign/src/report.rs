@@ -94,7 +94,8 @@ pub fn write_report(
     for (domain, cells) in &by_domain {
         let _ = writeln!(page, "## {domain}\n");
         let figure = figures_dir.join(format!("{domain}.svg"));
-        let bands: Vec<Band> = cells.iter().map(|c| curve_band(c, options)).collect();
+        let instances = section_instances(domain, cells);
+        let bands: Vec<Band> = cells.iter().map(|c| curve_band(c, &instances, options)).collect();
         std::fs::write(&figure, bands_svg(domain, &bands)).map_err(|source| CampaignError::Io {
             path: figure.clone(),
             source,
@@ -106,7 +107,7 @@ pub fn write_report(
              evaluations, `train.eval_episodes` episodes each).\n"
         );
         figures.push(figure);
-        domain_tables(&mut page, cells, options)?;
+        domain_tables(&mut page, domain, cells, options)?;
     }
     let path = results.join("report.md");
     std::fs::write(&path, page).map_err(|source| CampaignError::Io {
@@ -170,9 +171,42 @@ fn claims_table(page: &mut String, claims: &[Claim], cells: &BTreeMap<String, Ce
     let _ = writeln!(page);
 }
 
+/// The test instances a domain's section reports: every instance some cell of it was tested on,
+/// in the order first seen, keeping only the domain's own where it has any (a Diagonal-Balls cell
+/// is also tested on Column-Balls' instances; those belong to Column-Balls' section).
+fn section_instances(domain: &str, cells: &[&CellResults]) -> Vec<String> {
+    let mut all: Vec<String> = Vec::new();
+    for i in cells.iter().flat_map(|c| c.test_instances()) {
+        if !all.contains(&i) {
+            all.push(i);
+        }
+    }
+    let own: Vec<String> = all
+        .iter()
+        .filter(|i| i.split(':').next() == Some(domain))
+        .cloned()
+        .collect();
+    if own.is_empty() {
+        all
+    } else {
+        own
+    }
+}
+
 /// The per-instance table, the aggregate table and the probabilities of improvement of one domain.
-fn domain_tables(page: &mut String, cells: &[&CellResults], options: ReportOptions) -> Result<(), CampaignError> {
-    let instances: Vec<String> = cells.first().map(|c| c.test_instances()).unwrap_or_default();
+/// A cell's aggregate is over the section's instances it was tested on; two cells are compared on
+/// the instances they share.
+fn domain_tables(
+    page: &mut String,
+    domain: &str,
+    cells: &[&CellResults],
+    options: ReportOptions,
+) -> Result<(), CampaignError> {
+    let instances = section_instances(domain, cells);
+    let tested = |c: &CellResults| -> Vec<String> {
+        let mine = c.test_instances();
+        instances.iter().filter(|i| mine.contains(i)).cloned().collect()
+    };
     let _ = writeln!(
         page,
         "Final normalised score per test instance: mean over seeds [95% CI] (seeds).\n"
@@ -193,41 +227,49 @@ fn domain_tables(page: &mut String, cells: &[&CellResults], options: ReportOptio
     }
     let _ = writeln!(
         page,
-        "\nAggregate over the test instances ({}): IQM and mean over seeds × instances [95% CI].\n",
-        instances.join(", ")
+        "\nAggregate over the test instances above that each cell was tested on: IQM and mean over \
+         seeds × instances [95% CI].\n"
     );
-    let _ = writeln!(page, "| cell | seeds | IQM | mean |");
-    let _ = writeln!(page, "|---|---|---|---|");
-    let mut matrices = Vec::new();
+    let _ = writeln!(page, "| cell | seeds | instances | IQM | mean |");
+    let _ = writeln!(page, "|---|---|---|---|---|");
+    let mut cell_instances = Vec::new();
     for c in cells {
-        let m = c.score_matrix(&instances);
+        let own = tested(c);
+        let m = c.score_matrix(&own);
         let iqm = stats::interval_estimate(&m, Aggregate::Iqm, options.reps, options.seed);
         let mean = stats::interval_estimate(&m, Aggregate::Mean, options.reps, options.seed);
         let show = |r: Result<Interval, stats::StatsError>| r.map_or("–".to_string(), |i| fmt_interval(&i));
         let _ = writeln!(
             page,
-            "| {} | {} | {} | {} |",
+            "| {} | {} | {} | {} | {} |",
             c.method(),
             m.len(),
+            own.len(),
             show(iqm),
             show(mean)
         );
-        matrices.push((c.method(), m));
+        cell_instances.push((c, own));
     }
-    let pairs: Vec<(usize, usize)> = (0..matrices.len())
-        .flat_map(|a| (0..matrices.len()).map(move |b| (a, b)))
+    let pairs: Vec<(usize, usize)> = (0..cell_instances.len())
+        .flat_map(|a| (0..cell_instances.len()).map(move |b| (a, b)))
         .filter(|(a, b)| a < b)
         .collect();
     if !pairs.is_empty() {
         let _ = writeln!(
             page,
-            "\nProbability of improvement P(row > column) over the test instances [95% CI]; \
+            "\nProbability of improvement P(X > Y) over the test instances both were tested on [95% CI]; \
              \"not distinguishable\" when the interval contains 0.5.\n"
         );
-        let _ = writeln!(page, "| X | Y | P(X > Y) | verdict |");
-        let _ = writeln!(page, "|---|---|---|---|");
+        let _ = writeln!(page, "| X | Y | instances | P(X > Y) | verdict |");
+        let _ = writeln!(page, "|---|---|---|---|---|");
         for (a, b) in pairs {
-            let (x, y) = (&matrices[a], &matrices[b]);
+            let ((xc, xi), (yc, yi)) = (&cell_instances[a], &cell_instances[b]);
+            let shared: Vec<String> = xi.iter().filter(|i| yi.contains(i)).cloned().collect();
+            let x = (xc.method(), xc.score_matrix(&shared));
+            let y = (yc.method(), yc.score_matrix(&shared));
+            if shared.is_empty() {
+                continue;
+            }
             let Ok(p) = stats::probability_of_improvement_interval(&x.1, &y.1, options.reps, options.seed) else {
                 continue;
             };
@@ -238,7 +280,14 @@ fn domain_tables(page: &mut String, cells: &[&CellResults], options: ReportOptio
             } else {
                 "not distinguishable".into()
             };
-            let _ = writeln!(page, "| {} | {} | {} | {verdict} |", x.0, y.0, fmt_interval(&p));
+            let _ = writeln!(
+                page,
+                "| {} | {} | {} | {} | {verdict} |",
+                x.0,
+                y.0,
+                shared.len(),
+                fmt_interval(&p)
+            );
         }
     }
     let _ = writeln!(page);
@@ -251,15 +300,15 @@ fn column(scores: &[f64]) -> Vec<Vec<f64>> {
 }
 
 /// The in-run curve of a cell: at each evaluation's frame count, each seed's mean normalised score
-/// over the test instances, then their mean with a 95% bootstrap band.
-fn curve_band(cell: &CellResults, options: ReportOptions) -> Band {
+/// over the section's test `instances`, then their mean with a 95% bootstrap band.
+fn curve_band(cell: &CellResults, instances: &[String], options: ReportOptions) -> Band {
     let mut by_frames: BTreeMap<u64, Vec<f64>> = BTreeMap::new();
     for job in &cell.jobs {
         let mut per_frames: BTreeMap<u64, Vec<f64>> = BTreeMap::new();
         for r in job
             .curve
             .iter()
-            .filter(|r| r.split == orla_learner::records::Split::Test)
+            .filter(|r| r.split == orla_learner::records::Split::Test && instances.contains(&r.env))
         {
             if let Some(v) = r.normalised {
                 per_frames.entry(r.frames).or_default().push(v);
@@ -344,6 +393,32 @@ mod tests {
     }
 
     #[test]
+    fn a_section_reports_its_own_domains_instances() {
+        let cell = |name: &str, tests: &[&str]| {
+            let last = tests.iter().map(|t| record(1, t, Split::Test, 0.5)).collect();
+            CellResults {
+                name: name.into(),
+                jobs: vec![crate::results::JobResults {
+                    job: serde_json::from_str(
+                        r#"{"cell":"x","seed":0,"config":"c","set":[],"frames":1,"threads":1,"train_s":1,"eval_s":1,"final_episodes":1}"#,
+                    )
+                    .unwrap(),
+                    last,
+                    curve: vec![],
+                }],
+            }
+        };
+        let db = cell("diagonal-balls/g", &["diagonal-balls:balls=4", "column-balls:balls=4,columns=random"]);
+        let other = cell("diagonal-balls/h", &["diagonal-balls:balls=5"]);
+        assert_eq!(
+            section_instances("diagonal-balls", &[&db, &other]),
+            ["diagonal-balls:balls=4", "diagonal-balls:balls=5"]
+        );
+        let odd = cell("ablation/x", &["column-balls:balls=4,columns=random"]);
+        assert_eq!(section_instances("ablation", &[&odd]), ["column-balls:balls=4,columns=random"]);
+    }
+
+    #[test]
     fn a_report_has_the_tables_intervals_and_verdicts_the_records_support() {
         let root = std::env::temp_dir().join(format!("orla-report-{}", std::process::id()));
         let _ = std::fs::remove_dir_all(&root);
@@ -373,15 +448,15 @@ mod tests {
         assert_eq!((s.cells, s.jobs, s.figures.len()), (4, 14, 1));
         let page = std::fs::read_to_string(&s.page).unwrap();
         assert!(
-            page.contains("| strong | 4 | 0.865 ["),
+            page.contains("| strong | 4 | 2 | 0.865 ["),
             "the IQM of strong's 8 scores: {page}"
         );
         assert!(
-            page.contains("| strong | weak | 1.000 [1.000, 1.000] | strong better |"),
+            page.contains("| strong | weak | 2 | 1.000 [1.000, 1.000] | strong better |"),
             "{page}"
         );
         assert!(
-            page.contains("| same | strong | 0.500 ") && page.contains("not distinguishable"),
+            page.contains("| same | strong | 2 | 0.500 ") && page.contains("not distinguishable"),
             "{page}"
         );
         let rows: Vec<&str> = page.lines().filter(|l| l.contains("| d/")).collect();

@@ -34,7 +34,11 @@
 //! same in every episode: ball `i` of `n` sits at `x = 48 · (2i + 1) / (2n)` (1 ball: 24; 2: 12, 36;
 //! 3: 8, 24, 40; 4: 6, 18, 30, 42; 5: 4.8, 14.4, 24, 33.6, 43.2), see [`fixed_column`]. With
 //! `columns=random` (the test instances) each ball's column is drawn uniformly from `[2, 46]` at
-//! every reset and kept for the episode (columns may coincide or overlap). Start heights and
+//! every reset and kept for the episode (columns may coincide or overlap); with `columns=train`
+//! it is drawn uniformly from the five columns the training instances use (8, 12, 24, 36, 40), a
+//! test that moves no ball to a column training never showed. `paddle_start=center` starts the
+//! paddle at the centre instead of a uniform x (the draw is still made, so the balls' draws are
+//! those of the random-start instance with the same seed). Start heights and
 //! directions are drawn at every reset in both cases. Reward: +1 for a catch, −1 for a miss, 0
 //! otherwise. The episode terminates at the `events`-th event (21 by default, so the return lies in
 //! `[−21, 21]`); when several balls land in the same step their events count in ball order and
@@ -197,7 +201,12 @@ pub static COLUMN_BALLS: DomainInfo = DomainInfo {
         ParamDoc {
             key: "columns",
             default: "fixed",
-            doc: "fixed (evenly spaced, the same every episode) or random (uniform per ball and episode)",
+            doc: "fixed (evenly spaced, the same every episode), random (uniform per ball and episode) or train (one of the training instances' columns per ball and episode)",
+        },
+        ParamDoc {
+            key: "paddle_start",
+            default: "random",
+            doc: "random (uniform x at every reset) or center",
         },
         SPEED_PARAM,
         PADDLE_WIDTH_PARAM,
@@ -284,6 +293,26 @@ pub fn make(spec: &EnvSpec) -> Result<Box<dyn Env>, SpecError> {
 /// `48 · (2i + 1) / (2n)`.
 pub fn fixed_column(i: usize, n: usize) -> f32 {
     WORLD * (2 * i + 1) as f32 / (2 * n) as f32
+}
+
+/// The distinct columns of the training instances (1, 2 and 3 balls in fixed columns), ascending:
+/// what `columns=train` draws from.
+pub fn train_columns() -> Vec<f32> {
+    let mut columns: Vec<f32> = (1..=3).flat_map(|n| (0..n).map(move |i| fixed_column(i, n))).collect();
+    columns.sort_by(f32::total_cmp);
+    columns.dedup();
+    columns
+}
+
+/// Where Column-Balls puts each ball's column at reset.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+enum Columns {
+    /// Evenly spaced, the same every episode.
+    Fixed,
+    /// Uniform in `[2, 46]` per ball and episode.
+    Random,
+    /// One of [`train_columns`] per ball and episode.
+    Train,
 }
 
 /// Which of the three balls domains an instance plays.
@@ -411,7 +440,9 @@ pub struct Balls {
     info: &'static DomainInfo,
     variant: Variant,
     size: FrameSize,
-    random_columns: bool,
+    columns: Columns,
+    /// The paddle starts at the centre (`paddle_start=center`) rather than a uniform x.
+    centre_start: bool,
     speed: f32,
     paddle_width: f32,
     paddle_speed: f32,
@@ -452,13 +483,18 @@ impl Balls {
             vy: speed,
             kind,
         };
-        let (balls, random_columns, events_limit, max_steps) = match variant {
+        let centre_start = p.choice("paddle_start", 0, &["random", "center"])? == 1;
+        let (balls, columns, events_limit, max_steps) = match variant {
             Variant::Column | Variant::Diagonal => {
                 let n = p.int("balls", 1, 1, 8)? as usize;
-                let random = variant == Variant::Column && p.choice("columns", 0, &["fixed", "random"])? == 1;
+                let columns = match p.choice("columns", 0, &["fixed", "random", "train"])? {
+                    1 => Columns::Random,
+                    2 => Columns::Train,
+                    _ => Columns::Fixed,
+                };
                 let events = p.int("events", 21, 1, 100_000)? as u32;
                 let max_steps = p.int("max_steps", 5000, 1, 10_000_000)? as u32;
-                (vec![plain(BallKind::Plain); n], random, events, max_steps)
+                (vec![plain(BallKind::Plain); n], columns, events, max_steps)
             }
             Variant::Multitype => {
                 let green = p.int("green", 1, 0, 8)? as usize;
@@ -469,7 +505,7 @@ impl Balls {
                 let max_steps = p.int("max_steps", 1000, 1, 10_000_000)? as u32;
                 let mut balls = vec![plain(BallKind::Green); green];
                 balls.extend(std::iter::repeat_n(plain(BallKind::Red), red));
-                (balls, false, u32::MAX, max_steps)
+                (balls, Columns::Fixed, u32::MAX, max_steps)
             }
         };
         debug_assert!(balls.len() <= MAX_TOTAL_BALLS);
@@ -478,7 +514,8 @@ impl Balls {
             info,
             variant,
             size,
-            random_columns,
+            columns,
+            centre_start,
             speed,
             paddle_width,
             paddle_speed,
@@ -598,13 +635,17 @@ impl Env for Balls {
         self.rng = SmallRng::seed_from_u64(seed);
         let (lo, hi) = self.paddle_range();
         self.paddle_x = self.rng.random_range(lo..=hi);
+        if self.centre_start {
+            self.paddle_x = WORLD * 0.5;
+        }
         let n = self.balls.len();
+        let train = train_columns();
         for (i, b) in self.balls.iter_mut().enumerate() {
             if self.variant == Variant::Column {
-                b.x = if self.random_columns {
-                    self.rng.random_range(BALL_RADIUS..=WORLD - BALL_RADIUS)
-                } else {
-                    fixed_column(i, n)
+                b.x = match self.columns {
+                    Columns::Random => self.rng.random_range(BALL_RADIUS..=WORLD - BALL_RADIUS),
+                    Columns::Train => train[self.rng.random_range(0..train.len())],
+                    Columns::Fixed => fixed_column(i, n),
                 };
             }
             spawn(b, self.variant, self.speed, &mut self.rng);
@@ -967,6 +1008,34 @@ mod tests {
                 assert_eq!(env.steps(), len);
             }
         }
+    }
+
+    #[test]
+    fn train_columns_and_the_centre_start() {
+        assert_eq!(train_columns(), [8.0, 12.0, 24.0, 36.0, 40.0]);
+        let mut env = balls("column-balls:balls=4,columns=train,paddle_start=center");
+        let mut seen = std::collections::BTreeSet::new();
+        let mut objects = Vec::new();
+        for seed in 0..50 {
+            env.reset(seed).unwrap();
+            objects.clear();
+            env.objects(&mut objects);
+            assert_eq!(objects[0].center[0], 24.0, "the paddle starts at the centre");
+            for b in &objects[1..] {
+                assert!(train_columns().contains(&b.center[0]), "{b:?}");
+                seen.insert(b.center[0] as i32);
+            }
+        }
+        assert_eq!(seen.len(), 5, "every training column is drawn: {seen:?}");
+        // The centre start changes nothing else: the balls are the random-start instance's.
+        let mut a = balls("column-balls:balls=3,columns=random");
+        let mut b = balls("column-balls:balls=3,columns=random,paddle_start=center");
+        a.reset(9).unwrap();
+        b.reset(9).unwrap();
+        let (mut oa, mut ob) = (Vec::new(), Vec::new());
+        a.objects(&mut oa);
+        b.objects(&mut ob);
+        assert_eq!(oa[1..], ob[1..]);
     }
 
     #[test]
