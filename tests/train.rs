@@ -6,9 +6,14 @@ mod util;
 use std::path::{Path, PathBuf};
 
 use orla_learner::records::MetricsLine;
-use util::{ok, orla, scratch, stderr};
+use util::{ok, orla, orla_with, scratch, stderr};
 
 fn tiny_run(config: &str, out: &Path, name: &str, frames: u64) -> PathBuf {
+    tiny_run_with(config, out, name, frames, &[])
+}
+
+/// [`tiny_run`] with extra environment variables (`ORLA_PYTHON` for external instances).
+fn tiny_run_with(config: &str, out: &Path, name: &str, frames: u64, vars: &[(&str, &str)]) -> PathBuf {
     let sets = [
         format!("run.out_dir={}", out.display()),
         format!("run.name={name}"),
@@ -26,7 +31,7 @@ fn tiny_run(config: &str, out: &Path, name: &str, frames: u64) -> PathBuf {
         args.push("--set");
         args.push(s);
     }
-    ok(&orla(&args));
+    ok(&orla_with(&args, vars));
     out.join(name)
 }
 
@@ -183,8 +188,25 @@ fn every_shipped_config_runs_a_tiny_budget() {
             {
                 continue;
             }
+            // Configs of real games need the Atari venv (`make venv-atari`, which .ci/run makes
+            // before the tests); without it they are named and left out.
+            let text = std::fs::read_to_string(&cfg).unwrap();
+            let external = ["\"gym\"", "\"ocatari\"", "\"hackatari\""]
+                .iter()
+                .any(|d| text.contains(&format!("domain = {d}")));
+            // Absolute but not canonical: the venv's python is a symlink that must stay one.
+            let atari_python = std::env::current_dir().unwrap().join(".venv-atari/bin/python");
+            let python = atari_python.is_file().then_some(atari_python);
+            let vars: Vec<(&str, &str)> = match (&python, external) {
+                (_, false) => vec![],
+                (Some(p), true) => vec![("ORLA_PYTHON", p.to_str().unwrap())],
+                (None, true) => {
+                    eprintln!("{}: no .venv-atari (make venv-atari), not run", cfg.display());
+                    continue;
+                }
+            };
             let name = format!("c{n}");
-            let run = tiny_run(cfg.to_str().unwrap(), &out, &name, 400);
+            let run = tiny_run_with(cfg.to_str().unwrap(), &out, &name, 400, &vars);
             assert!(run.join("checkpoints/latest").is_file(), "{}", cfg.display());
             n += 1;
         }

@@ -13,9 +13,15 @@ use std::process::{Command, Output};
 /// Run the `orla` binary built for these tests with `args` (logging at `warn`) and wait for it;
 /// panics only when the binary cannot be started.
 pub fn orla(args: &[&str]) -> Output {
+    orla_with(args, &[])
+}
+
+/// [`orla`] with extra environment variables.
+pub fn orla_with(args: &[&str], vars: &[(&str, &str)]) -> Output {
     Command::new(env!("CARGO_BIN_EXE_orla"))
         .args(args)
         .env("RUST_LOG", "warn")
+        .envs(vars.iter().copied())
         .output()
         .expect("the orla binary runs")
 }
