@@ -1,5 +1,7 @@
 //! The report's figures as SVG, written by hand (no plotting or font dependency: the viewer draws
-//! the text): normalised score against frames, one line per cell with its 95% band over seeds.
+//! the text): normalised score against frames, one line per cell with its 95% band over seeds;
+//! and Navigation's goal-coverage maps, one grid per cell shaded by the fraction of seeds whose
+//! final policy reaches each goal cell.
 
 use std::fmt::Write as _;
 
@@ -126,4 +128,73 @@ mod tests {
         assert!(svg.contains("ggat &lt;a&amp;b&gt;"));
         assert!(svg.starts_with("<svg") && svg.trim_end().ends_with("</svg>"));
     }
+}
+
+/// One cell's coverage: `fractions[y * grid + x]` of seeds reaching goal `(x, y)`, `None` at the
+/// start cell.
+#[derive(Debug, Clone, PartialEq)]
+pub struct CoverageGrid {
+    /// The legend's label.
+    pub label: String,
+    /// Cells per side.
+    pub grid: usize,
+    /// Row-major fractions in `[0, 1]`.
+    pub fractions: Vec<Option<f64>>,
+    /// Seeds behind the fractions.
+    pub seeds: usize,
+}
+
+/// An SVG of `maps` side by side: green where every seed reaches the goal, red where none does,
+/// the start cell blue.
+pub fn coverage_svg(title: &str, maps: &[CoverageGrid]) -> String {
+    let (cell, gap, top) = (14.0, 24.0, 40.0);
+    let side = |m: &CoverageGrid| m.grid as f64 * cell;
+    let w = maps.iter().map(|m| side(m) + gap).sum::<f64>() + gap;
+    let h = top + maps.iter().map(side).fold(0.0, f64::max) + 40.0;
+    let mut s = String::new();
+    let _ = write!(
+        s,
+        r#"<svg xmlns="http://www.w3.org/2000/svg" width="{w}" height="{h}" font-family="sans-serif" font-size="11"><rect width="{w}" height="{h}" fill="white"/>"#
+    );
+    let _ = write!(s, r#"<text x="{gap}" y="18" font-size="14">{}</text>"#, escape(title));
+    let mut x0 = gap;
+    for m in maps {
+        let _ = write!(
+            s,
+            r#"<text x="{x0}" y="{}">{} ({} seeds)</text>"#,
+            top - 6.0,
+            escape(&m.label),
+            m.seeds
+        );
+        for (i, f) in m.fractions.iter().enumerate() {
+            let (cx, cy) = ((i % m.grid) as f64, (i / m.grid) as f64);
+            let fill = match f {
+                None => "#3c78ff".to_string(),
+                Some(f) => {
+                    let f = f.clamp(0.0, 1.0);
+                    let (r, g, b) = (
+                        210.0 + (40.0 - 210.0) * f,
+                        50.0 + (190.0 - 50.0) * f,
+                        50.0 + (70.0 - 50.0) * f,
+                    );
+                    format!("rgb({},{},{})", r.round(), g.round(), b.round())
+                }
+            };
+            let _ = write!(
+                s,
+                r#"<rect x="{}" y="{}" width="{}" height="{}" fill="{fill}"/>"#,
+                x0 + cx * cell + 0.5,
+                top + cy * cell + 0.5,
+                cell - 1.0,
+                cell - 1.0
+            );
+        }
+        x0 += side(m) + gap;
+    }
+    let _ = write!(
+        s,
+        r#"<text x="{gap}" y="{}">green: every seed reaches the goal; red: none; blue: the start</text></svg>"#,
+        h - 12.0
+    );
+    s
 }

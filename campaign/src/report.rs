@@ -11,7 +11,7 @@ use std::fmt::Write as _;
 use std::path::Path;
 
 use crate::claims::{check_relation, claim_verdict, Claim, Relation, MIN_SEEDS};
-use crate::figure::{bands_svg, Band};
+use crate::figure::{bands_svg, coverage_svg, Band, CoverageGrid};
 use crate::results::{load, CellResults};
 use crate::stats::{self, Aggregate, Interval};
 use crate::CampaignError;
@@ -108,6 +108,9 @@ pub fn write_report(
         );
         figures.push(figure);
         domain_tables(&mut page, domain, cells, options)?;
+        if let Some(figure) = coverage_section(&mut page, &figures_dir, domain, cells, options)? {
+            figures.push(figure);
+        }
     }
     let path = results.join("report.md");
     std::fs::write(&path, page).map_err(|source| CampaignError::Io {
@@ -299,6 +302,79 @@ fn column(scores: &[f64]) -> Vec<Vec<f64>> {
     scores.iter().map(|s| vec![*s]).collect()
 }
 
+/// The goal-coverage maps of a domain's cells (Navigation), if any job has one: a figure and a
+/// table of goals reached per seed.
+fn coverage_section(
+    page: &mut String,
+    figures_dir: &Path,
+    domain: &str,
+    cells: &[&CellResults],
+    options: ReportOptions,
+) -> Result<Option<std::path::PathBuf>, CampaignError> {
+    let mut grids = Vec::new();
+    let mut rows = String::new();
+    for c in cells {
+        let maps: Vec<_> = c.jobs.iter().filter_map(|j| j.coverage.as_ref()).collect();
+        let Some(first) = maps.first() else { continue };
+        let (grid, n) = (first.grid, first.reached.len());
+        if maps.iter().any(|m| m.grid != grid || m.reached.len() != n) {
+            continue;
+        }
+        let fractions = (0..n)
+            .map(|i| {
+                first.reached[i]
+                    .map(|_| maps.iter().filter(|m| m.reached[i] == Some(true)).count() as f64 / maps.len() as f64)
+            })
+            .collect();
+        let reached: Vec<f64> = maps.iter().map(|m| m.reached_count() as f64).collect();
+        let goals = first.goal_count();
+        let ci = stats::interval_estimate(&column(&reached), Aggregate::Mean, options.reps, options.seed)
+            .map_or("–".to_string(), |i| {
+                format!("{:.1} [{:.1}, {:.1}]", i.point, i.lo, i.hi)
+            });
+        let each: Vec<String> = reached.iter().map(|r| format!("{r:.0}")).collect();
+        let _ = writeln!(
+            rows,
+            "| {} | {} | {goals} | {ci} | {} |",
+            c.method(),
+            maps.len(),
+            each.join(", ")
+        );
+        grids.push(CoverageGrid {
+            label: c.method().to_string(),
+            grid,
+            fractions,
+            seeds: maps.len(),
+        });
+    }
+    if grids.is_empty() {
+        return Ok(None);
+    }
+    let figure = figures_dir.join(format!("{domain}-coverage.svg"));
+    std::fs::write(
+        &figure,
+        coverage_svg(&format!("{domain}: goal coverage of the final policies"), &grids),
+    )
+    .map_err(|source| CampaignError::Io {
+        path: figure.clone(),
+        source,
+    })?;
+    let _ = writeln!(
+        page,
+        "Goal coverage (the paper's Figure 4): one greedy episode of each seed's final policy with \
+         the goal on every other cell (`orla coverage`).\n\n\
+         ![{domain}: goal coverage](figures/{domain}-coverage.svg)\n"
+    );
+    let _ = writeln!(
+        page,
+        "| cell | seeds | goals | reached: mean over seeds [95% CI] | per seed |"
+    );
+    let _ = writeln!(page, "|---|---|---|---|---|");
+    page.push_str(&rows);
+    let _ = writeln!(page);
+    Ok(Some(figure))
+}
+
 /// The in-run curve of a cell: at each evaluation's frame count, each seed's mean normalised score
 /// over the section's test `instances`, then their mean with a 95% bootstrap band.
 fn curve_band(cell: &CellResults, instances: &[String], options: ReportOptions) -> Band {
@@ -405,17 +481,24 @@ mod tests {
                     .unwrap(),
                     last,
                     curve: vec![],
+                    coverage: None,
                 }],
             }
         };
-        let db = cell("diagonal-balls/g", &["diagonal-balls:balls=4", "column-balls:balls=4,columns=random"]);
+        let db = cell(
+            "diagonal-balls/g",
+            &["diagonal-balls:balls=4", "column-balls:balls=4,columns=random"],
+        );
         let other = cell("diagonal-balls/h", &["diagonal-balls:balls=5"]);
         assert_eq!(
             section_instances("diagonal-balls", &[&db, &other]),
             ["diagonal-balls:balls=4", "diagonal-balls:balls=5"]
         );
         let odd = cell("ablation/x", &["column-balls:balls=4,columns=random"]);
-        assert_eq!(section_instances("ablation", &[&odd]), ["column-balls:balls=4,columns=random"]);
+        assert_eq!(
+            section_instances("ablation", &[&odd]),
+            ["column-balls:balls=4,columns=random"]
+        );
     }
 
     #[test]
@@ -431,6 +514,19 @@ mod tests {
         for seed in 0..2 {
             job(&root, "d/few", seed, [0.0, 0.0]);
         }
+        // Goal-coverage maps of a 3×3 grid for `strong`: seed k reaches the first k + 5 goals.
+        for seed in 0..4usize {
+            let reached: Vec<Option<bool>> = (0..9)
+                .map(|i| (i != 4).then_some(i - usize::from(i > 4) < seed + 5))
+                .collect();
+            let map = orla_learner::inspect::CoverageMap {
+                grid: 3,
+                reached,
+                steps_to_reached: vec![],
+            };
+            let path = root.join(format!("d/strong/seed{seed}/coverage.json"));
+            std::fs::write(path, serde_json::to_string(&map).unwrap()).unwrap();
+        }
         // A job stopped half-way (no job.json) is not read.
         std::fs::create_dir_all(root.join("d/weak/seed9.tmp")).unwrap();
         let claim = |relations: &[&str]| Claim {
@@ -445,7 +541,11 @@ mod tests {
             claim(&["d/strong > d/few"]),
         ];
         let s = write_report(&root, "t", &claims, ReportOptions { reps: 500, seed: 1 }).unwrap();
-        assert_eq!((s.cells, s.jobs, s.figures.len()), (4, 14, 1));
+        assert_eq!(
+            (s.cells, s.jobs, s.figures.len()),
+            (4, 14, 2),
+            "the curves and the coverage maps"
+        );
         let page = std::fs::read_to_string(&s.page).unwrap();
         assert!(
             page.contains("| strong | 4 | 2 | 0.865 ["),
@@ -479,6 +579,16 @@ mod tests {
         assert!(
             rows[4].contains("| d/strong > d/few | 4 / 2 | – | not measured |"),
             "two seeds are too few: {rows:?}"
+        );
+        assert!(
+            page.contains("| strong | 4 | 8 | 6.5 [") && page.contains("| 5, 6, 7, 8 |"),
+            "{page}"
+        );
+        let coverage = std::fs::read_to_string(&s.figures[1]).unwrap();
+        assert_eq!(coverage.matches("<rect x=").count(), 9, "one square a cell");
+        assert!(
+            coverage.contains("rgb(40,190,70)") && coverage.contains("#3c78ff"),
+            "all seeds reach goal 0; the start"
         );
         let svg = std::fs::read_to_string(&s.figures[0]).unwrap();
         assert_eq!(svg.matches("<polyline").count(), 4);

@@ -21,6 +21,8 @@ pub struct JobResults {
     pub last: Vec<EvalRecord>,
     /// The in-run evaluations, in order.
     pub curve: Vec<EvalRecord>,
+    /// The goal-coverage map of the final checkpoint (Navigation jobs).
+    pub coverage: Option<orla_learner::inspect::CoverageMap>,
 }
 
 impl JobResults {
@@ -94,9 +96,24 @@ pub fn load(results: &Path) -> Result<BTreeMap<String, CellResults>, CampaignErr
             origin: job_json.display().to_string(),
             message: e.to_string(),
         })?;
+        let coverage_path = dir.join(crate::sweep::COVERAGE);
+        let coverage = match std::fs::read_to_string(&coverage_path) {
+            Ok(text) => Some(serde_json::from_str(&text).map_err(|e| CampaignError::Parse {
+                origin: coverage_path.display().to_string(),
+                message: e.to_string(),
+            })?),
+            Err(e) if e.kind() == std::io::ErrorKind::NotFound => None,
+            Err(source) => {
+                return Err(CampaignError::Io {
+                    path: coverage_path,
+                    source,
+                })
+            }
+        };
         let results = JobResults {
             last: read_jsonl(&dir.join("final.jsonl"))?,
             curve: read_jsonl(&dir.join("eval.jsonl"))?,
+            coverage,
             job,
         };
         let cell = cells.entry(results.job.cell.clone()).or_insert_with(|| CellResults {

@@ -197,6 +197,24 @@ fn run_job(campaign: &Campaign, job: &Job, options: &SweepOptions, threads: usiz
     .map(String::from);
     run_child(&options.program, &eval, threads, &log, Some(&final_path))
         .map_err(|e| fail(format!("final evaluation: {e}")))?;
+    // Navigation jobs also get the goal-coverage map of their final checkpoint (paper Figure 4);
+    // not the random policy's, whose checkpoint holds an untrained network it never acted with.
+    let navigation = orla_learner::config::TrainConfig::load(&run_dir.join("config.toml"), &[]).is_ok_and(|r| {
+        r.domain == orla_envs::Domain::Navigation && r.config.method.kind != orla_learner::config::Method::Random
+    });
+    if navigation {
+        let coverage = [
+            "coverage",
+            "--checkpoint",
+            &run_dir.display().to_string(),
+            "--json",
+            &run_dir.join("coverage.json").display().to_string(),
+            "--out",
+            &run_dir.join("coverage.png").display().to_string(),
+        ]
+        .map(String::from);
+        run_child(&options.program, &coverage, threads, &log, None).map_err(|e| fail(format!("coverage: {e}")))?;
+    }
     let eval_s = t1.elapsed().as_secs_f64();
 
     let meta = orla_learner::rundir::read_meta(&orla_learner::rundir::find_checkpoint(&run_dir)?)?;
@@ -257,6 +275,9 @@ fn run_child(
     }
 }
 
+/// A Navigation job's goal-coverage map, beside its other records.
+pub const COVERAGE: &str = "coverage.json";
+
 /// Copy a finished run's records into `dest`, through `dest.tmp` and a rename.
 fn write_results(dest: &Path, run_dir: &Path, record: &JobRecord) -> std::io::Result<()> {
     let tmp = dest.with_extension("tmp");
@@ -272,6 +293,9 @@ fn write_results(dest: &Path, run_dir: &Path, record: &JobRecord) -> std::io::Re
         "final.jsonl",
     ] {
         std::fs::copy(run_dir.join(f), tmp.join(f))?;
+    }
+    if run_dir.join(COVERAGE).is_file() {
+        std::fs::copy(run_dir.join(COVERAGE), tmp.join(COVERAGE))?;
     }
     let json = serde_json::to_string_pretty(record).map_err(std::io::Error::other)?;
     std::fs::write(tmp.join("job.json"), json)?;

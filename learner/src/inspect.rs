@@ -86,8 +86,9 @@ pub fn evaluate_checkpoint(
     Ok((meta, records))
 }
 
-/// Which goal cells of a Navigation grid a checkpoint's greedy policy reaches.
-#[derive(Debug, Clone, PartialEq)]
+/// Which goal cells of a Navigation grid a checkpoint's greedy policy reaches: `coverage.json`,
+/// written by `orla coverage --json` and by `orla sweep` for every Navigation job.
+#[derive(Debug, Clone, PartialEq, serde::Serialize, serde::Deserialize)]
 pub struct CoverageMap {
     /// Cells per side.
     pub grid: usize,

@@ -2,7 +2,7 @@
 
 use std::path::PathBuf;
 
-use anyhow::Result;
+use anyhow::{Context, Result};
 use clap::Args;
 use indicatif::{ProgressBar, ProgressDrawTarget, ProgressStyle};
 use orla_envs::baseline::Stats;
@@ -195,12 +195,19 @@ pub struct CoverageArgs {
     /// read, from its config.toml).
     #[arg(long)]
     extractor: Option<PathBuf>,
+    /// Also write the map as JSON (`coverage.json`, `orla_learner::inspect::CoverageMap`).
+    #[arg(long)]
+    json: Option<PathBuf>,
 }
 
 /// Run `orla coverage`: the goal-coverage map of the paper's Figure 4.
 pub fn coverage(a: CoverageArgs) -> Result<()> {
     let base = EnvSpec::parse(&a.env)?;
     let (_, map) = inspect::coverage(&a.checkpoint, &base, a.extractor.as_deref())?;
+    if let Some(path) = &a.json {
+        std::fs::write(path, serde_json::to_string(&map)? + "\n")
+            .with_context(|| format!("writing {}", path.display()))?;
+    }
     let (grid, reached) = (map.grid as i32, &map.reached);
     let n_ok = map.reached_count();
     let c = grid / 2;
