@@ -163,16 +163,18 @@ pub struct PipelineArgs {
     /// Random steps per training instance of the fit-agent stage.
     #[arg(long, default_value_t = 2000)]
     agent_steps: usize,
-    /// Time budget of each expert, in seconds.
-    #[arg(long, default_value_t = 600.0)]
-    expert_seconds: f64,
+    /// Time budget of each expert, in seconds. Default: 600, or none when `--expert-steps` is
+    /// given (so that a step budget is not cut short by a loaded machine).
+    #[arg(long)]
+    expert_seconds: Option<f64>,
     /// Step budget of each expert (whichever budget ends first; a step budget makes the result
     /// independent of the machine's load).
     #[arg(long)]
     expert_steps: Option<u64>,
-    /// Time budget of the detector, in seconds.
-    #[arg(long, default_value_t = 90.0)]
-    detector_seconds: f64,
+    /// Time budget of the detector, in seconds. Default: 90, or none when `--detector-steps` is
+    /// given.
+    #[arg(long)]
+    detector_seconds: Option<f64>,
     /// Step budget of the detector (whichever budget ends first).
     #[arg(long)]
     detector_steps: Option<usize>,
@@ -278,10 +280,14 @@ impl TrainExpertArgs {
 
 impl PipelineArgs {
     fn stage(&self) -> stages::PipelineStage {
+        // A step budget alone is the whole budget; a time budget is only the default without one.
+        let seconds = |given: Option<f64>, steps_given: bool, default: f64| {
+            given.unwrap_or(if steps_given { f64::INFINITY } else { default })
+        };
         stages::PipelineStage {
-            expert_seconds: self.expert_seconds,
+            expert_seconds: seconds(self.expert_seconds, self.expert_steps.is_some(), 600.0),
             expert_steps: self.expert_steps,
-            detector_seconds: self.detector_seconds,
+            detector_seconds: seconds(self.detector_seconds, self.detector_steps.is_some(), 90.0),
             detector_steps: self.detector_steps,
             channels: self.channels,
             agent_steps: self.agent_steps,
@@ -556,4 +562,44 @@ fn show(a: &ShowArgs) -> Result<()> {
         shown.kind
     );
     Ok(())
+}
+
+#[cfg(test)]
+mod tests {
+    use clap::Parser;
+
+    use super::PipelineArgs;
+
+    #[derive(Parser)]
+    struct Wrap {
+        #[command(flatten)]
+        a: PipelineArgs,
+    }
+
+    fn stage(args: &[&str]) -> orla_extractor::stages::PipelineStage {
+        let mut argv = vec!["t", "--domain", "column-balls"];
+        argv.extend_from_slice(args);
+        Wrap::parse_from(argv).a.stage()
+    }
+
+    #[test]
+    fn a_step_budget_alone_has_no_time_limit() {
+        let s = stage(&[]);
+        assert_eq!(
+            (s.expert_seconds, s.detector_seconds),
+            (600.0, 90.0),
+            "time budgets by default"
+        );
+        let s = stage(&["--expert-steps", "800", "--detector-steps", "4000"]);
+        assert!(
+            s.expert_seconds.is_infinite() && s.detector_seconds.is_infinite(),
+            "steps only"
+        );
+        let s = stage(&["--expert-steps", "800", "--expert-seconds", "30"]);
+        assert_eq!(
+            (s.expert_seconds, s.detector_seconds),
+            (30.0, 90.0),
+            "both given: both hold"
+        );
+    }
 }
