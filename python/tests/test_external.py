@@ -171,7 +171,8 @@ def test_a_failing_server_is_an_error_that_names_it(orla_bin, server_env, env_id
     assert needle in out.stderr and "orla.envserver" in out.stderr, out.stderr
 
 
-def test_training_on_a_gymnasium_env(orla_bin, server_env, tmp_path):
+@pytest.mark.parametrize("mode", [["--serial"], []], ids=["serial", "distributed"])
+def test_training_on_a_gymnasium_env(orla_bin, server_env, tmp_path, mode):
     config = tmp_path / "toy.toml"
     config.write_text(
         f"""
@@ -196,7 +197,8 @@ learning_starts = 100
 """
     )
     out = subprocess.run(
-        [str(orla_bin), "train", "--config", str(config), "--serial", "--threads", "1"],
+        # Distributed: the in-process cluster, each actor and the eval actor with its own server.
+        [str(orla_bin), "train", "--config", str(config), *mode, "--threads", "1"],
         capture_output=True,
         text=True,
         env=server_env,
