@@ -349,10 +349,10 @@ impl DatasetMeta {
     }
 }
 
-/// Collect both splits of every training instance of `domain` into `root`, and write
-/// `dataset.json` last (so a half-written dataset has none).
-pub fn collect_domain(
-    domain: orla_envs::Domain,
+/// Collect both splits of every training instance `specs` of the suite `name` into `root`, and
+/// write `dataset.json` last (so a half-written dataset has none).
+pub fn collect_suite(
+    name: &str,
     specs: &[EnvSpec],
     root: &Path,
     options: CollectOptions,
@@ -401,7 +401,7 @@ pub fn collect_domain(
     let size = size.expect("at least one instance");
     let meta = DatasetMeta {
         version: DATASET_VERSION,
-        domain: domain.name().to_string(),
+        domain: name.to_string(),
         width: size.width,
         height: size.height,
         options,
@@ -459,7 +459,7 @@ mod tests {
     }
 
     #[test]
-    fn collect_domain_writes_meta_and_splits_use_other_seeds() {
+    fn collect_suite_writes_meta_and_splits_use_other_seeds() {
         let dir = tmp("domain");
         let specs: Vec<EnvSpec> = ["column-balls:balls=1", "column-balls:balls=3"]
             .iter()
@@ -471,7 +471,7 @@ mod tests {
             max_frames: 40,
             seed: 3,
         };
-        let meta = collect_domain(orla_envs::Domain::ColumnBalls, &specs, &dir, options, |_| {}).unwrap();
+        let meta = collect_suite("column-balls", &specs, &dir, options, |_| {}).unwrap();
         let back = DatasetMeta::load(&dir).unwrap();
         assert_eq!(meta, back);
         assert_eq!(back.instances[1].max_objects, 4);

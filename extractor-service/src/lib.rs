@@ -12,8 +12,9 @@
 //! 5. [`metrics`]: precision, recall, centre error, type accuracy and count accuracy against gold.
 //! 6. [`service`]: the extractor as a Zenoh queryable that batches frames from many actors.
 //!
-//! [`label`] turns expert centres into boxes, [`stages`] runs each stage of a domain's pipeline
-//! (and all of them) on the artefacts of the ones before, [`model`] loads whichever extractor a
+//! [`label`] turns expert centres into boxes, [`stages`] runs each stage of a pipeline (and all
+//! of them) on the artefacts of the ones before, [`suite`] says which instances a pipeline is for
+//! (a domain's, or explicit specs such as `ocatari:Pong`), [`model`] loads whichever extractor a
 //! directory holds, and [`layout`] says where each stage's artefacts live.
 //!
 //! Every stage exchanges [`Detection`]s: a centre and box in pixels, a type and a score.
@@ -30,6 +31,7 @@ pub mod metrics;
 pub mod model;
 pub mod service;
 pub mod stages;
+pub mod suite;
 pub mod types;
 
 pub use detector::{Detector, DetectorConfig};

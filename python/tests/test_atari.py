@@ -89,3 +89,31 @@ def test_freeway_declares_its_agent():
     assert env.source.type_names == ["Chicken", "Car"] and env.source.agent_type == 0
     _, objects = env.reset(0)
     assert sum(o[0] == 1 for o in objects) == 10, "ten cars"
+
+
+def test_the_extractor_pipeline_collects_a_game_named_by_its_spec(orla_bin, tmp_path):
+    env = dict(os.environ, ORLA_PYTHON=sys.executable)
+    root = tmp_path / "pong"
+    out = subprocess.run(
+        [str(orla_bin), "extractor", "collect", "--train", "ocatari:Pong", "--root", str(root),
+         "--train-episodes", "1", "--val-episodes", "1", "--max-frames", "12"],
+        capture_output=True, text=True, env=env, timeout=300,
+    )
+    assert out.returncode == 0, out.stderr[-3000:]
+    meta = json.loads((root / "data" / "dataset.json").read_text())
+    assert meta["domain"] == "ocatari-pong" and (meta["width"], meta["height"]) == (96, 128)
+    [instance] = meta["instances"]
+    assert instance["spec"].startswith("ocatari:Pong") and instance["train_frames"] == 12
+    assert 1 <= instance["max_objects"] <= 3, "at most Player, Ball and Enemy"
+
+
+def test_the_audit_counts_listed_and_drawn_objects():
+    from orla.audit import audit, frames_and_objects
+
+    frames, objects, types = frames_and_objects("ocatari:Pong,sticky=0", 120, 0)
+    result = audit(frames, objects, types)
+    assert result["frames"] == 120 and set(result["listed"]) == {"Player", "Ball", "Enemy"}
+    assert result["listed"]["Player"] == 120, "the player is listed on every frame"
+    for t in types:
+        assert 0 <= result["listed_not_drawn"][t] <= result["listed"][t]
+    assert 0 <= result["drawn_not_listed"] <= result["regions"]

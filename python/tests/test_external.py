@@ -171,6 +171,16 @@ def test_a_failing_server_is_an_error_that_names_it(orla_bin, server_env, env_id
     assert needle in out.stderr and "orla.envserver" in out.stderr, out.stderr
 
 
+def test_the_extractor_refuses_a_game_that_lists_no_objects(orla_bin, server_env, tmp_path):
+    out = subprocess.run(
+        [str(orla_bin), "extractor", "collect", "--train", TOY, "--root", str(tmp_path / "x")],
+        capture_output=True, text=True, env=server_env, timeout=120,
+    )
+    assert out.returncode != 0
+    assert "names no object types" in out.stderr, out.stderr
+    assert not (tmp_path / "x" / "data" / "dataset.json").exists()
+
+
 @pytest.mark.parametrize("mode", [["--serial"], []], ids=["serial", "distributed"])
 def test_training_on_a_gymnasium_env(orla_bin, server_env, tmp_path, mode):
     config = tmp_path / "toy.toml"

@@ -13,6 +13,7 @@ use indicatif::{ProgressBar, ProgressDrawTarget, ProgressStyle};
 use orla_envs::Domain;
 use orla_extractor::layout::Layout;
 use orla_extractor::stages::{self, StageProgress, LABEL_FRAMES};
+use orla_extractor::suite::Suite;
 
 /// The `extractor` subcommands.
 #[derive(Subcommand)]
@@ -40,26 +41,65 @@ pub enum ExtractorCommand {
     Show(ShowArgs),
 }
 
-/// The domain and where its pipeline lives.
+/// The instances a pipeline is for and where it lives: a domain's suites, or explicit specs.
 #[derive(Args, Clone)]
 pub struct DomainArgs {
-    /// Domain name (see `orla envs list`).
+    /// Domain name (see `orla envs list`): its training and test suites.
+    #[arg(long, required_unless_present = "train", conflicts_with = "train")]
+    pub domain: Option<String>,
+    /// A training instance instead of a domain's suite (repeatable, in order), of any family:
+    /// `ocatari:Pong`, `hackatari:Freeway,modifs=stop_all_cars`, `column-balls:balls=2`.
     #[arg(long)]
-    pub domain: String,
-    /// Pipeline root (default `runs/extractor/<domain>`).
+    pub train: Vec<String>,
+    /// A test instance the pipeline's final evaluation adds (repeatable; with `--train`).
+    #[arg(long)]
+    pub test: Vec<String>,
+    /// Pipeline root (default `runs/extractor/<domain>`, or `runs/extractor/<first --train, as a
+    /// slug>` such as `runs/extractor/ocatari-pong`).
     #[arg(long)]
     pub root: Option<PathBuf>,
 }
 
 impl DomainArgs {
-    fn resolve(&self) -> Result<(Domain, Layout)> {
-        let domain = Domain::from_name(&self.domain).with_context(|| {
-            let known: Vec<&str> = Domain::ALL.iter().map(|d| d.name()).collect();
-            format!("unknown domain `{}` (known: {})", self.domain, known.join(", "))
-        })?;
-        let root = self.root.clone().unwrap_or_else(|| Layout::default_root(domain.name()));
-        Ok((domain, Layout::new(root)))
+    /// Where the pipeline lives, without starting any environment (the stages that read only
+    /// earlier artefacts need nothing else).
+    fn layout(&self) -> Result<Layout> {
+        if self.domain.is_some() && !self.test.is_empty() {
+            bail!("--test goes with --train: a domain's test instances are its own test suite");
+        }
+        let name = match (&self.domain, self.train.first()) {
+            (Some(name), _) => domain_named(name)?.name().to_string(),
+            (None, Some(first)) => orla_extractor::suite::slug(first),
+            (None, None) => bail!("give --domain or --train"),
+        };
+        Ok(Layout::new(
+            self.root.clone().unwrap_or_else(|| Layout::default_root(&name)),
+        ))
     }
+
+    /// The suite and where it lives (explicit external specs start their servers once, to read
+    /// their counts).
+    fn resolve(&self) -> Result<(Suite, Layout)> {
+        let layout = self.layout()?;
+        let suite = match &self.domain {
+            Some(name) => Suite::of_domain(domain_named(name)?),
+            None => {
+                let name = orla_extractor::suite::slug(&self.train[0]);
+                Suite::from_specs(&name, &self.train, &self.test)?
+            }
+        };
+        Ok((suite, layout))
+    }
+}
+
+fn domain_named(name: &str) -> Result<Domain> {
+    Domain::from_name(name).filter(|d| !d.is_external()).with_context(|| {
+        let known: Vec<&str> = Domain::ALL.iter().map(|d| d.name()).collect();
+        format!(
+            "unknown domain `{name}` (known: {}; for another environment pass its specs with --train/--test)",
+            known.join(", ")
+        )
+    })
 }
 
 /// `orla extractor collect`.
@@ -305,22 +345,22 @@ pub fn run(command: ExtractorCommand) -> Result<()> {
     let on: &mut dyn FnMut(StageProgress<'_>) = &mut |p| printer.on(p);
     match command {
         ExtractorCommand::Collect(a) => {
-            let (domain, layout) = a.domain.resolve()?;
-            stages::collect(domain, &layout, &a.stage(), on)?;
+            let (suite, layout) = a.domain.resolve()?;
+            stages::collect(&suite, &layout, &a.stage(), on)?;
         }
         ExtractorCommand::TrainExpert(a) => {
-            let (_, layout) = a.domain.resolve()?;
+            let layout = a.domain.layout()?;
             stages::train_expert(&layout, &a.instance, &a.stage(), on)?;
         }
         ExtractorCommand::Label(a) => {
-            let (_, layout) = a.domain.resolve()?;
+            let layout = a.domain.layout()?;
             let stage = stages::LabelStage {
                 max_frames: a.max_frames,
             };
             stages::label(&layout, &stage, on)?;
         }
         ExtractorCommand::TrainDetector(a) => {
-            let (_, layout) = a.domain.resolve()?;
+            let layout = a.domain.layout()?;
             let stage = stages::DetectorStage {
                 seconds: a.seconds,
                 steps: a.steps,
@@ -329,20 +369,20 @@ pub fn run(command: ExtractorCommand) -> Result<()> {
             stages::train_detector(&layout, &stage, on)?;
         }
         ExtractorCommand::FitTypes(a) => {
-            let (domain, layout) = a.domain.resolve()?;
-            stages::fit_types(domain, &layout, &stages::TypesStage { seed: a.seed }, on)?;
+            let (suite, layout) = a.domain.resolve()?;
+            stages::fit_types(&suite, &layout, &stages::TypesStage { seed: a.seed }, on)?;
         }
         ExtractorCommand::FitAgent(a) => {
-            let (domain, layout) = a.domain.resolve()?;
+            let (suite, layout) = a.domain.resolve()?;
             let stage = stages::AgentStage {
                 steps: a.steps,
                 seed: a.seed,
             };
-            stages::fit_agent_stage(domain, &layout, &stage, on)?;
+            stages::fit_agent_stage(&suite, &layout, &stage, on)?;
         }
         ExtractorCommand::Pipeline(a) => {
-            let (domain, layout) = a.domain.resolve()?;
-            stages::pipeline(domain, &layout, &a.stage(), on)?;
+            let (suite, layout) = a.domain.resolve()?;
+            stages::pipeline(&suite, &layout, &a.stage(), on)?;
         }
         ExtractorCommand::Evaluate(a) => {
             let stage = stages::EvaluateStage {
@@ -568,7 +608,7 @@ fn show(a: &ShowArgs) -> Result<()> {
 mod tests {
     use clap::Parser;
 
-    use super::PipelineArgs;
+    use super::{DomainArgs, PipelineArgs};
 
     #[derive(Parser)]
     struct Wrap {
@@ -601,5 +641,46 @@ mod tests {
             (30.0, 90.0),
             "both given: both hold"
         );
+    }
+
+    #[derive(Parser)]
+    struct Instances {
+        #[command(flatten)]
+        a: DomainArgs,
+    }
+
+    #[test]
+    fn explicit_specs_replace_the_domain_and_name_the_root() {
+        let a = Instances::try_parse_from([
+            "t",
+            "--train",
+            "ocatari:Pong",
+            "--test",
+            "hackatari:Pong,modifs=lazy_enemy",
+        ])
+        .unwrap()
+        .a;
+        assert_eq!(
+            a.layout().unwrap().root(),
+            std::path::Path::new("runs/extractor/ocatari-pong")
+        );
+        let a = Instances::try_parse_from(["t", "--domain", "navigation"]).unwrap().a;
+        assert_eq!(
+            a.layout().unwrap().root(),
+            std::path::Path::new("runs/extractor/navigation")
+        );
+        for bad in [
+            vec!["t"],
+            vec!["t", "--domain", "navigation", "--train", "ocatari:Pong"],
+        ] {
+            assert!(Instances::try_parse_from(&bad).is_err(), "{bad:?} must be refused");
+        }
+        let a = Instances::try_parse_from(["t", "--domain", "navigation", "--test", "navigation:goal=far"])
+            .unwrap()
+            .a;
+        assert!(a.layout().unwrap_err().to_string().contains("--test goes with --train"));
+        let a = Instances::try_parse_from(["t", "--domain", "ocatari"]).unwrap().a;
+        let e = a.layout().unwrap_err().to_string();
+        assert!(e.contains("--train/--test"), "{e}");
     }
 }

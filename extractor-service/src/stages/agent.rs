@@ -3,13 +3,13 @@
 //! naming the type the actions move. Saved as `model/agent.json`, which `model.agent_type =
 //! "auto"` reads, so agent-relative features need no human label.
 
-use orla_envs::Domain;
 use serde::{Deserialize, Serialize};
 
 use crate::agent::{fit_agent, AgentFit, PlayStep};
 use crate::dataset::FrameSet;
 use crate::layout::Layout;
 use crate::model::Model;
+use crate::suite::Suite;
 use crate::ExtractorError;
 
 use super::StageProgress;
@@ -33,20 +33,19 @@ impl Default for AgentStage {
     }
 }
 
-/// Fit the agent's type of `domain`'s extractor in `layout` and save it.
+/// Fit the agent's type of the extractor in `layout` on `suite`'s training instances and save it.
 pub fn fit_agent_stage(
-    domain: Domain,
+    suite: &Suite,
     layout: &Layout,
     stage: &AgentStage,
     on: &mut dyn FnMut(StageProgress<'_>),
 ) -> Result<AgentFit, ExtractorError> {
     let model = Model::load(&layout.model())?;
     let mut steps = Vec::new();
-    for (k, spec) in domain.train_suite().iter().enumerate() {
+    for (k, spec) in suite.train().iter().enumerate() {
         steps.extend(play(&model, spec, stage.steps, stage.seed.wrapping_add(k as u64))?);
     }
-    let num_actions = domain.info().action_names.len();
-    let fit = fit_agent(&steps, num_actions, stage.seed)?;
+    let fit = fit_agent(&steps, suite.actions(), stage.seed)?;
     let path = layout.model().join(AGENT_FILE);
     let json = serde_json::to_string_pretty(&fit).map_err(|e| ExtractorError::invalid("agent", e.to_string()))?;
     std::fs::write(&path, json).map_err(|e| ExtractorError::invalid("agent", format!("{}: {e}", path.display())))?;

@@ -1,18 +1,17 @@
-//! Stage 1: random-policy frames of every training instance of a domain, into [`Layout::data`].
-
-use orla_envs::Domain;
+//! Stage 1: random-policy frames of every training instance of a suite, into [`Layout::data`].
 
 use super::StageProgress;
-use crate::dataset::{collect_domain, CollectOptions, DatasetMeta};
+use crate::dataset::{collect_suite, CollectOptions, DatasetMeta};
 use crate::layout::Layout;
+use crate::suite::Suite;
 use crate::ExtractorError;
 
 /// Options of [`collect`].
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct CollectStage {
-    /// Training episodes per instance (`None`: the paper's, see [`CollectOptions::paper_defaults`]).
+    /// Training episodes per instance (`None`: the suite's, see [`Suite::collect_defaults`]).
     pub train_episodes: Option<u32>,
-    /// Validation episodes per instance (`None`: the paper's).
+    /// Validation episodes per instance (`None`: the suite's).
     pub val_episodes: Option<u32>,
     /// At most this many frames per instance and split.
     pub max_frames: usize,
@@ -32,32 +31,34 @@ impl Default for CollectStage {
     }
 }
 
-/// Collect both splits of every training instance of `domain` into [`Layout::data`], reporting
+/// Collect both splits of every training instance of `suite` into [`Layout::data`], reporting
 /// [`StageProgress::Collecting`] and then one [`StageProgress::Collected`] per instance.
 pub fn collect(
-    domain: Domain,
+    suite: &Suite,
     layout: &Layout,
     stage: &CollectStage,
     on: &mut dyn FnMut(StageProgress<'_>),
 ) -> Result<DatasetMeta, ExtractorError> {
-    let mut options = CollectOptions::paper_defaults(domain);
+    let mut options: CollectOptions = suite.collect_defaults();
     options.train_episodes = stage.train_episodes.unwrap_or(options.train_episodes);
     options.val_episodes = stage.val_episodes.unwrap_or(options.val_episodes);
     options.max_frames = stage.max_frames;
     options.seed = stage.seed;
-    let specs = domain.train_suite();
     let dir = layout.data();
     on(StageProgress::Collecting {
         options: &options,
-        instances: specs.len(),
+        instances: suite.train().len(),
         dir: &dir,
     });
-    collect_domain(domain, &specs, &dir, options, |i| on(StageProgress::Collected(i)))
+    collect_suite(suite.name(), suite.train(), &dir, options, |i| {
+        on(StageProgress::Collected(i))
+    })
 }
 
 #[cfg(test)]
 pub(super) mod tests {
     use super::*;
+    use orla_envs::Domain;
 
     /// An empty pipeline root in the temp directory (remove it at the end of the test).
     pub(in crate::stages) fn scratch(name: &str) -> Layout {
@@ -81,14 +82,19 @@ pub(super) mod tests {
         let layout = scratch("collect");
         let stage = tiny(6, 3);
         let (mut started, mut collected) = (0, Vec::new());
-        let meta = collect(Domain::ColumnBalls, &layout, &stage, &mut |p| match p {
-            StageProgress::Collecting { options, instances, .. } => {
-                assert_eq!((options.train_episodes, options.max_frames), (1, 6));
-                started = instances;
-            }
-            StageProgress::Collected(i) => collected.push(i.clone()),
-            other => panic!("unexpected {other:?}"),
-        })
+        let meta = collect(
+            &Suite::of_domain(Domain::ColumnBalls),
+            &layout,
+            &stage,
+            &mut |p| match p {
+                StageProgress::Collecting { options, instances, .. } => {
+                    assert_eq!((options.train_episodes, options.max_frames), (1, 6));
+                    started = instances;
+                }
+                StageProgress::Collected(i) => collected.push(i.clone()),
+                other => panic!("unexpected {other:?}"),
+            },
+        )
         .unwrap();
         let suite = Domain::ColumnBalls.train_suite().len();
         assert_eq!((started, collected.len(), meta.instances.len()), (suite, suite, suite));

@@ -1,9 +1,7 @@
 //! Every stage in order, skipping those whose artefact exists, then the model measured on every
-//! training and test instance of the domain.
+//! training and test instance of the suite.
 
 use std::path::Path;
-
-use orla_envs::Domain;
 
 use super::{
     collect, dataset, evaluate, fit_agent_stage, fit_types, label, train_detector, train_expert, AgentStage,
@@ -11,6 +9,7 @@ use super::{
     AGENT_FILE,
 };
 use crate::layout::Layout;
+use crate::suite::Suite;
 use crate::ExtractorError;
 
 /// Options of [`pipeline`]; the stages it does not name run with their defaults.
@@ -49,10 +48,10 @@ impl Default for PipelineStage {
 }
 
 /// Run collect, every instance's expert, labels, detector, types and the agent's type, each unless its artefact
-/// exists (reporting [`StageProgress::Skipped`]), then evaluate the model on the domain's training
-/// and test suites.
+/// exists (reporting [`StageProgress::Skipped`]), then evaluate the model on the suite's training
+/// and test instances.
 pub fn pipeline(
-    domain: Domain,
+    suite: &Suite,
     layout: &Layout,
     stage: &PipelineStage,
     on: &mut dyn FnMut(StageProgress<'_>),
@@ -60,7 +59,7 @@ pub fn pipeline(
     let seed = stage.seed;
     if !skip("collect", &layout.data().join("dataset.json"), on) {
         collect(
-            domain,
+            suite,
             layout,
             &CollectStage {
                 seed,
@@ -99,7 +98,7 @@ pub fn pipeline(
         train_detector(layout, &detector, on)?;
     }
     if !skip("fit-types", &layout.model().join("types.json"), on) {
-        fit_types(domain, layout, &TypesStage { seed }, on)?;
+        fit_types(suite, layout, &TypesStage { seed }, on)?;
     }
     if !skip("fit-agent", &layout.model().join(AGENT_FILE), on) {
         let agent = AgentStage {
@@ -107,12 +106,16 @@ pub fn pipeline(
             seed,
         };
         // Only `model.agent_type = "auto"` needs the answer, so a refusal is reported, not fatal.
-        if let Err(e) = fit_agent_stage(domain, layout, &agent, on) {
+        if let Err(e) = fit_agent_stage(suite, layout, &agent, on) {
             on(StageProgress::AgentNotFound(&e.to_string()));
         }
     }
-    let mut envs: Vec<String> = domain.train_suite().iter().map(|s| s.to_string()).collect();
-    envs.extend(domain.test_suite().iter().map(|s| s.to_string()));
+    let envs = suite
+        .train()
+        .iter()
+        .chain(suite.test())
+        .map(|s| s.to_string())
+        .collect();
     evaluate(
         &EvaluateStage {
             model: layout.model(),

@@ -3,7 +3,6 @@
 
 use std::path::PathBuf;
 
-use orla_envs::Domain;
 use rand::rngs::StdRng;
 use rand::seq::SliceRandom;
 use rand::SeedableRng;
@@ -12,6 +11,7 @@ use serde::Serialize;
 use super::{dataset, labelled_frames, StageProgress};
 use crate::kmeans::{appearances, KMeans};
 use crate::layout::Layout;
+use crate::suite::Suite;
 use crate::ExtractorError;
 
 /// At most this many objects are clustered when fitting types.
@@ -36,7 +36,7 @@ impl Default for TypesStage {
 pub struct TypesReport {
     /// Objects clustered.
     pub objects: usize,
-    /// Clusters (the domain's number of types).
+    /// Clusters (the suite's number of types).
     pub k: usize,
     /// Objects per cluster.
     pub sizes: Vec<usize>,
@@ -44,17 +44,17 @@ pub struct TypesReport {
     pub path: PathBuf,
 }
 
-/// Fit k-means with k = `domain`'s number of types on the appearance of the objects the experts
+/// Fit k-means with k = `suite`'s number of types on the appearance of the objects the experts
 /// labelled (at most [`MAX_TYPE_SAMPLES`], sampled evenly at random), save `types.json` in
 /// [`Layout::model`] and report [`StageProgress::TypesFitted`].
 pub fn fit_types(
-    domain: Domain,
+    suite: &Suite,
     layout: &Layout,
     stage: &TypesStage,
     on: &mut dyn FnMut(StageProgress<'_>),
 ) -> Result<TypesReport, ExtractorError> {
     let meta = dataset(layout)?;
-    let k = domain.info().type_names.len();
+    let k = suite.types();
     let (set, size) = labelled_frames(layout, &meta)?;
     let frame_len = size.rgb_len();
     let mut points = Vec::new();
@@ -96,8 +96,9 @@ mod tests {
     #[test]
     fn fit_types_clusters_every_labelled_object_into_the_domains_types() {
         let layout = scratch("types");
-        let domain = Domain::MultitypeBalls;
-        let meta = collect(domain, &layout, &tiny(8, 5), &mut |_| {}).unwrap();
+        let domain = orla_envs::Domain::MultitypeBalls;
+        let suite = Suite::of_domain(domain);
+        let meta = collect(&suite, &layout, &tiny(8, 5), &mut |_| {}).unwrap();
         // Gold boxes stand in for the experts' labels.
         let mut objects = 0;
         for i in &meta.instances {
@@ -115,7 +116,7 @@ mod tests {
             save_labels(&layout.labels(&i.slug), &labels).unwrap();
         }
         let mut fitted = None;
-        let report = fit_types(domain, &layout, &TypesStage { seed: 1 }, &mut |p| {
+        let report = fit_types(&suite, &layout, &TypesStage { seed: 1 }, &mut |p| {
             if let StageProgress::TypesFitted(r) = p {
                 fitted = Some(r.clone());
             }
