@@ -75,10 +75,8 @@ impl Suite {
                 format!("`{}` names no object types, so k-means has nothing to fit", train[0]),
             ));
         }
-        let mut collect = CollectOptions::paper_defaults(train[0].domain());
-        if train[0].domain().is_external() {
-            collect = CollectOptions::paper_defaults(Domain::ColumnBalls);
-        }
+        // The paper's counts: 25 + 10 episodes, Pizza's ten times as many; an external game gets 25 + 10.
+        let collect = CollectOptions::paper_defaults(train[0].domain());
         Ok(Self {
             name: name.to_string(),
             train,
