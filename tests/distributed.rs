@@ -821,25 +821,44 @@ fn the_secure_profile_runs_separate_processes_over_tls_and_orla_train_in_one() {
     assert_eq!(e.iter().filter(|r| r["frames"].as_u64() >= Some(3000)).count(), 5);
 }
 
-#[test]
-fn two_hosts_in_network_namespaces_survive_a_cut_link_and_a_killed_router_under_the_secure_profile() {
-    let _turn = ONE_AT_A_TIME.lock().unwrap_or_else(|e| e.into_inner());
-    let script = Path::new(env!("CARGO_MANIFEST_DIR")).join("deploy/netns-check.sh");
-    let out = Command::new(&script)
-        .arg("30000")
+/// Run a check script of `deploy/` (root-only checks exit 77 when they cannot run here, and say
+/// why) with the test binary: `None` when it skipped, else its stdout and stderr once it passed.
+fn run_check_script(script: &str, arg: &str, what: &str) -> Option<String> {
+    let path = Path::new(env!("CARGO_MANIFEST_DIR")).join(script);
+    let out = Command::new(&path)
+        .arg(arg)
         .env("ORLA", env!("CARGO_BIN_EXE_orla"))
         .output()
-        .expect("deploy/netns-check.sh runs");
+        .unwrap_or_else(|e| panic!("{script} does not run: {e}"));
     let log = format!(
         "{}{}",
         String::from_utf8_lossy(&out.stdout),
         String::from_utf8_lossy(&out.stderr)
     );
     match out.status.code() {
-        // Not root, or no iproute2: the script says why.
-        Some(77) => eprintln!("{log}"),
-        Some(0) => assert!(log.contains("finished") && log.contains("final evaluation"), "{log}"),
-        _ => panic!("the two-host run did not survive:\n{log}"),
+        Some(77) => {
+            eprintln!("{log}");
+            None
+        }
+        Some(0) => Some(log),
+        _ => panic!("{what}:\n{log}"),
+    }
+}
+
+#[test]
+fn two_hosts_in_network_namespaces_survive_a_cut_link_and_a_killed_router_under_the_secure_profile() {
+    let _turn = ONE_AT_A_TIME.lock().unwrap_or_else(|e| e.into_inner());
+    if let Some(log) = run_check_script("deploy/netns-check.sh", "30000", "the two-host run did not survive") {
+        assert!(log.contains("finished") && log.contains("final evaluation"), "{log}");
+    }
+}
+
+#[test]
+fn a_slurm_job_trains_stops_on_scancel_with_a_checkpoint_and_resumes() {
+    let _turn = ONE_AT_A_TIME.lock().unwrap_or_else(|e| e.into_inner());
+    let failed = "the Slurm job did not train, stop on scancel and resume";
+    if let Some(log) = run_check_script("deploy/slurm/check.sh", "3000", failed) {
+        assert!(log.contains("all held") && log.contains("first update"), "{log}");
     }
 }
 
