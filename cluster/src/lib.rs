@@ -211,13 +211,9 @@ fn spawn_actors(
             ActorRole::Eval => "eval-actor".to_string(),
         };
         let shutdown = shutdown.clone();
-        let kind = match role {
-            ActorRole::Train { .. } => RoleKind::Actor,
-            ActorRole::Eval => RoleKind::Eval,
-        };
         handles.push(spawn_role(
             name,
-            &client.as_kind(kind),
+            &actor_session_args(client, role, id),
             tx.clone(),
             move |session| orla_actor::run(&settings, session, &shutdown),
             |e| Err(e.into()),
@@ -225,6 +221,15 @@ fn spawn_actors(
         )?);
     }
     Ok((handles, training_actors))
+}
+
+/// The session flags of an actor role: under `--secure`, a training actor proves it is actor `id`
+/// (its own identity where the keys have one), the eval actor that it is the eval actor.
+pub fn actor_session_args(client: &ZenohArgs, role: ActorRole, id: u32) -> ZenohArgs {
+    match role {
+        ActorRole::Train { .. } => client.as_actor(id),
+        ActorRole::Eval => client.as_kind(RoleKind::Eval),
+    }
 }
 
 /// Wait for the learner's result; stop early when every training actor or the extractor failed.

@@ -112,7 +112,8 @@ submit --wait --output="$work/jobs/whole.out" deploy/slurm/orla.sbatch "$config"
 last=$(last_eval_frames "$work/whole")
 (( ${last:-0} >= frames )) || fail "the whole run has no final evaluation (last at ${last:-none} frames)"
 grep -q "tls/" "$work/whole/logs/launch.log" || fail "the whole run did not use the secure profile"
-echo "slurm-check: sbatch --wait: a $frames-frame secure run trained and evaluated in $((SECONDS - t0)) s"
+[[ -f "$work/whole/keys/actor-2.pem" && ! -e "$work/whole/keys/actor.pem" ]] || fail "the whole run's keys do not give each actor its own identity"
+echo "slurm-check: sbatch --wait: a $frames-frame secure run (one identity per actor) trained and evaluated in $((SECONDS - t0)) s"
 
 # 2. A run cancelled once it trains, then resumed in a new job.
 long=$((frames * 20))

@@ -10,7 +10,8 @@
 # instance, spread round-robin); with one node the actors run beside the learner. Every role runs
 # under the supervisor of deploy/launch.sh (restarted when it dies) and logs to
 # <run dir>/logs/. The secure profile is on: TLS, mutual certificates, passwords and the routers'
-# access control, with keys made in <run dir>/keys unless --keys names a directory.
+# access control, with keys made in <run dir>/keys (one identity per actor, so that an actor may
+# put experience only under its own id) unless --keys names a directory.
 #
 #   sbatch [--nodes=N] [--time=T] deploy/slurm/orla.sbatch CONFIG [--actors-per-instance N]
 #          [--run-dir DIR] [--run-id ID] [--set KEY=VALUE]... [--keys DIR | --insecure] [--port P]
@@ -24,7 +25,7 @@
 set -euo pipefail
 
 launcher=orla.sbatch
-usage() { sed -n '7,23p' "${ORLA_HOME:-${SLURM_SUBMIT_DIR:-.}}/deploy/slurm/orla.sbatch" | sed 's/^# \{0,1\}//'; exit "${1:-2}"; }
+usage() { sed -n '7,24p' "${ORLA_HOME:-${SLURM_SUBMIT_DIR:-.}}/deploy/slurm/orla.sbatch" | sed 's/^# \{0,1\}//'; exit "${1:-2}"; }
 home=${ORLA_HOME:-${SLURM_SUBMIT_DIR:-$(pwd)}}
 [[ -f "$home/deploy/supervise.sh" ]] || {
   echo "$launcher: $home is not an orla checkout (no deploy/supervise.sh): submit from the repository root or set ORLA_HOME" >&2
@@ -89,6 +90,9 @@ if [[ -z "$port" ]]; then
   port=7447
   while port_taken "$port"; do port=$((port + 1)); done
 fi
+mapfile -t instances < <("$orla" actor --list-instances --config "$config" "${sets[@]}")
+[[ ${#instances[@]} -gt 0 ]] || { echo "$launcher: $config lists no training instances" >&2; exit 2; }
+actors=$(( ${#instances[@]} * per ))
 if [[ $insecure -eq 1 ]]; then
   scheme=tcp; security=()
 else
@@ -96,7 +100,7 @@ else
     keys="$run_dir/keys"
     if [[ ! -f "$keys/ca.pem" ]]; then
       hosts=(); for n in "${nodes[@]}"; do hosts+=(--router-host "$n"); done
-      "$orla" keys init "$keys" "${hosts[@]}" >/dev/null
+      "$orla" keys init "$keys" "${hosts[@]}" --actors "$actors" >/dev/null
     fi
   fi
   [[ -f "$keys/ca.pem" ]] || { echo "$launcher: --keys $keys: no keys there (make them with: orla keys init $keys --router-host NODE...)" >&2; exit 2; }
@@ -119,7 +123,6 @@ supervise router "$logs/router-$head.log" -1 "$orla" router --listen "$scheme/0.
 supervise learner "$logs/learner.log" -1 learner_cmd
 learner=${pids[-1]}
 common=(--config "$config" "${common[@]}")
-mapfile -t instances < <("$orla" actor --list-instances "${common[@]}")
 supervise "eval actor" "$logs/eval.log" -1 "$orla" actor --eval --id 0 "${common[@]}"
 supervise extractor "$logs/extractor.log" -1 "$orla" extractor serve "${common[@]}"
 

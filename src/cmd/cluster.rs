@@ -110,7 +110,8 @@ pub fn actor(a: ActorArgs) -> Result<()> {
         ActorRole::Train { .. } => RoleKind::Actor,
         ActorRole::Eval => RoleKind::Eval,
     };
-    let session = orla_transport::open(&a.zenoh.role_args(kind), Mode::Client)?;
+    let args = orla_cluster::actor_session_args(&a.zenoh.role_args(kind), role, id);
+    let session = orla_transport::open(&args, Mode::Client)?;
     let settings = ActorSettings {
         resolved,
         run_id,

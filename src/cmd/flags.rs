@@ -49,7 +49,7 @@ impl ZenohFlags {
             listen: self.listen.clone(),
             config_file: self.zenoh_config.clone(),
             multicast_scouting: self.multicast_scouting,
-            secure: self.secure.as_ref().map(|dir| SecureProfile { dir: dir.clone(), kind }),
+            secure: self.secure.as_ref().map(|dir| SecureProfile::new(dir, kind)),
         }
     }
 

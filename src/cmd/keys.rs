@@ -17,14 +17,22 @@ pub enum KeysCommand {
         /// `127.0.0.1` are always included).
         #[arg(long = "router-host", value_name = "HOST")]
         router_hosts: Vec<String>,
+        /// Give training actors 0..N one identity each instead of a shared one: the routers then
+        /// let each put experience, metrics and its liveliness token only under its own id.
+        #[arg(long, value_name = "N")]
+        actors: Option<u32>,
     },
 }
 
 /// Run a `keys` subcommand.
 pub fn run(cmd: KeysCommand) -> Result<()> {
     match cmd {
-        KeysCommand::Init { dir, router_hosts } => {
-            let files = orla_transport::secure::init(&dir, &router_hosts)?;
+        KeysCommand::Init {
+            dir,
+            router_hosts,
+            actors,
+        } => {
+            let files = orla_transport::secure::init(&dir, &router_hosts, actors)?;
             println!("wrote {} files to {}:", files.len(), dir.display());
             for f in files {
                 println!("  {}", f.display());

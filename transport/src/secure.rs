@@ -3,7 +3,9 @@
 //!
 //! `orla keys init DIR` ([`init`]) writes a private CA, one certificate and key per role kind
 //! ([`RoleKind`]: the certificate's common name is `orla-<kind>`), one password per kind and the
-//! routers' user dictionary. `--secure DIR` then makes a role's session ([`SecureProfile::apply`])
+//! routers' user dictionary. With `--actors N` the training actors get one identity each instead
+//! of a shared one (`actor-<id>`, common name `orla-actor-<id>`), and the routers let each put
+//! experience, metrics and its liveliness token only under its own id. `--secure DIR` then makes a role's session ([`SecureProfile::apply`])
 //! connect over `tls/` only, prove its kind twice (certificate and password), and, on a router,
 //! deny by default and allow each kind only the messages its role sends and receives
 //! ([`access_control`]; deploy/README.md lists the rules beside their JSON5).
@@ -80,19 +82,19 @@ impl KeysDir {
         self.dir.join("ca.pem")
     }
 
-    /// A kind's certificate.
-    pub fn certificate(&self, kind: RoleKind) -> PathBuf {
-        self.dir.join(format!("{}.pem", kind.name()))
+    /// An identity's certificate (`identity`: a kind's name, or `actor-<id>`).
+    pub fn certificate(&self, identity: &str) -> PathBuf {
+        self.dir.join(format!("{identity}.pem"))
     }
 
-    /// A kind's private key.
-    pub fn key(&self, kind: RoleKind) -> PathBuf {
-        self.dir.join(format!("{}.key", kind.name()))
+    /// An identity's private key.
+    pub fn key(&self, identity: &str) -> PathBuf {
+        self.dir.join(format!("{identity}.key"))
     }
 
-    /// A kind's password.
-    pub fn password(&self, kind: RoleKind) -> PathBuf {
-        self.dir.join(format!("{}.password", kind.name()))
+    /// An identity's password.
+    pub fn password(&self, identity: &str) -> PathBuf {
+        self.dir.join(format!("{identity}.password"))
     }
 
     /// The routers' `user:password` dictionary.
@@ -100,14 +102,39 @@ impl KeysDir {
         self.dir.join("users.txt")
     }
 
-    /// The files a kind's session needs.
-    fn needed_by(&self, kind: RoleKind) -> Vec<PathBuf> {
-        let mut files = vec![self.ca(), self.certificate(kind), self.key(kind), self.password(kind)];
-        if kind == RoleKind::Router {
+    /// The files a session of `identity` needs (a router's also the user dictionary).
+    fn needed_by(&self, identity: &str) -> Vec<PathBuf> {
+        let mut files = vec![
+            self.ca(),
+            self.certificate(identity),
+            self.key(identity),
+            self.password(identity),
+        ];
+        if identity == RoleKind::Router.name() {
             files.push(self.users());
         }
         files
     }
+
+    /// The actor ids that have their own identity (keys made with `--actors`), from the routers'
+    /// user dictionary, ascending.
+    pub fn own_actor_ids(&self) -> Result<Vec<u32>> {
+        let path = self.users();
+        let users = std::fs::read_to_string(&path).map_err(|e| io_error(&path, e))?;
+        let mut ids: Vec<u32> = users
+            .lines()
+            .filter_map(|l| l.split_once(':'))
+            .filter_map(|(user, _)| user.strip_prefix("actor-"))
+            .filter_map(|id| id.parse().ok())
+            .collect();
+        ids.sort_unstable();
+        Ok(ids)
+    }
+}
+
+/// The identity name of actor `id` when it has its own keys.
+fn own_actor(id: u32) -> String {
+    format!("actor-{id}")
 }
 
 fn io_error(path: &Path, e: std::io::Error) -> TransportError {
@@ -143,10 +170,11 @@ fn write_private(path: &Path, contents: &str) -> Result<()> {
 
 /// Create a keys directory: a CA, a certificate, key and password per [`RoleKind`], and the
 /// routers' user dictionary. The router's certificate names `router_hosts` (the names and
-/// addresses clients connect to; `localhost` and `127.0.0.1` are always included). Refuses a
-/// directory that already holds a CA, so keys are never overwritten by accident. Returns the files
-/// written.
-pub fn init(dir: &Path, router_hosts: &[String]) -> Result<Vec<PathBuf>> {
+/// addresses clients connect to; `localhost` and `127.0.0.1` are always included). With
+/// `own_actors` = Some(N), actors 0..N get one identity each (`actor-<id>`) and there is no
+/// shared actor identity. Refuses a directory that already holds a CA, so keys are never
+/// overwritten by accident. Returns the files written.
+pub fn init(dir: &Path, router_hosts: &[String], own_actors: Option<u32>) -> Result<Vec<PathBuf>> {
     use rcgen::{
         BasicConstraints, CertificateParams, DnType, ExtendedKeyUsagePurpose, IsCa, Issuer, KeyPair, KeyUsagePurpose,
     };
@@ -174,8 +202,21 @@ pub fn init(dir: &Path, router_hosts: &[String]) -> Result<Vec<PathBuf>> {
     let mut written = vec![keys.ca()];
     std::fs::write(keys.ca(), ca_cert.pem()).map_err(|e| io_error(&keys.ca(), e))?;
 
-    let mut users = String::new();
+    if own_actors == Some(0) {
+        return Err(TransportError::Config(
+            "--actors 0: give at least one actor its own identity, or leave --actors out for a shared one".into(),
+        ));
+    }
+    let mut identities: Vec<(RoleKind, String)> = Vec::new();
     for kind in RoleKind::ALL {
+        match (kind, own_actors) {
+            (RoleKind::Actor, Some(n)) => identities.extend((0..n).map(|id| (kind, own_actor(id)))),
+            _ => identities.push((kind, kind.name().to_string())),
+        }
+    }
+    let mut users = String::new();
+    for (kind, identity) in &identities {
+        let kind = *kind;
         // Every kind's certificate names the local host, so that any role may also serve TLS
         // locally; the router's also names the hosts clients reach it by.
         let mut names = vec!["localhost".to_string(), "127.0.0.1".to_string()];
@@ -189,18 +230,21 @@ pub fn init(dir: &Path, router_hosts: &[String]) -> Result<Vec<PathBuf>> {
             );
         }
         let mut params = CertificateParams::new(names).map_err(keygen_error)?;
-        params.distinguished_name.push(DnType::CommonName, kind.common_name());
+        params
+            .distinguished_name
+            .push(DnType::CommonName, format!("orla-{identity}"));
         params.use_authority_key_identifier_extension = true;
         params.key_usages = vec![KeyUsagePurpose::DigitalSignature, KeyUsagePurpose::KeyEncipherment];
         params.extended_key_usages = vec![ExtendedKeyUsagePurpose::ServerAuth, ExtendedKeyUsagePurpose::ClientAuth];
         let key = KeyPair::generate().map_err(keygen_error)?;
         let cert = params.signed_by(&key, &issuer).map_err(keygen_error)?;
-        std::fs::write(keys.certificate(kind), cert.pem()).map_err(|e| io_error(&keys.certificate(kind), e))?;
-        write_private(&keys.key(kind), &key.serialize_pem())?;
+        let cert_path = keys.certificate(identity);
+        std::fs::write(&cert_path, cert.pem()).map_err(|e| io_error(&cert_path, e))?;
+        write_private(&keys.key(identity), &key.serialize_pem())?;
         let password = random_hex(24)?;
-        write_private(&keys.password(kind), &password)?;
-        users.push_str(&format!("{}:{password}\n", kind.name()));
-        written.extend([keys.certificate(kind), keys.key(kind), keys.password(kind)]);
+        write_private(&keys.password(identity), &password)?;
+        users.push_str(&format!("{identity}:{password}\n"));
+        written.extend([cert_path, keys.key(identity), keys.password(identity)]);
     }
     write_private(&keys.users(), &users)?;
     written.push(keys.users());
@@ -214,15 +258,56 @@ pub struct SecureProfile {
     pub dir: PathBuf,
     /// Which kind this session proves it is.
     pub kind: RoleKind,
+    /// For a training actor, its id: with keys made by `--actors`, the actor proves it is this
+    /// actor (`actor-<id>`), not any actor.
+    pub actor_id: Option<u32>,
 }
 
 impl SecureProfile {
+    /// The profile of a session of `kind` that is no particular actor.
+    pub fn new(dir: impl Into<PathBuf>, kind: RoleKind) -> Self {
+        Self {
+            dir: dir.into(),
+            kind,
+            actor_id: None,
+        }
+    }
+
+    /// The name of the identity this session proves: its kind's, or `actor-<id>` where the keys
+    /// give the actor its own. An actor whose keys have per-actor identities but none for its id
+    /// is refused, with the ids there are.
+    pub fn identity(&self) -> Result<String> {
+        let keys = KeysDir::new(&self.dir);
+        match (self.kind, self.actor_id) {
+            (RoleKind::Actor, Some(id)) => {
+                let own = own_actor(id);
+                if keys.certificate(&own).is_file() {
+                    return Ok(own);
+                }
+                // Shared actor keys, or no keys at all (`apply` names the missing files).
+                let ids = keys.own_actor_ids().unwrap_or_default();
+                if ids.is_empty() || keys.certificate(RoleKind::Actor.name()).is_file() {
+                    return Ok(RoleKind::Actor.name().to_string());
+                }
+                Err(TransportError::Config(format!(
+                    "--secure {}: no identity for actor {id} ({} is missing): these keys give actors {}..={} their own; make keys that cover every actor id (`orla keys init DIR --actors N`)",
+                    self.dir.display(),
+                    keys.certificate(&own).display(),
+                    ids[0],
+                    ids[ids.len() - 1],
+                )))
+            }
+            (kind, _) => Ok(kind.name().to_string()),
+        }
+    }
+
     /// Turn the profile on in `c`: TLS with this kind's certificate and mutual authentication,
     /// this kind's user and password and, for a router, the listening certificate, the user
     /// dictionary and [`access_control`]. Every file is checked first, and a missing one named.
     pub fn apply(&self, c: &mut zenoh::Config) -> Result<()> {
         let keys = KeysDir::new(&self.dir);
-        for f in keys.needed_by(self.kind) {
+        let identity = self.identity()?;
+        for f in keys.needed_by(&identity) {
             if !f.is_file() {
                 return Err(TransportError::Config(format!(
                     "--secure {}: {} is missing (make the directory with `orla keys init {}`)",
@@ -233,19 +318,19 @@ impl SecureProfile {
             }
         }
         let path = |p: PathBuf| serde_json::Value::String(p.display().to_string()).to_string();
-        let password_file = keys.password(self.kind);
+        let password_file = keys.password(&identity);
         let password = std::fs::read_to_string(&password_file).map_err(|e| io_error(&password_file, e))?;
         let mut settings = vec![
             ("transport/link/tls/root_ca_certificate", path(keys.ca())),
             ("transport/link/tls/enable_mtls", "true".to_string()),
             (
                 "transport/link/tls/connect_certificate",
-                path(keys.certificate(self.kind)),
+                path(keys.certificate(&identity)),
             ),
-            ("transport/link/tls/connect_private_key", path(keys.key(self.kind))),
+            ("transport/link/tls/connect_private_key", path(keys.key(&identity))),
             (
                 "transport/auth/usrpwd/user",
-                serde_json::Value::from(self.kind.name()).to_string(),
+                serde_json::Value::from(identity.as_str()).to_string(),
             ),
             (
                 "transport/auth/usrpwd/password",
@@ -256,14 +341,11 @@ impl SecureProfile {
             settings.extend([
                 (
                     "transport/link/tls/listen_certificate",
-                    path(keys.certificate(RoleKind::Router)),
+                    path(keys.certificate(&identity)),
                 ),
-                (
-                    "transport/link/tls/listen_private_key",
-                    path(keys.key(RoleKind::Router)),
-                ),
+                ("transport/link/tls/listen_private_key", path(keys.key(&identity))),
                 ("transport/auth/usrpwd/dictionary_file", path(keys.users())),
-                ("access_control", access_control().to_string()),
+                ("access_control", access_control(&keys.own_actor_ids()?).to_string()),
             ]);
         }
         for (key, value) in settings {
@@ -294,8 +376,11 @@ fn rule(id: &str, messages: &[&str], flows: &[&str], key_exprs: &[&str]) -> serd
 }
 
 /// The routers' access control: deny by default; each kind (identified by its certificate's
-/// common name and its user name together) may send and receive only what its role does.
-pub fn access_control() -> serde_json::Value {
+/// common name and its user name together) may send and receive only what its role does. Each
+/// actor of `own_actor_ids` (keys made with `--actors`) is a subject of its own, whose experience,
+/// metrics and liveliness token are allowed only under its id; the shared actor subject is then
+/// left out (no one holds its keys).
+pub fn access_control(own_actor_ids: &[u32]) -> serde_json::Value {
     const IN: &[&str] = &["ingress"];
     const OUT: &[&str] = &["egress"];
     const BOTH: &[&str] = &["ingress", "egress"];
@@ -498,21 +583,54 @@ pub fn access_control() -> serde_json::Value {
     // A client proves its kind twice: certificate and password. Between two routers only the one
     // that connects sends a password, so the accepted side's peer has none on the connecting
     // router's end: routers are known by their certificate alone (mutual TLS with the run's CA).
-    let subjects: Vec<serde_json::Value> = RoleKind::ALL
-        .iter()
-        .map(|&k| match k {
+    let mut subjects: Vec<serde_json::Value> = Vec::new();
+    let mut policies: Vec<serde_json::Value> = Vec::new();
+    for k in RoleKind::ALL {
+        if k == RoleKind::Actor && !own_actor_ids.is_empty() {
+            continue;
+        }
+        subjects.push(match k {
             RoleKind::Router => serde_json::json!({"id": k.name(), "cert_common_names": [k.common_name()]}),
             _ => serde_json::json!({
                 "id": k.name(),
                 "cert_common_names": [k.common_name()],
                 "usernames": [k.name()],
             }),
-        })
+        });
+        policies.push(serde_json::json!({"id": k.name(), "rules": ids(k.name()), "subjects": [k.name()]}));
+    }
+    // What every actor may do whoever it is; what it sends under its id is its own rules'.
+    const OWN: [&str; 2] = ["actor-publish", "actor-token"];
+    let shared: Vec<String> = ids("actor")
+        .into_iter()
+        .filter(|id| !OWN.contains(&id.as_str()))
         .collect();
-    let policies: Vec<serde_json::Value> = RoleKind::ALL
-        .iter()
-        .map(|k| serde_json::json!({"id": k.name(), "rules": ids(k.name()), "subjects": [k.name()]}))
-        .collect();
+    for &id in own_actor_ids {
+        let who = own_actor(id);
+        rules.push(rule(
+            &format!("{who}-publish"),
+            &["put"],
+            IN,
+            &[
+                &format!("orla/*/experience/*/{id}"),
+                &format!("orla/*/metrics/actor/{id}"),
+            ],
+        ));
+        rules.push(rule(
+            &format!("{who}-token"),
+            &["liveliness_token"],
+            IN,
+            &[&format!("orla/*/alive/actor/{id}")],
+        ));
+        subjects.push(serde_json::json!({
+            "id": who,
+            "cert_common_names": [format!("orla-{who}")],
+            "usernames": [who],
+        }));
+        let mut own_rules = shared.clone();
+        own_rules.extend([format!("{who}-publish"), format!("{who}-token")]);
+        policies.push(serde_json::json!({"id": who, "rules": own_rules, "subjects": [who]}));
+    }
     serde_json::json!({
         "enabled": true,
         "default_permission": "deny",
@@ -528,46 +646,104 @@ mod tests {
 
     #[test]
     fn every_kind_has_rules_and_the_config_accepts_them() {
-        let acl = access_control();
-        for p in acl["policies"].as_array().unwrap() {
-            assert!(!p["rules"].as_array().unwrap().is_empty(), "{p}");
+        for own in [vec![], vec![0, 1, 7]] {
+            let acl = access_control(&own);
+            let rule_ids: Vec<&str> = acl["rules"]
+                .as_array()
+                .unwrap()
+                .iter()
+                .map(|r| r["id"].as_str().unwrap())
+                .collect();
+            for p in acl["policies"].as_array().unwrap() {
+                let rules = p["rules"].as_array().unwrap();
+                assert!(!rules.is_empty(), "{p}");
+                for r in rules {
+                    assert!(rule_ids.contains(&r.as_str().unwrap()), "{p} names an unknown rule {r}");
+                }
+            }
+            let policy = |id: &str| {
+                acl["policies"]
+                    .as_array()
+                    .unwrap()
+                    .iter()
+                    .find(|p| p["id"] == id)
+                    .cloned()
+            };
+            assert_eq!(policy("actor").is_some(), own.is_empty());
+            if let Some(p) = policy("actor-7") {
+                let rules: Vec<&str> = p["rules"]
+                    .as_array()
+                    .unwrap()
+                    .iter()
+                    .map(|r| r.as_str().unwrap())
+                    .collect();
+                assert!(
+                    rules.contains(&"actor-7-publish") && rules.contains(&"actor-follow"),
+                    "{p}"
+                );
+                assert!(
+                    !rules.contains(&"actor-publish") && !rules.contains(&"actor-1-publish"),
+                    "{p}"
+                );
+            }
+            let mut c = zenoh::Config::default();
+            c.insert_json5("access_control", &acl.to_string()).unwrap();
         }
-        let mut c = zenoh::Config::default();
-        c.insert_json5("access_control", &acl.to_string()).unwrap();
     }
 
     #[test]
     fn init_writes_every_file_once_and_refuses_to_overwrite() {
         let dir = std::env::temp_dir().join(format!("orla-keys-test-{}", std::process::id()));
         let _ = std::fs::remove_dir_all(&dir);
-        let files = init(&dir, &["node1".into()]).unwrap();
+        let files = init(&dir, &["node1".into()], None).unwrap();
         assert_eq!(files.len(), 2 + 3 * RoleKind::ALL.len());
         let keys = KeysDir::new(&dir);
         for kind in RoleKind::ALL {
-            for f in keys.needed_by(kind) {
+            for f in keys.needed_by(kind.name()) {
                 assert!(f.is_file(), "{}", f.display());
             }
         }
         let users = std::fs::read_to_string(keys.users()).unwrap();
         assert_eq!(users.lines().count(), RoleKind::ALL.len());
-        let e = init(&dir, &[]).unwrap_err().to_string();
+        let e = init(&dir, &[], None).unwrap_err().to_string();
         assert!(e.contains("already holds keys"), "{e}");
         let mut c = zenoh::Config::default();
-        SecureProfile {
-            dir: dir.clone(),
-            kind: RoleKind::Router,
-        }
-        .apply(&mut c)
-        .unwrap();
+        SecureProfile::new(&dir, RoleKind::Router).apply(&mut c).unwrap();
         assert_eq!(c.get_json("transport/link/tls/enable_mtls").unwrap(), "true");
         std::fs::remove_dir_all(&dir).unwrap();
-        let e = SecureProfile {
-            dir,
-            kind: RoleKind::Actor,
-        }
-        .apply(&mut c)
-        .unwrap_err()
-        .to_string();
+        let e = SecureProfile::new(&dir, RoleKind::Actor)
+            .apply(&mut c)
+            .unwrap_err()
+            .to_string();
         assert!(e.contains("ca.pem is missing"), "{e}");
+    }
+
+    #[test]
+    fn per_actor_keys_give_each_actor_its_own_identity_and_refuse_an_id_they_do_not_cover() {
+        let dir = std::env::temp_dir().join(format!("orla-keys-own-{}", std::process::id()));
+        let _ = std::fs::remove_dir_all(&dir);
+        let files = init(&dir, &[], Some(3)).unwrap();
+        assert_eq!(files.len(), 2 + 3 * (RoleKind::ALL.len() - 1 + 3));
+        let keys = KeysDir::new(&dir);
+        assert_eq!(keys.own_actor_ids().unwrap(), vec![0, 1, 2]);
+        assert!(!keys.certificate("actor").exists());
+        let actor = |id| SecureProfile {
+            actor_id: id,
+            ..SecureProfile::new(&dir, RoleKind::Actor)
+        };
+        assert_eq!(actor(Some(2)).identity().unwrap(), "actor-2");
+        let mut c = zenoh::Config::default();
+        actor(Some(1)).apply(&mut c).unwrap();
+        assert_eq!(c.get_json("transport/auth/usrpwd/user").unwrap(), "\"actor-1\"");
+        let e = actor(Some(3)).apply(&mut c).unwrap_err().to_string();
+        assert!(
+            e.contains("no identity for actor 3") && e.contains("actors 0..=2"),
+            "{e}"
+        );
+        let e = actor(None).apply(&mut c).unwrap_err().to_string();
+        assert!(e.contains("actor.pem is missing"), "{e}");
+        let e = init(&dir.join("none"), &[], Some(0)).unwrap_err().to_string();
+        assert!(e.contains("--actors 0"), "{e}");
+        std::fs::remove_dir_all(&dir).unwrap();
     }
 }

@@ -91,6 +91,17 @@ impl ZenohArgs {
         let mut a = self.clone();
         if let Some(p) = &mut a.secure {
             p.kind = kind;
+            p.actor_id = None;
+        }
+        a
+    }
+
+    /// The same flags for training actor `id`, which proves it is that actor where the keys give
+    /// actors their own identities (`orla keys init --actors`).
+    pub fn as_actor(&self, id: u32) -> Self {
+        let mut a = self.as_kind(crate::secure::RoleKind::Actor);
+        if let Some(p) = &mut a.secure {
+            p.actor_id = Some(id);
         }
         a
     }

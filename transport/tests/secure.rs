@@ -18,19 +18,21 @@ struct Secure {
 
 impl Secure {
     fn start(name: &str) -> Secure {
+        Self::start_with(name, None)
+    }
+
+    /// A router over keys made with `own_actors` (`orla keys init --actors`).
+    fn start_with(name: &str, own_actors: Option<u32>) -> Secure {
         let keys = std::env::temp_dir().join(format!("orla-secure-{name}-{}", std::process::id()));
         let _ = std::fs::remove_dir_all(&keys);
-        secure::init(&keys, &[]).unwrap();
+        secure::init(&keys, &[], own_actors).unwrap();
         let port = orla_transport::router::free_local_port().unwrap();
         let endpoint = format!("tls/localhost:{port}");
         let router = open(
             &ZenohArgs {
                 mode: Some(Mode::Router),
                 listen: vec![endpoint.clone()],
-                secure: Some(SecureProfile {
-                    dir: keys.clone(),
-                    kind: RoleKind::Router,
-                }),
+                secure: Some(SecureProfile::new(&keys, RoleKind::Router)),
                 ..ZenohArgs::default()
             },
             Mode::Router,
@@ -47,16 +49,22 @@ impl Secure {
         ZenohArgs {
             mode: Some(Mode::Client),
             connect: vec![self.endpoint.clone()],
-            secure: Some(SecureProfile {
-                dir: keys.to_path_buf(),
-                kind,
-            }),
+            secure: Some(SecureProfile::new(keys, kind)),
             ..ZenohArgs::default()
         }
     }
 
     fn client(&self, kind: RoleKind) -> zenoh::Session {
         open(&self.client_args(kind, &self.keys), Mode::Client).unwrap()
+    }
+
+    /// A training actor proving it is actor `id`.
+    fn actor(&self, id: u32) -> zenoh::Session {
+        open(
+            &self.client_args(RoleKind::Actor, &self.keys).as_actor(id),
+            Mode::Client,
+        )
+        .unwrap()
     }
 }
 
@@ -337,4 +345,77 @@ fn a_python_zenoh_client_with_actor_credentials_is_refused_weights_credit_and_ev
         .unwrap();
     assert_eq!(out.status.code(), Some(3), "{}", String::from_utf8_lossy(&out.stdout));
     std::fs::remove_dir_all(&wrong).unwrap();
+}
+
+#[test]
+fn with_per_actor_keys_an_actor_puts_experience_metrics_and_its_token_only_under_its_own_id() {
+    let s = Secure::start_with("own-actors", Some(2));
+    let learner = s.client(RoleKind::Learner);
+    let (_own, own) = listen(&learner, "orla/run/experience/0/0");
+    let (_other, other) = listen(&learner, "orla/run/experience/1/1");
+    let watcher = s.client(RoleKind::Watcher);
+    let (_m0, metrics0) = listen(&watcher, "orla/run/metrics/actor/0");
+    let (_m1, metrics1) = listen(&watcher, "orla/run/metrics/actor/1");
+    let actor0 = s.actor(0);
+    let actor1 = s.actor(1);
+    // Positive controls: each actor's own keys.
+    assert!(arrives(&actor0, "orla/run/experience/0/0", b"actor 0's chunk", &own));
+    assert!(arrives(&actor1, "orla/run/experience/1/1", b"actor 1's chunk", &other));
+    assert!(arrives(
+        &actor0,
+        "orla/run/metrics/actor/0",
+        b"actor 0's metrics",
+        &metrics0
+    ));
+    // Another actor's keys, whatever the instance.
+    assert!(blocked(&actor0, "orla/run/experience/1/1", b"forged chunk", &other));
+    assert!(blocked(&actor1, "orla/run/experience/0/0", b"forged chunk", &own));
+    assert!(blocked(
+        &actor0,
+        "orla/run/metrics/actor/1",
+        b"forged metrics",
+        &metrics1
+    ));
+    // Liveliness: actor 0 may declare its own token, not actor 1's.
+    let seen = |key: &'static str| {
+        let (tx, rx) = mpsc::channel();
+        let sub = learner
+            .liveliness()
+            .declare_subscriber(key)
+            .callback(move |s| {
+                let _ = tx.send(s.key_expr().to_string());
+            })
+            .wait()
+            .unwrap();
+        (sub, rx)
+    };
+    let (_t0, token0) = seen("orla/run/alive/actor/0");
+    let (_t1, token1) = seen("orla/run/alive/actor/1");
+    let _mine = actor0
+        .liveliness()
+        .declare_token("orla/run/alive/actor/0")
+        .wait()
+        .unwrap();
+    assert!(
+        token0.recv_timeout(ARRIVES).is_ok(),
+        "actor 0's own token did not arrive"
+    );
+    let _forged = actor0
+        .liveliness()
+        .declare_token("orla/run/alive/actor/1")
+        .wait()
+        .unwrap();
+    assert!(
+        token1.recv_timeout(REFUSED).is_err(),
+        "actor 0 declared actor 1's token"
+    );
+    // An actor id the keys do not cover is refused before it connects, with the ids there are.
+    let Err(e) = open(&s.client_args(RoleKind::Actor, &s.keys).as_actor(2), Mode::Client) else {
+        panic!("actor 2 has no keys but connected");
+    };
+    let e = e.to_string();
+    assert!(
+        e.contains("no identity for actor 2") && e.contains("actors 0..=1"),
+        "{e}"
+    );
 }

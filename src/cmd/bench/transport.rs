@@ -103,15 +103,10 @@ fn sample_chunk(seq: u64) -> Result<ExperienceChunk> {
 pub fn run(report: &Report, seconds: f64, secure: bool) -> Result<()> {
     use orla_transport::secure::{RoleKind, SecureProfile};
     let keys = std::env::temp_dir().join(format!("orla-bench-keys-{}", std::process::id()));
-    let profile = |kind| {
-        secure.then(|| SecureProfile {
-            dir: keys.clone(),
-            kind,
-        })
-    };
+    let profile = |kind| secure.then(|| SecureProfile::new(&keys, kind));
     if secure {
         let _ = std::fs::remove_dir_all(&keys);
-        orla_transport::secure::init(&keys, &[])?;
+        orla_transport::secure::init(&keys, &[], None)?;
     }
     let report = &report.renamed("transport/", if secure { "transport-secure/" } else { "transport/" });
     let port = router::free_local_port()?;
