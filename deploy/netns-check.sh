@@ -5,7 +5,7 @@
 # back), then kills host A's router with SIGKILL and restarts it (every role reconnects), and
 # requires the run to finish with its final evaluation. It prints how long each phase took.
 #
-#   deploy/netns-check.sh [FRAMES]      (root; ORLA: the binary, default target/release/orla)
+#   [KEEP=1] deploy/netns-check.sh [FRAMES]      (root; ORLA: the binary, default target/release/orla)
 #
 # Exit status: 0 the run survived; 1 it did not (the logs are kept and named); 77 not root or no
 # `ip` (skipped, with a message).
@@ -96,4 +96,4 @@ finals=$(grep -c "\"frames\":$frames\|\"frames\":$(( frames + 1 ))" "$work/run/e
 last=$(tail -n 1 "$work/run/eval.jsonl" | sed -n 's/^{"frames":\([0-9]*\).*/\1/p')
 (( ${last:-0} >= frames )) || fail "no final evaluation (last eval at ${last:-none} frames)"
 echo "netns-check: the run finished ($(frames_now) frames) with its final evaluation, $((SECONDS - t0)) s after the router restart phase"
-rm -rf "$work"
+if [[ -n "${KEEP:-}" ]]; then echo "netns-check: kept $work"; else rm -rf "$work"; fi

@@ -181,31 +181,37 @@ def test_the_extractor_refuses_a_game_that_lists_no_objects(orla_bin, server_env
     assert not (tmp_path / "x" / "data" / "dataset.json").exists()
 
 
-@pytest.mark.parametrize("mode", [["--serial"], []], ids=["serial", "distributed"])
-def test_training_on_a_gymnasium_env(orla_bin, server_env, tmp_path, mode):
-    config = tmp_path / "toy.toml"
+def toy_config(tmp_path, name, train, test, frames):
+    """A CNN-DQN run of ``frames`` frames on the toy instances, evaluated at the middle and end."""
+    config = tmp_path / f"{name}.toml"
     config.write_text(
         f"""
 [run]
-name = "toy-cnn-dqn"
+name = "{name}"
 seed = 0
 out_dir = "{tmp_path}"
 [env]
 domain = "gym"
-train = ["{TOY},best_return=1"]
-test = ["{TOY},best_return=1,frameskip=2"]
+train = {json.dumps(train)}
+test = {json.dumps(test)}
 [method]
 kind = "cnn"
 algo = "dqn"
 [train]
-frames = 600
-eval_every = 300
+frames = {frames}
+eval_every = {frames // 2}
 eval_episodes = 2
 baseline_episodes = 2
 [dqn]
 learning_starts = 100
 """
     )
+    return config
+
+
+@pytest.mark.parametrize("mode", [["--serial"], []], ids=["serial", "distributed"])
+def test_training_on_a_gymnasium_env(orla_bin, server_env, tmp_path, mode):
+    config = toy_config(tmp_path, "toy-cnn-dqn", [f"{TOY},best_return=1"], [f"{TOY},best_return=1,frameskip=2"], 600)
     out = subprocess.run(
         # Distributed: the in-process cluster, each actor and the eval actor with its own server.
         [str(orla_bin), "train", "--config", str(config), *mode, "--threads", "1"],
@@ -219,3 +225,38 @@ learning_starts = 100
     expected = {canonical_spec(f"{TOY},best_return=1"), canonical_spec(f"{TOY},best_return=1,frameskip=2")}
     assert {r["env"] for r in records} == expected
     assert all(r["frames"] > 0 and r["oracle"] == 1.0 for r in records)
+
+
+# An actor's server that dies (exit status 9) after 450 steps: the baselines and evaluations of
+# 2 episodes of at most 200 steps each stay below that, the actor's 1,200 frames do not.
+DIES = "gym:toy_env:ToyDies-v0,best_return=1"
+TOY_TEST = "gym:toy_env:Toy-v0,best_return=1"
+
+
+def test_an_actor_whose_server_dies_ends_a_one_process_run_with_an_error_that_names_it(orla_bin, server_env, tmp_path):
+    config = toy_config(tmp_path, "toy-dies", [DIES], [TOY_TEST], 1200)
+    out = subprocess.run(
+        [str(orla_bin), "train", "--config", str(config), "--threads", "1"],
+        capture_output=True, text=True, env=server_env, timeout=300,
+    )
+    assert out.returncode != 0
+    assert "every training actor failed" in out.stderr, out.stderr[-3000:]
+    assert DIES in out.stderr and "orla.envserver" in out.stderr and "exit status: 9" in out.stderr, out.stderr[-3000:]
+
+
+def test_an_actor_process_whose_server_dies_is_restarted_and_the_run_finishes(orla_bin, server_env, tmp_path):
+    config = toy_config(tmp_path, "toy-dies", [DIES], [TOY_TEST], 1200)
+    run_dir = tmp_path / "launched"
+    launch = TESTS.parents[1] / "deploy" / "launch.sh"
+    out = subprocess.run(
+        [str(launch), str(config), "--run-dir", str(run_dir)],
+        capture_output=True, text=True, env={**server_env, "ORLA": str(orla_bin)}, timeout=400,
+    )
+    assert out.returncode == 0, out.stderr[-3000:]
+    restarts = (run_dir / "logs" / "launch.log").read_text()
+    assert "actor 0 exited with status 1: restart 1" in restarts, restarts
+    actor_log = (run_dir / "logs" / "actor-0.log").read_text()
+    assert "exit status: 9" in actor_log and DIES in actor_log, actor_log[-3000:]
+    records = [json.loads(line) for line in (run_dir / "eval.jsonl").read_text().splitlines()]
+    assert max(r["frames"] for r in records) >= 1200, records
+    assert {r["env"] for r in records if r["frames"] >= 1200} == {canonical_spec(DIES), canonical_spec(TOY_TEST)}
