@@ -103,7 +103,7 @@ learner_cmd() {
 }
 
 if [[ -z "$connect" ]]; then
-  supervise router "$logs/router.log" -1 "$orla" router --listen "$endpoint" "${security[@]}"
+  supervise router "$logs/router.log" -1 "$orla" router --listen "$endpoint" --run-id "$run_id" "${security[@]}"
 fi
 learner_restarts=-1
 [[ $restart_learner -eq 0 ]] && learner_restarts=0

@@ -47,10 +47,10 @@ common=(--config "$here/configs/column-balls/ggat-dqn.toml" --run-id "$run" --se
   --set train.baseline_episodes=2 --set train.log_every=1000 --set train.checkpoint_every=10000
   --set distributed.final_eval_timeout_s=120)
 in_ns() { local ns=$1 log=$2; shift 2; ip netns exec "$ns" "$@" >>"$work/$log" 2>&1 & pids+=($!); }
-router_a() { in_ns "$a" router-a.log "$orla" router --secure "$work/keys" --listen "tls/$ip_a:7447"; router_a_pid=$!; }
+router_a() { in_ns "$a" router-a.log "$orla" router --secure "$work/keys" --listen "tls/$ip_a:7447" --run-id "$run"; router_a_pid=$!; }
 
 router_a
-in_ns "$b" router-b.log "$orla" router --secure "$work/keys" --listen "tls/$ip_b:7447" --connect "tls/$ip_a:7447"
+in_ns "$b" router-b.log "$orla" router --secure "$work/keys" --listen "tls/$ip_b:7447" --connect "tls/$ip_a:7447" --run-id "$run"
 in_ns "$a" learner.log "$orla" learner "${common[@]}" --run-dir "$work/run" --connect "tls/$ip_a:7447"
 learner_pid=$!
 for i in 0 1 2; do
@@ -73,6 +73,11 @@ wait_frames() {
 
 t_start=$(wait_frames 5000 120)
 echo "netns-check: training across the hosts: 5,000 frames after ${t_start} s"
+# A watcher on host B sees both routers, each with a link to the other.
+view=$(ip netns exec "$b" "$orla" watch --once --run-id "$run" --secure "$work/keys" --connect "tls/$ip_b:7447" 2>>"$work/watch.log") \
+  || fail "orla watch saw no learner"
+[[ $(grep -c "^  router .*routers [0-9a-f]\{8\} (tls/" <<<"$view") -eq 2 ]] || fail "the watcher did not see two linked routers: $view"
+echo "netns-check: the watcher sees both routers linked: $(grep "^  router" <<<"$view" | tr -s ' ' | paste -sd ';')"
 
 ip -n "$b" link set "vb$tag" down
 at_cut=$(frames_now); sleep 20

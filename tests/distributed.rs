@@ -741,6 +741,10 @@ fn the_secure_profile_runs_separate_processes_over_tls_and_orla_train_in_one() {
 
     // Router, learner, three actors and the eval actor, each a process proving its role over TLS.
     let port = free_port();
+    // Long enough (about 10 s) for the watcher below to see it running.
+    let mut run = Run::new("secure", &format!("tls/localhost:{port}"), &out.join("run"), 12000);
+    run.flags = vec!["--secure".into(), keys_arg.clone()];
+    // With the run's id the router publishes its own line (its sessions, from its admin space).
     let _router = Proc::start(
         "router",
         &[
@@ -749,11 +753,10 @@ fn the_secure_profile_runs_separate_processes_over_tls_and_orla_train_in_one() {
             keys_arg.clone(),
             "--listen".into(),
             format!("tls/localhost:{port}"),
+            "--run-id".into(),
+            run.id.clone(),
         ],
     );
-    // Long enough (about 10 s) for the watcher below to see it running.
-    let mut run = Run::new("secure", &format!("tls/localhost:{port}"), &out.join("run"), 12000);
-    run.flags = vec!["--secure".into(), keys_arg.clone()];
     let mut learner = run.learner();
     let _actors: Vec<Proc> = (0..3).map(|i| run.actor(i)).collect();
     let _eval = run.eval_actor();
@@ -773,6 +776,10 @@ fn the_secure_profile_runs_separate_processes_over_tls_and_orla_train_in_one() {
     // The metrics lines stay in the view even if this short run ends while the watcher listens.
     assert!(
         view.contains("learner/0: frames") && view.contains("actor 0 (instance 0): frames"),
+        "{view}"
+    );
+    assert!(
+        view.contains("router ") && view.contains(" clients, 0 peers, routers none"),
         "{view}"
     );
     assert!(

@@ -89,6 +89,13 @@ pub fn run_local(
     let router_session =
         orla_transport::open(&router_args, Mode::Router).map_err(|e| ClusterError::Router(e.to_string()))?;
     tracing::info!(listen = ?router_args.listen, run = %run.learner.run_id, "embedded router up");
+    let router_metrics = {
+        let (session, run_id, shutdown) = (router_session.clone(), run.learner.run_id.clone(), shutdown.clone());
+        thread::Builder::new()
+            .name("router-metrics".into())
+            .spawn(move || router::publish_metrics(&session, &run_id, &shutdown))
+            .map_err(|e| ClusterError::Router(format!("cannot start the router's metrics thread: {e}")))?
+    };
 
     let (tx, rx) = mpsc::channel::<Finished>();
     let client = ZenohArgs {
@@ -108,6 +115,7 @@ pub fn run_local(
     for h in handles {
         let _ = h.join();
     }
+    let _ = router_metrics.join();
     let _ = router_session.close().wait();
     result
 }

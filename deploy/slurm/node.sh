@@ -25,16 +25,17 @@ while [[ $# -gt 0 ]]; do
 done
 common=("$@")
 rank=${SLURM_PROCID:?node.sh runs as a task of srun}
-security=()
+security=(); run_id=()
 for ((a = 0; a < ${#common[@]}; a++)); do
   [[ "${common[a]}" == "--secure" ]] && security=(--secure "${common[a + 1]}")
+  [[ "${common[a]}" == "--run-id" ]] && run_id=(--run-id "${common[a + 1]}")
 done
 # shellcheck source=deploy/supervise.sh
 source "$(dirname "$0")/../supervise.sh"
 
 node=$(hostname -s)
 supervise "router $node" "$logs/router-$node.log" -1 "$orla" router \
-  --listen "$scheme/localhost:$port" --connect "$scheme/$head:$port" "${security[@]}"
+  --listen "$scheme/localhost:$port" --connect "$scheme/$head:$port" "${run_id[@]}" "${security[@]}"
 mine=0
 for i in "${instances[@]}"; do
   for ((j = 0; j < per; j++)); do

@@ -119,7 +119,8 @@ learner_cmd() {
 }
 
 t0=$SECONDS
-supervise router "$logs/router-$head.log" -1 "$orla" router --listen "$scheme/0.0.0.0:$port" "${security[@]}"
+supervise router "$logs/router-$head.log" -1 "$orla" router --listen "$scheme/0.0.0.0:$port" --run-id "$run_id" \
+  "${security[@]}"
 supervise learner "$logs/learner.log" -1 learner_cmd
 learner=${pids[-1]}
 common=(--config "$config" "${common[@]}")

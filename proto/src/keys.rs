@@ -7,7 +7,8 @@
 //! | `orla/<run>/weights/latest` | [`crate::Weights`] | learner (queryable, for late joiners) |
 //! | `orla/<run>/credit` | [`crate::Credit`] | learner |
 //! | `orla/<run>/eval/<actor>` | [`crate::EvalResult`] | eval actors |
-//! | `orla/<run>/metrics/<role>/<id>` | JSON object | the learner (`metrics/learner/0`, each metrics.jsonl line) |
+//! | `orla/<run>/metrics/<role>/<id>` | JSON object | the learner (`metrics/learner/0`, each metrics.jsonl line), actors, eval actors, extractors |
+//! | `orla/<run>/metrics/router/<zid>` | JSON object | routers started with the run's id (their sessions and links) |
 //! | `orla/<run>/alive/<role>/<id>` | liveliness token | actors, eval actors, extractors |
 //! | `orla/<run>/alive/learner/<incarnation>` | liveliness token | the learner (see [`crate::Credit::incarnation`]) |
 //! | `orla/<run>/heartbeat/<role>/<id>` | [`crate::Heartbeat`] | reserved (unused) |
@@ -112,6 +113,12 @@ impl RunId {
         format!("{ROOT}/{self}/metrics/{}/{id}", role.as_str())
     }
 
+    /// `orla/<run>/metrics/router/<zid>`: a router's own line (a router has a Zenoh id, not an
+    /// orla one).
+    pub fn router_metrics(&self, zid: &str) -> String {
+        format!("{ROOT}/{self}/metrics/router/{zid}")
+    }
+
     /// All metrics of the run.
     pub fn metrics_all(&self) -> String {
         format!("{ROOT}/{self}/metrics/**")
@@ -201,6 +208,7 @@ mod tests {
         assert_eq!(r.eval_all(), "orla/cb-1/eval/**");
         assert_eq!(r.metrics(Role::Learner, 0), "orla/cb-1/metrics/learner/0");
         assert_eq!(r.metrics_all(), "orla/cb-1/metrics/**");
+        assert_eq!(r.router_metrics("a1b2"), "orla/cb-1/metrics/router/a1b2");
         assert_eq!(r.alive(Role::EvalActor, 3), "orla/cb-1/alive/eval/3");
         assert_eq!(r.alive_all(), "orla/cb-1/alive/**");
         assert_eq!(r.heartbeat(Role::Actor, 1), "orla/cb-1/heartbeat/actor/1");

@@ -3,10 +3,11 @@
 
 use std::path::PathBuf;
 
-use anyhow::Result;
+use anyhow::{Context, Result};
 use clap::Args;
 use orla_actor::{ActorRole, ActorSettings};
 use orla_learner::distributed;
+use orla_proto::RunId;
 use orla_transport::secure::RoleKind;
 use orla_transport::{router, Mode, Shutdown};
 use zenoh::Wait;
@@ -18,15 +19,20 @@ use super::signals::stop_on_signals;
 /// Arguments of `orla router`.
 #[derive(Args)]
 pub struct RouterArgs {
+    /// Publish this router's sessions and links every 2 s on `orla/<run>/metrics/router/<zid>`
+    /// (for `orla watch`).
+    #[arg(long)]
+    run_id: Option<String>,
     #[command(flatten)]
     zenoh: ZenohFlags,
 }
 
 /// Run `orla router` until Ctrl-C.
 pub fn router(a: RouterArgs) -> Result<()> {
+    let run = a.run_id.as_deref().map(RunId::new).transpose().context("--run-id")?;
     let shutdown = Shutdown::new();
     stop_on_signals(&shutdown);
-    router::run(&a.zenoh.args(RoleKind::Router), &shutdown)?;
+    router::run(&a.zenoh.args(RoleKind::Router), run.as_ref(), &shutdown)?;
     Ok(())
 }
 

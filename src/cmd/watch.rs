@@ -12,6 +12,7 @@ use orla_actor::metrics::{ActorMetrics, EvalMetrics};
 use orla_extractor::service::ExtractorMetrics;
 use orla_learner::records::MetricsLine;
 use orla_proto::{Role, RunId};
+use orla_transport::router::RouterMetrics;
 use orla_transport::secure::RoleKind;
 use orla_transport::wire::{self, Membership};
 use orla_transport::{Mode, Shutdown};
@@ -52,6 +53,7 @@ struct Seen {
     actors: BTreeMap<String, ActorMetrics>,
     extractors: BTreeMap<String, ExtractorMetrics>,
     evals: BTreeMap<String, EvalMetrics>,
+    routers: BTreeMap<String, RouterMetrics>,
 }
 
 /// Run `orla watch` until Ctrl-C (or once).
@@ -94,6 +96,9 @@ pub fn run(a: WatchArgs) -> Result<()> {
                     }),
                     r if r == Role::Extractor.as_str() => serde_json::from_slice(&bytes).map(|v| {
                         s.extractors.insert(key, v);
+                    }),
+                    "router" => serde_json::from_slice(&bytes).map(|v| {
+                        s.routers.insert(key, v);
                     }),
                     _ => return,
                 };
@@ -196,6 +201,24 @@ fn view(run: &RunId, s: &Seen) -> String {
             x.id, x.queries_per_s, x.frames_per_s, x.mean_batch_frames, x.mean_detect_ms, x.answered, x.garbage, x.refused
         ));
     }
+    for r in s.routers.values() {
+        let links: Vec<String> = r
+            .routers
+            .iter()
+            .map(|l| format!("{} ({})", short(&l.zid), l.links.join(", ")))
+            .collect();
+        out.push_str(&format!(
+            "  router {}: {} clients, {} peers, routers {}\n",
+            short(&r.zid),
+            r.clients,
+            r.peers,
+            if links.is_empty() {
+                "none".to_string()
+            } else {
+                links.join("; ")
+            }
+        ));
+    }
     for a in s.actors.values() {
         out.push_str(&format!(
             "  actor {} (instance {}): frames {} ({:.0}/s), chunk send {:.2} ms, weights {} ({:.1} s old), refused {} credit {} weights\n",
@@ -203,4 +226,9 @@ fn view(run: &RunId, s: &Seen) -> String {
         ));
     }
     out
+}
+
+/// The first 8 characters of a Zenoh id, enough to tell a run's routers apart.
+fn short(zid: &str) -> &str {
+    zid.get(..8).unwrap_or(zid)
 }

@@ -150,6 +150,11 @@ pub fn orla_defaults(mode: Mode, with_endpoints: bool) -> Result<zenoh::Config> 
     let mut c = zenoh::Config::default();
     set(&mut c, "mode", format!("\"{}\"", mode.as_str()))?;
     set(&mut c, "scouting/multicast/enabled", "false".into())?;
+    if mode == Mode::Router {
+        // A router reads its own sessions and links from its admin space (`router::publish_metrics`);
+        // under `--secure` no client may query it (the access control allows `orla/**` only).
+        set(&mut c, "adminspace/enabled", "true".into())?;
+    }
     // `Block` sends close the whole transport after 5 s without queue progress (zenoh's default):
     // on a loaded 2-core machine a learner busy with a CNN update can stall its receive side that
     // long. A minute keeps the link.
