@@ -8,7 +8,8 @@
 #           --instances "I0 I1 ..." --logs DIR -- ROLE_ARGS...
 set -euo pipefail
 
-launcher="node.sh[$(hostname -s)]"
+node=${SLURMD_NODENAME:-$(hostname -s)}
+launcher="node.sh[$node]"
 while [[ $# -gt 0 ]]; do
   case "$1" in
     --orla) orla=$2; shift 2 ;;
@@ -33,7 +34,7 @@ done
 # shellcheck source=deploy/supervise.sh
 source "$(dirname "$0")/../supervise.sh"
 
-node=$(hostname -s)
+
 supervise "router $node" "$logs/router-$node.log" -1 "$orla" router \
   --listen "$scheme/localhost:$port" --connect "$scheme/$head:$port" "${run_id[@]}" "${security[@]}"
 mine=0

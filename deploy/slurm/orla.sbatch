@@ -143,7 +143,7 @@ else
   srun --nodes="$workers" --ntasks="$workers" --ntasks-per-node=1 --relative=1 --kill-on-bad-exit=0 \
     bash "$home/deploy/slurm/node.sh" --orla "$orla" --head "$head" --port "$port" --scheme "$scheme" \
     --workers "$workers" --per "$per" --instances "${ids[*]}" --logs "$logs" -- "${common[@]}" \
-    >>"$logs/launch.log" 2>&1 &
+    >>"$logs/srun.log" 2>&1 &
   pids+=($!)
 fi
 say "job $SLURM_JOB_ID, run $run_id in $run_dir: router $scheme/$head:$port, ${#instances[@]} instances x $per actors on ${#nodes[@]} node(s), logs in $logs"
