@@ -28,12 +28,11 @@ net=10.89.$(( tag % 250 ))
 bridge=ob$tag
 work=$(mktemp -d /tmp/orla-slurm2-XXXXXX)
 chmod 755 "$work"
-daemons=()
+# shellcheck source=deploy/slurm/cluster.sh
+source "$here/deploy/slurm/cluster.sh"
 hosts_line="# orla slurm two-node check $tag"
 cleanup() {
-  [[ -f "$work/conf/slurm.conf" ]] && SLURM_CONF=$work/conf/slurm.conf scancel --quiet --user=root 2>/dev/null || true
-  for p in "${daemons[@]}"; do { kill -TERM "$p" && sleep 1 && kill -KILL "$p"; } 2>/dev/null || true; done
-  for p in "${daemons[@]}"; do wait "$p" 2>/dev/null || true; done
+  stop_cluster
   sed -i "/$hosts_line/d" /etc/hosts
   for n in 1 2; do ip netns del "o$tag-n$n" 2>/dev/null || true; done
   ip link del "$bridge" 2>/dev/null || true
@@ -60,45 +59,10 @@ for n in 1 2; do
   echo "$net.1$n n$tag-$n $hosts_line" >>/etc/hosts
 done
 
-mkdir -p "$work/munge" "$work/state" "$work/conf"
-chmod 700 "$work/munge"
-mungekey --create --keyfile="$work/munge/munge.key" 2>/dev/null || fail "mungekey could not make a key"
-munged --foreground --force --key-file="$work/munge/munge.key" --socket="$work/munge/munge.socket" \
-  --pid-file="$work/munge/munged.pid" --log-file="$work/munged.log" --seed-file="$work/munge/seed" \
-  >>"$work/munged.log" 2>&1 &
-daemons+=($!)
-resources=$(slurmd -C | head -n 1 | sed 's/^NodeName=[^ ]* //; s/ UpTime.*//')
-cat >"$work/conf/slurm.conf" <<EOF
-ClusterName=orlatwo
-SlurmctldHost=$(hostname -s)($net.1)
-SlurmUser=root
-SlurmdUser=root
-AuthType=auth/munge
-CredType=cred/munge
-AuthInfo=socket=$work/munge/munge.socket
-SlurmctldPort=16917
-SlurmdPort=16918
-StateSaveLocation=$work/state
-SlurmdSpoolDir=$work/spool-%n
-SlurmctldPidFile=$work/slurmctld.pid
-SlurmdPidFile=$work/slurmd-%n.pid
-SlurmctldLogFile=$work/slurmctld.log
-SlurmdLogFile=$work/slurmd-%n.log
-ProctrackType=proctrack/linuxproc
-TaskPlugin=task/none
-SelectType=select/cons_tres
-SelectTypeParameters=CR_Core
-MpiDefault=none
-ReturnToService=2
-JobCompType=jobcomp/none
-AccountingStorageType=accounting_storage/none
-JobAcctGatherType=jobacct_gather/none
-NodeName=n$tag-1 NodeAddr=$net.11 $resources State=UNKNOWN
-NodeName=n$tag-2 NodeAddr=$net.12 $resources State=UNKNOWN
-PartitionName=two Nodes=n$tag-1,n$tag-2 Default=YES MaxTime=INFINITE State=UP OverSubscribe=FORCE
-EOF
-export SLURM_CONF=$work/conf/slurm.conf
-for _ in $(seq 50); do [[ -S "$work/munge/munge.socket" ]] && break; sleep 0.1; done
+start_munge || fail "munged did not start"
+resources=$(node_resources)
+write_slurm_conf orlatwo "$(hostname -s)($net.1)" 16917 16918 \
+  "NodeName=n$tag-1 NodeAddr=$net.11 $resources" "NodeName=n$tag-2 NodeAddr=$net.12 $resources"
 slurmctld -D -i -f "$SLURM_CONF" >>"$work/slurmctld.log" 2>&1 &
 daemons+=($!)
 for n in 1 2; do
@@ -106,10 +70,7 @@ for n in 1 2; do
   daemons+=($!)
 done
 t0=$SECONDS
-until [[ $(sinfo -h -N -o '%T' 2>/dev/null | grep -Ec '^(idle|mixed)') -eq 2 ]]; do
-  (( SECONDS - t0 > 60 )) && fail "the two nodes did not come up in 60 s ($(sinfo -h -N -o '%N %T' 2>&1 | paste -sd ' '))"
-  sleep 0.5
-done
+wait_nodes 2 60 || fail "the two nodes did not come up in 60 s ($(sinfo -h -N -o '%N %T' 2>&1 | paste -sd ' '))"
 echo "slurm-two-nodes: two-node cluster up in $((SECONDS - t0)) s"
 
 t0=$SECONDS

@@ -26,12 +26,9 @@ done
 
 work=$(mktemp -d /tmp/orla-slurm-XXXXXX)
 chmod 755 "$work"
-daemons=()
-cleanup() {
-  [[ -f "$work/conf/slurm.conf" ]] && SLURM_CONF=$work/conf/slurm.conf scancel --quiet --user=root 2>/dev/null || true
-  for p in "${daemons[@]}"; do { kill -TERM "$p" && sleep 1 && kill -KILL "$p"; } 2>/dev/null || true; done
-  for p in "${daemons[@]}"; do wait "$p" 2>/dev/null || true; done
-}
+# shellcheck source=deploy/slurm/cluster.sh
+source "$here/deploy/slurm/cluster.sh"
+cleanup() { stop_cluster; }
 trap cleanup EXIT
 fail() {
   echo "slurm-check: FAILED: $*; logs in $work" >&2
@@ -39,63 +36,21 @@ fail() {
   trap - EXIT; cleanup; exit 1
 }
 
-# munge: a fresh key and a private socket, so a system munged (if any) is left alone.
-mkdir -p "$work/munge" "$work/state" "$work/spool" "$work/conf" "$work/jobs"
-chmod 700 "$work/munge"
-mungekey --create --keyfile="$work/munge/munge.key" 2>/dev/null || fail "mungekey could not make a key"
-munged --foreground --force --key-file="$work/munge/munge.key" --socket="$work/munge/munge.socket" \
-  --pid-file="$work/munge/munged.pid" --log-file="$work/munged.log" --seed-file="$work/munge/seed" \
-  >>"$work/munged.log" 2>&1 &
-daemons+=($!)
-
+mkdir -p "$work/jobs"
+start_munge || fail "munged did not start"
 # Ports nothing listens on yet, for slurmctld and slurmd.
 port_taken() { (exec 3<>"/dev/tcp/127.0.0.1/$1") 2>/dev/null; }
 ctl_port=16817; while port_taken "$ctl_port"; do ctl_port=$((ctl_port + 2)); done
-node_port=$((ctl_port + 1))
 host=$(hostname -s)
-node_line=$(slurmd -C | head -n 1)
-[[ "$node_line" == NodeName=* ]] || fail "slurmd -C printed no node line"
-cat >"$work/conf/slurm.conf" <<EOF
-ClusterName=orlacheck
-SlurmctldHost=$host(127.0.0.1)
-SlurmUser=root
-SlurmdUser=root
-AuthType=auth/munge
-CredType=cred/munge
-AuthInfo=socket=$work/munge/munge.socket
-SlurmctldPort=$ctl_port
-SlurmdPort=$node_port
-StateSaveLocation=$work/state
-SlurmdSpoolDir=$work/spool
-SlurmctldPidFile=$work/slurmctld.pid
-SlurmdPidFile=$work/slurmd.pid
-SlurmctldLogFile=$work/slurmctld.log
-SlurmdLogFile=$work/slurmd.log
-ProctrackType=proctrack/linuxproc
-TaskPlugin=task/none
-SelectType=select/cons_tres
-SelectTypeParameters=CR_Core
-MpiDefault=none
-ReturnToService=2
-JobCompType=jobcomp/none
-AccountingStorageType=accounting_storage/none
-JobAcctGatherType=jobacct_gather/none
-KillWait=30
-$node_line NodeAddr=127.0.0.1 State=UNKNOWN
-PartitionName=check Nodes=$host Default=YES MaxTime=INFINITE State=UP OverSubscribe=FORCE
-EOF
-export SLURM_CONF=$work/conf/slurm.conf
-for _ in $(seq 50); do [[ -S "$work/munge/munge.socket" ]] && break; sleep 0.1; done
-[[ -S "$work/munge/munge.socket" ]] || fail "munged did not start"
+resources=$(node_resources)
+[[ -n "$resources" ]] || fail "slurmd -C printed no node line"
+write_slurm_conf orlacheck "$host(127.0.0.1)" "$ctl_port" $((ctl_port + 1)) "NodeName=$host NodeAddr=127.0.0.1 $resources"
 slurmctld -D -i -f "$SLURM_CONF" >>"$work/slurmctld.log" 2>&1 &
 daemons+=($!)
 slurmd -D -f "$SLURM_CONF" -N "$host" >>"$work/slurmd.log" 2>&1 &
 daemons+=($!)
 t0=$SECONDS
-until sinfo -h -N -o '%T' 2>/dev/null | grep -Eq '^(idle|mixed|allocated)'; do
-  (( SECONDS - t0 > 60 )) && fail "the node did not come up in 60 s ($(sinfo -h -N -o '%T' 2>&1))"
-  sleep 0.5
-done
+wait_nodes 1 60 || fail "the node did not come up in 60 s ($(sinfo -h -N -o '%T' 2>&1))"
 echo "slurm-check: one-node cluster up in $((SECONDS - t0)) s"
 
 config=$here/configs/column-balls/ggat-dqn.toml
