@@ -31,9 +31,21 @@ impl Detection {
 /// objects are small sprites on a fixed background. Ties go to the smallest colour value; an
 /// empty or partial-pixel tail is ignored (an empty frame gives black).
 pub fn dominant_color(pixels: &[u8]) -> [u8; 3] {
+    // Counted run by run: a frame is mostly long runs of the background, so the map sees a few
+    // hundred updates rather than one per pixel (it was ~5% of a serial ORLA run, perf).
     let mut counts: std::collections::HashMap<[u8; 3], u32> = std::collections::HashMap::new();
-    for px in pixels.chunks_exact(3) {
-        *counts.entry([px[0], px[1], px[2]]).or_insert(0) += 1;
+    let mut px = pixels.chunks_exact(3).map(|p| [p[0], p[1], p[2]]);
+    if let Some(first) = px.next() {
+        let (mut run, mut len) = (first, 1u32);
+        for c in px {
+            if c == run {
+                len += 1;
+            } else {
+                *counts.entry(run).or_insert(0) += len;
+                (run, len) = (c, 1);
+            }
+        }
+        *counts.entry(run).or_insert(0) += len;
     }
     counts
         .into_iter()
@@ -52,5 +64,11 @@ mod tests {
         assert_eq!(dominant_color(&px), [10, 10, 10]);
         assert_eq!(dominant_color(&[]), [0, 0, 0]);
         assert_eq!(dominant_color(&[5, 5, 5, 4, 4, 4, 9]), [4, 4, 4]);
+        // Runs split by other colours still add up: 3 of (7,7,7) in two runs beat 2 of (1,1,1).
+        assert_eq!(
+            dominant_color(&[7, 7, 7, 1, 1, 1, 7, 7, 7, 1, 1, 1, 7, 7, 7]),
+            [7, 7, 7]
+        );
+        assert_eq!(dominant_color(&[9, 9, 9]), [9, 9, 9]);
     }
 }

@@ -1,4 +1,5 @@
-//! The Nature CNN baseline (Mnih et al., 2015) with a dueling head: the paper's "CNN" method.
+//! The Nature CNN baseline (Mnih et al., 2015) with a dueling head (DQN) or an actor and critic
+//! (PPO): the paper's "CNN" method.
 //!
 //! Why this file exists: the paper compares ORLA against a model with an unstructured
 //! representation, "a nature CNN architecture with 3 CNN layers followed by dense layers", trained
@@ -15,6 +16,9 @@
 //! | `conv2` | conv 64, 3×3, stride 1, ReLU | (B, 64, 7, 7) | (B, 64, 7, 7) |
 //! | `fc` | flatten, linear 512, ReLU | (B, 512) | (B, 512) |
 //! | `head` | dueling: `Q = V + A − mean_a A` | (B, \|A\|) | (B, \|A\|) |
+//!
+//! [`NatureCnnPpo`] has the same torso ([`NatureCnnTorso`]) and PPO's heads instead
+//! ([`crate::heads::PpoHeads`] on the 512 features: `head.actor.{0,2,4}`, `head.critic.{0,2,4}`).
 //!
 //! The head is [`crate::heads::DuelingHead`] on the 512 features: a value MLP (512 → 128,
 //! LeakyReLU(0.01), → 1) and an advantage MLP (512 → 128, LeakyReLU(0.01), → |A|).
@@ -41,7 +45,7 @@ use candle_core::{bail, Module, Result, Tensor};
 use candle_nn::{Init, VarBuilder};
 
 use crate::error::ModelError;
-use crate::heads::DuelingHead;
+use crate::heads::{DuelingHead, PpoHeads};
 use crate::ops::{linear_fused, Activation, Conv2d};
 
 /// Output channels, kernel size and stride of the three convolutions (Mnih et al., 2015); the
@@ -125,21 +129,19 @@ fn dense_params(input: usize, output: usize, vb: VarBuilder) -> Result<(Tensor, 
     ))
 }
 
-/// The Nature CNN torso with a dueling Q head; see the module doc for layers and weight names.
+/// The Nature CNN torso: three convolutions and the dense layer, `(B, C, H, W)` frames to
+/// `(B, 512)` features (`conv0..2`, `fc`; module doc). Shared by the DQN and the PPO networks.
 #[derive(Clone, Debug)]
-pub struct NatureCnnDueling {
+pub struct NatureCnnTorso {
     cfg: NatureCnnConfig,
     convs: [Conv2d; 3],
     /// `fc.weight` (512, flatten) and `fc.bias` (512).
     fc: (Tensor, Tensor),
-    head: DuelingHead,
 }
 
-impl NatureCnnDueling {
-    /// Builds the network for `cfg`, creating (or loading) its variables through `vb`.
-    ///
-    /// Errors with [`ModelError::InvalidConfig`] when the frame is too small for the three
-    /// convolutions (below 22×22) or `cfg` has no channels or actions.
+impl NatureCnnTorso {
+    /// Builds the torso for `cfg` under `vb`, or says why the frame is too small (below 22×22)
+    /// or `cfg` has no channels or actions ([`ModelError::InvalidConfig`]).
     pub fn new(cfg: &NatureCnnConfig, vb: VarBuilder) -> std::result::Result<Self, ModelError> {
         let flat = cfg.flatten_size()?;
         let mut cin = cfg.in_channels;
@@ -155,24 +157,21 @@ impl NatureCnnDueling {
             cfg: *cfg,
             convs,
             fc: dense_params(flat, FC_HIDDEN, vb.pp("fc"))?,
-            head: DuelingHead::new(FC_HIDDEN, HEAD_HIDDEN, cfg.num_actions, vb.pp("head"))?,
         })
     }
 
-    /// The configuration the network was built for.
+    /// The configuration the torso was built for.
     pub fn config(&self) -> &NatureCnnConfig {
         &self.cfg
     }
-}
 
-impl Module for NatureCnnDueling {
-    /// Q-values (B, |A|) of a batch of frame stacks (B, C, H, W), f32.
-    fn forward(&self, x: &Tensor) -> Result<Tensor> {
+    /// Features (B, 512) of a batch of frame stacks (B, C, H, W), f32.
+    pub fn forward(&self, x: &Tensor) -> Result<Tensor> {
         let c = &self.cfg;
         let (b, ch, h, w) = x.dims4()?;
         if (ch, h, w) != (c.in_channels, c.height, c.width) {
             bail!(
-                "NatureCnnDueling: expected (B, {}, {}, {}) frames, got {:?}",
+                "Nature CNN: expected (B, {}, {}, {}) frames, got {:?}",
                 c.in_channels,
                 c.height,
                 c.width,
@@ -185,8 +184,63 @@ impl Module for NatureCnnDueling {
         }
         let h = h.reshape((b, ()))?; // (B, 64·h·w)
                                      // fc + ReLU as one op whose weight gradient comes out contiguous (see `ops::linear`).
-        let h = linear_fused(&h, &self.fc.0, &self.fc.1, Activation::Relu)?; // (B, 512)
-        self.head.forward(&h) // (B, A)
+        linear_fused(&h, &self.fc.0, &self.fc.1, Activation::Relu) // (B, 512)
+    }
+}
+
+/// The Nature CNN torso with a dueling Q head; see the module doc for layers and weight names.
+#[derive(Clone, Debug)]
+pub struct NatureCnnDueling {
+    torso: NatureCnnTorso,
+    head: DuelingHead,
+}
+
+impl NatureCnnDueling {
+    /// Builds the network for `cfg`, creating (or loading) its variables through `vb`.
+    ///
+    /// Errors with [`ModelError::InvalidConfig`] when the frame is too small for the three
+    /// convolutions (below 22×22) or `cfg` has no channels or actions.
+    pub fn new(cfg: &NatureCnnConfig, vb: VarBuilder) -> std::result::Result<Self, ModelError> {
+        Ok(Self {
+            torso: NatureCnnTorso::new(cfg, vb.clone())?,
+            head: DuelingHead::new(FC_HIDDEN, HEAD_HIDDEN, cfg.num_actions, vb.pp("head"))?,
+        })
+    }
+
+    /// The configuration the network was built for.
+    pub fn config(&self) -> &NatureCnnConfig {
+        self.torso.config()
+    }
+}
+
+impl Module for NatureCnnDueling {
+    /// Q-values (B, |A|) of a batch of frame stacks (B, C, H, W), f32.
+    fn forward(&self, x: &Tensor) -> Result<Tensor> {
+        self.head.forward(&self.torso.forward(x)?) // (B, A)
+    }
+}
+
+/// The Nature CNN torso with PPO's actor and critic ([`PpoHeads`] on the 512 features: two tanh
+/// layers of 64 each, as the GAT's PPO network has): the paper's CNN baseline trained with PPO.
+/// Weight names: the torso's, then `head.actor.{0,2,4}` and `head.critic.{0,2,4}`.
+#[derive(Clone, Debug)]
+pub struct NatureCnnPpo {
+    torso: NatureCnnTorso,
+    head: PpoHeads,
+}
+
+impl NatureCnnPpo {
+    /// Builds the network for `cfg` under `vb` (errors as [`NatureCnnDueling::new`]).
+    pub fn new(cfg: &NatureCnnConfig, vb: VarBuilder) -> std::result::Result<Self, ModelError> {
+        Ok(Self {
+            torso: NatureCnnTorso::new(cfg, vb.clone())?,
+            head: PpoHeads::new(FC_HIDDEN, cfg.num_actions, vb.pp("head"))?,
+        })
+    }
+
+    /// `(logits (B, |A|), value (B,))` of a batch of frame stacks (B, C, H, W).
+    pub fn forward(&self, x: &Tensor) -> Result<(Tensor, Tensor)> {
+        self.head.forward(&self.torso.forward(x)?)
     }
 }
 
@@ -318,6 +372,48 @@ mod tests {
         assert_eq!(vars.len(), 16);
         for (name, var) in vars {
             let g = grads.get(&var).unwrap_or_else(|| panic!("{name}: no gradient"));
+            let norm = g.sqr().unwrap().sum_all().unwrap().to_scalar::<f32>().unwrap();
+            assert!(norm > 0.0, "{name}: zero gradient");
+        }
+    }
+
+    #[test]
+    fn the_ppo_network_shares_the_torso_and_every_variable_learns() {
+        let vm = VarMap::new();
+        let vb = VarBuilder::from_varmap(&vm, DType::F32, &Device::Cpu);
+        let net = NatureCnnPpo::new(&cfg(12, 48, 3), vb).unwrap();
+        crate::init::reseed(&vm, 7).unwrap();
+        let (logits, value) = net.forward(&frames(&[4, 12, 48, 48])).unwrap();
+        assert_eq!((logits.dims(), value.dims()), (&[4, 3][..], &[4][..]));
+        assert!(
+            net.forward(&frames(&[1, 4, 48, 48])).is_err(),
+            "wrong channel count refused"
+        );
+        let mut names: Vec<String> = vm.data().lock().unwrap().keys().cloned().collect();
+        names.sort();
+        let mut expected: Vec<String> = ["conv0", "conv1", "conv2", "fc"]
+            .iter()
+            .map(|p| p.to_string())
+            .chain(
+                ["actor", "critic"]
+                    .iter()
+                    .flat_map(|h| (0..3).map(move |k| format!("head.{h}.{}", 2 * k))),
+            )
+            .flat_map(|p| [format!("{p}.bias"), format!("{p}.weight")])
+            .collect();
+        expected.sort();
+        assert_eq!(names, expected);
+        // Log-likelihood of one action per sample plus the values: every variable gets a gradient.
+        let pick = Tensor::new(
+            &[[1f32, 0., 0.], [0., 1., 0.], [0., 0., 1.], [1., 0., 0.]],
+            &Device::Cpu,
+        )
+        .unwrap();
+        let log_p = candle_nn::ops::log_softmax(&logits, 1).unwrap();
+        let loss = (log_p.mul(&pick).unwrap().sum_all().unwrap() + value.sqr().unwrap().sum_all().unwrap()).unwrap();
+        let grads = loss.backward().unwrap();
+        for (name, var) in vm.data().lock().unwrap().iter() {
+            let g = grads.get(var).unwrap_or_else(|| panic!("{name}: no gradient"));
             let norm = g.sqr().unwrap().sum_all().unwrap().to_scalar::<f32>().unwrap();
             assert!(norm > 0.0, "{name}: zero gradient");
         }

@@ -10,7 +10,7 @@
 mod policy;
 mod q;
 
-pub use policy::{is_policy_weights, policy_unsupported_for_pixels, PolicyNetwork, POLICY_MARKER};
+pub use policy::{is_policy_weights, PolicyNetwork, POLICY_MARKER};
 pub use q::QNetwork;
 
 use candle_core::{Device, Tensor};

@@ -2,6 +2,7 @@
 
 use candle_core::{DType, Device, Tensor};
 use candle_nn::{VarBuilder, VarMap};
+use orla_models::cnn::NatureCnnPpo;
 use orla_models::GatPpo;
 
 use super::{argmax, batch, Architecture, NetSpec, ObsBatch};
@@ -14,6 +15,7 @@ pub const POLICY_MARKER: &str = "head.actor.0.weight";
 
 enum Body {
     Gat(GatPpo),
+    Cnn(NatureCnnPpo),
 }
 
 /// An actor-critic network: logits over the actions and a state value.
@@ -24,14 +26,14 @@ pub struct PolicyNetwork {
 }
 
 impl PolicyNetwork {
-    /// Build a network for `spec` with weights drawn from `seed`. Graph inputs only: pixels give
-    /// [`LearnerError::Unsupported`] (`orla_models::cnn` has no actor-critic variant yet).
+    /// Build a network for `spec` with weights drawn from `seed`: the GAT's actor-critic for
+    /// graphs, the Nature CNN's for pixels.
     pub fn new(spec: NetSpec, seed: u64, device: &Device) -> Result<Self> {
         let varmap = VarMap::new();
         let vb = VarBuilder::from_varmap(&varmap, DType::F32, device);
         let body = match spec.architecture() {
             Architecture::Gat(cfg) => Body::Gat(GatPpo::new(&cfg, spec.num_actions, vb)?),
-            Architecture::Cnn(_) => return Err(policy_unsupported_for_pixels()),
+            Architecture::Cnn(cfg) => Body::Cnn(NatureCnnPpo::new(&cfg, vb)?),
         };
         orla_models::init::reseed(&varmap, seed)?;
         Ok(Self { spec, varmap, body })
@@ -51,8 +53,12 @@ impl PolicyNetwork {
     pub fn forward(&self, batch: &ObsBatch) -> Result<(Tensor, Tensor)> {
         match (&self.body, batch) {
             (Body::Gat(m), ObsBatch::Graph { x, mask }) => Ok(m.forward(x, mask)?),
-            _ => Err(LearnerError::Unsupported(
+            (Body::Cnn(m), ObsBatch::Pixels(x)) => Ok(m.forward(x)?),
+            (Body::Gat(_), ObsBatch::Pixels(_)) => Err(LearnerError::Unsupported(
                 "the graph policy network was given pixels".into(),
+            )),
+            (Body::Cnn(_), ObsBatch::Graph { .. }) => Err(LearnerError::Unsupported(
+                "the pixel policy network was given graphs".into(),
             )),
         }
     }
@@ -80,15 +86,6 @@ impl PolicyNetwork {
     pub fn load_bytes(&self, bytes: &[u8]) -> Result<()> {
         Ok(orla_models::io::load_safetensors(&self.varmap, bytes)?)
     }
-}
-
-/// The error of a PPO network asked for pixels (the CNN has no actor-critic network yet).
-pub fn policy_unsupported_for_pixels() -> LearnerError {
-    LearnerError::Unsupported(
-        "cnn with ppo is not in this build yet: orla_models::cnn has no actor-critic network; \
-         use method.kind = \"ggat\" with algo = \"ppo\", or algo = \"dqn\" with cnn"
-            .into(),
-    )
 }
 
 /// Whether safetensors `bytes` hold a policy network's weights (they contain [`POLICY_MARKER`]).

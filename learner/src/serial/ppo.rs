@@ -22,7 +22,6 @@ use crate::config::{Method, Resolved};
 use crate::error::{LearnerError, Result};
 use crate::harness::recorder::{Recorder, Trained};
 use crate::harness::{Evaluator, Progress, RunSummary};
-use crate::net::policy_unsupported_for_pixels;
 use crate::ppo::{gae, GaeStep, Ppo, Sample, UpdateStats};
 use crate::records::{CheckpointMeta, EvalRecord, MetricsLine};
 use crate::setup::{episode_seed, instance, load_extractor};
@@ -34,13 +33,12 @@ use super::dqn::loop_rng;
 /// `observer` is told the progress after every episode and evaluation.
 pub fn run(resolved: &Resolved, observer: &mut dyn FnMut(&Progress)) -> Result<RunSummary> {
     match resolved.config.method.kind {
-        Method::Cnn => return Err(policy_unsupported_for_pixels()),
         Method::Random => {
             return Err(LearnerError::Unsupported(
                 "method `random` does not learn: serial::run plays it whatever the algo".into(),
             ))
         }
-        Method::Ggat | Method::Orla => {}
+        Method::Ggat | Method::Orla | Method::Cnn => {}
     }
     let mut state = SerialPpo::start(resolved)?;
     let total = resolved.config.train.frames;
@@ -295,6 +293,31 @@ epochs = 2
         dir
     }
 
+    /// Loads the run's latest checkpoint as `orla eval` does and as a [`PolicyNetwork`], checks
+    /// that both act alike for `steps` steps of Column-Balls 2, and returns the checkpoint's meta.
+    fn the_checkpoint_plays_as_its_policy(
+        run: &std::path::Path,
+        ckpt: &std::path::Path,
+        steps: usize,
+    ) -> CheckpointMeta {
+        let (net, meta) = crate::rundir::load_network(run).unwrap();
+        let policy = PolicyNetwork::new(meta.net, 0, &Device::Cpu).unwrap();
+        policy
+            .load_bytes(&std::fs::read(ckpt.join("model.safetensors")).unwrap())
+            .unwrap();
+        let mut env = orla_envs::make_str("column-balls:balls=2").unwrap();
+        let mut src = crate::setup::source_for(net.spec(), env.as_ref()).unwrap();
+        env.reset(5).unwrap();
+        let mut obs = src.reset(env.as_ref());
+        for _ in 0..steps {
+            let action = policy.greedy(&obs).unwrap();
+            assert_eq!(net.greedy(&obs).unwrap(), action);
+            env.step(action).unwrap();
+            obs = src.observe(env.as_ref());
+        }
+        meta
+    }
+
     #[test]
     fn a_tiny_run_writes_metrics_eval_and_a_checkpoint_that_loads() {
         let out = scratch("run");
@@ -334,17 +357,8 @@ epochs = 2
         assert!(ckpt.join("model.safetensors").is_file());
         assert!(ckpt.join("optimizer.safetensors").is_file());
         assert!(!ckpt.join("target.safetensors").exists());
-        let (net, meta) = crate::rundir::load_network(&summary.dir).unwrap();
+        let meta = the_checkpoint_plays_as_its_policy(&summary.dir, &ckpt, 1);
         assert_eq!((meta.frames, meta.method), (600, Method::Ggat));
-        let policy = PolicyNetwork::new(meta.net, 0, &Device::Cpu).unwrap();
-        policy
-            .load_bytes(&std::fs::read(ckpt.join("model.safetensors")).unwrap())
-            .unwrap();
-        let mut env = orla_envs::make_str("column-balls:balls=2").unwrap();
-        let mut src = crate::setup::source_for(net.spec(), env.as_ref()).unwrap();
-        env.reset(5).unwrap();
-        let obs = src.reset(env.as_ref());
-        assert_eq!(net.greedy(&obs).unwrap(), policy.greedy(&obs).unwrap());
         std::fs::remove_dir_all(out).ok();
     }
 
@@ -374,12 +388,17 @@ epochs = 2
     }
 
     #[test]
-    fn cnn_is_refused_with_a_clear_message() {
+    fn cnn_ppo_trains_and_its_checkpoint_loads_as_the_same_policy() {
         let out = scratch("cnn");
-        let mut r = tiny(&out, "c", 100);
+        let mut r = tiny(&out, "c", 130);
         r.config.method.kind = Method::Cnn;
-        let e = run(&r, &mut |_| {}).err().unwrap();
-        assert!(e.to_string().contains("cnn with ppo"), "{e}");
-        assert!(!out.exists(), "nothing written");
+        let summary = run(&r, &mut |_| {}).unwrap();
+        assert_eq!(summary.frames, 130);
+        let ckpt = summary.dir.join("checkpoints/frames-130");
+        let meta = crate::rundir::read_meta(&ckpt).unwrap();
+        assert!(meta.updates > 0, "the CNN policy was updated");
+        let meta = the_checkpoint_plays_as_its_policy(&summary.dir, &ckpt, 5);
+        assert_eq!(meta.method, Method::Cnn);
+        std::fs::remove_dir_all(out).ok();
     }
 }

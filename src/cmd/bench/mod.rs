@@ -80,22 +80,26 @@ pub enum BenchCommand {
         #[arg(long)]
         peer: Option<String>,
     },
-    /// A serial training loop's frames/s (Column-Balls CNN-DQN), beside a CleanRL-style PyTorch
-    /// loop on the same environments with --peer.
+    /// Serial training loops' frames/s (Column-Balls CNN-DQN, G-GAT, ORLA), each beside a PyTorch
+    /// loop on the same environments with --peer (CleanRL-style; PyTorch Geometric for G-GAT).
     Training {
         /// One JSON object a line.
         #[arg(long)]
         json: bool,
-        /// Frames of each run.
-        #[arg(long, default_value_t = 12_000)]
-        frames: u64,
+        /// A loop to measure (repeatable): cnn-dqn, ggat-dqn, orla-dqn. Default: all three, ORLA
+        /// only where its extractor exists (runs/extractor/column-balls/model).
+        #[arg(long = "loop", value_name = "LOOP")]
+        loops: Vec<String>,
+        /// Frames of each run. Default: 12,000 for CNN-DQN, 30,000 for the graph loops.
+        #[arg(long)]
+        frames: Option<u64>,
         /// Frames before the timed window opens (past `dqn.learning_starts`).
         #[arg(long, default_value_t = 4_000)]
         window_from: u64,
         /// Threads for tensor maths, ours and the peer's.
         #[arg(long, default_value_t = 2)]
         threads: usize,
-        /// A Python with torch and the orla package (see bench/peers/README.md) to run the peer.
+        /// A Python with torch, torch_geometric and the orla package (see bench/peers/README.md) to run the peers.
         #[arg(long)]
         peer: Option<String>,
     },
@@ -135,6 +139,7 @@ pub fn run(cmd: BenchCommand) -> Result<()> {
         } => extractor::run(&Report::new(json), json, steps, seconds, peer.as_deref()),
         BenchCommand::Training {
             json,
+            loops,
             frames,
             window_from,
             threads,
@@ -142,6 +147,7 @@ pub fn run(cmd: BenchCommand) -> Result<()> {
         } => training::run(
             &Report::new(json),
             &training::TrainingBench {
+                loops: &loops,
                 frames,
                 window_from,
                 threads,

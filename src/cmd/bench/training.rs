@@ -1,11 +1,14 @@
-//! `orla bench training`: a serial training loop's frames/s, beside a CleanRL-style PyTorch loop
-//! on the same environments (`bench/peers/`, run through the Python package) in the same sitting.
+//! `orla bench training`: serial training loops' frames/s, each beside a PyTorch loop on the same
+//! environments (`bench/peers/`, run through the Python package) in the same sitting.
 //!
-//! Both run the shipped config's hyperparameters from the first frame at ε = 0.05 (the steady state
-//! of a long run: a forward every frame) and are timed over the same window of frames after
-//! learning has started, so the figure is what a long run costs per frame, not the fast random
-//! start. Ours is `orla train --serial` in a child process on a temporary run directory, timed from
-//! its `metrics.jsonl`; the peer prints its own window.
+//! The loops are Column-Balls CNN-DQN (peer: a CleanRL-style loop), G-GAT DQN (peer: the same
+//! loop written with PyTorch Geometric) and ORLA DQN (no peer: nobody else runs this extractor; it
+//! is held to G-GAT's frames/s instead, the `orla-vs-ggat` ratio). All run the shipped config's
+//! hyperparameters from the first frame at ε = 0.05 (the steady state of a long run: a forward
+//! every frame) and are timed over the same window of frames after learning has started, so the
+//! figure is what a long run costs per frame, not the fast random start. Ours is `orla train
+//! --serial` in a child process on a temporary run directory, timed from its `metrics.jsonl`; the
+//! peer prints its own window.
 
 use std::path::Path;
 use std::process::Command;
@@ -17,20 +20,54 @@ use super::Report;
 
 /// What `bench training` compares.
 pub struct TrainingBench<'a> {
-    /// Frames of each run.
-    pub frames: u64,
+    /// The loops to measure, by [`Loop::name`]; empty: every loop whose inputs exist.
+    pub loops: &'a [String],
+    /// Frames of each run (default: the loop's own).
+    pub frames: Option<u64>,
     /// Frames before the timed window opens.
     pub window_from: u64,
     /// Threads for both.
     pub threads: usize,
-    /// A Python with torch and the orla package, for the peer.
+    /// A Python with torch (and torch_geometric) and the orla package, for the peers.
     pub peer: Option<&'a str>,
 }
 
-/// The config and the peer script of the one method measured so far.
-const CONFIG: &str = "configs/column-balls/cnn-dqn.toml";
-const PEER: &str = "bench/peers/cleanrl_cnn_dqn.py";
-const NAME: &str = "training/column-balls/cnn-dqn";
+/// One training loop the bench measures.
+struct Loop {
+    /// Its name on the command line and in the figures (`training/column-balls/<name>/...`).
+    name: &'static str,
+    config: &'static str,
+    /// The peer script, if the loop has one.
+    peer: Option<&'static str>,
+    /// A path the loop needs besides the config (the extractor of method `orla`).
+    needs: Option<&'static str>,
+    /// Frames of a run unless `--frames` says otherwise: enough for a window of several seconds.
+    frames: u64,
+}
+
+const LOOPS: [Loop; 3] = [
+    Loop {
+        name: "cnn-dqn",
+        config: "configs/column-balls/cnn-dqn.toml",
+        peer: Some("bench/peers/cleanrl_cnn_dqn.py"),
+        needs: None,
+        frames: 12_000,
+    },
+    Loop {
+        name: "ggat-dqn",
+        config: "configs/column-balls/ggat-dqn.toml",
+        peer: Some("bench/peers/pyg_ggat_dqn.py"),
+        needs: None,
+        frames: 30_000,
+    },
+    Loop {
+        name: "orla-dqn",
+        config: "configs/column-balls/orla-dqn.toml",
+        peer: None,
+        needs: Some("runs/extractor/column-balls/model"),
+        frames: 30_000,
+    },
+];
 
 /// Frames/s and updates/s over a window.
 struct Window {
@@ -40,56 +77,88 @@ struct Window {
 
 /// Run the bench.
 pub fn run(report: &Report, bench: &TrainingBench) -> Result<()> {
-    anyhow::ensure!(
-        bench.window_from < bench.frames,
-        "--window-from ({}) must be below --frames ({})",
-        bench.window_from,
-        bench.frames
-    );
-    let ours = ours(bench)?;
+    for name in bench.loops {
+        anyhow::ensure!(
+            LOOPS.iter().any(|l| l.name == name),
+            "unknown loop {name:?} (known: {})",
+            LOOPS.map(|l| l.name).join(", ")
+        );
+    }
     let tag = format!("threads={}", bench.threads);
-    report.figure(&format!("{NAME}/frames-per-s/{tag}"), ours.frames_per_s, "frames/s");
-    report.figure(&format!("{NAME}/updates-per-s/{tag}"), ours.updates_per_s, "updates/s");
-    if let Some(python) = bench.peer {
-        let peer = peer(python, bench)?;
-        report.figure(
-            &format!("{NAME}/peer/frames-per-s/{tag}"),
-            peer.frames_per_s,
-            "frames/s",
+    let mut measured = Vec::new();
+    for l in &LOOPS {
+        if !bench.loops.is_empty() && !bench.loops.iter().any(|n| n == l.name) {
+            continue;
+        }
+        if let Some(needs) = l.needs.filter(|p| !Path::new(p).exists()) {
+            let hint = format!(
+                "{} needs {needs} (`orla extractor pipeline --domain column-balls`)",
+                l.name
+            );
+            anyhow::ensure!(bench.loops.is_empty(), "{hint}");
+            eprintln!("skipped {hint}");
+            continue;
+        }
+        let frames = bench.frames.unwrap_or(l.frames);
+        anyhow::ensure!(
+            bench.window_from < frames,
+            "--window-from ({}) must be below the frames of a run ({frames})",
+            bench.window_from
         );
+        let name = format!("training/column-balls/{}", l.name);
+        let ours = ours(l.config, frames, bench)?;
+        report.figure(&format!("{name}/frames-per-s/{tag}"), ours.frames_per_s, "frames/s");
+        report.figure(&format!("{name}/updates-per-s/{tag}"), ours.updates_per_s, "updates/s");
+        if let (Some(python), Some(script)) = (bench.peer, l.peer) {
+            let peer = peer(python, script, frames, bench)?;
+            report.figure(
+                &format!("{name}/peer/frames-per-s/{tag}"),
+                peer.frames_per_s,
+                "frames/s",
+            );
+            report.figure(
+                &format!("{name}/peer/updates-per-s/{tag}"),
+                peer.updates_per_s,
+                "updates/s",
+            );
+            report.figure(
+                &format!("{name}/ratio/{tag}"),
+                ours.frames_per_s / peer.frames_per_s,
+                "× peer",
+            );
+        }
+        measured.push((l.name, ours.frames_per_s));
+    }
+    let rate = |n: &str| measured.iter().find(|(m, _)| *m == n).map(|(_, r)| *r);
+    if let (Some(orla), Some(ggat)) = (rate("orla-dqn"), rate("ggat-dqn")) {
         report.figure(
-            &format!("{NAME}/peer/updates-per-s/{tag}"),
-            peer.updates_per_s,
-            "updates/s",
-        );
-        report.figure(
-            &format!("{NAME}/ratio/{tag}"),
-            ours.frames_per_s / peer.frames_per_s,
-            "× peer",
+            &format!("training/column-balls/orla-vs-ggat/{tag}"),
+            orla / ggat,
+            "× G-GAT",
         );
     }
     Ok(())
 }
 
-fn ours(bench: &TrainingBench) -> Result<Window> {
+fn ours(config: &str, frames: u64, bench: &TrainingBench) -> Result<Window> {
     anyhow::ensure!(
-        Path::new(CONFIG).is_file(),
-        "run from the repository root ({CONFIG} not found)"
+        Path::new(config).is_file(),
+        "run from the repository root ({config} not found)"
     );
     let out_dir = std::env::temp_dir().join(format!("orla-bench-training-{}", std::process::id()));
     let exe = std::env::current_exe().context("locating the orla binary")?;
     let sets = [
         format!("run.out_dir={}", out_dir.display()),
         "run.name=bench".to_string(),
-        format!("train.frames={}", bench.frames),
+        format!("train.frames={frames}"),
         "train.log_every=1000".to_string(),
-        format!("train.eval_every={}", bench.frames),
+        format!("train.eval_every={frames}"),
         "train.eval_episodes=1".to_string(),
         "train.baseline_episodes=1".to_string(),
         "dqn.eps_start=0.05".to_string(),
     ];
     let mut cmd = Command::new(&exe);
-    cmd.args(["train", "--serial", "--quiet", "--config", CONFIG, "--threads"])
+    cmd.args(["train", "--serial", "--quiet", "--config", config, "--threads"])
         .arg(bench.threads.to_string());
     for s in &sets {
         cmd.arg("--set").arg(s);
@@ -99,7 +168,7 @@ fn ours(bench: &TrainingBench) -> Result<Window> {
         window_of(&out_dir.join("bench").join("metrics.jsonl"), bench.window_from)
     } else {
         Err(anyhow::anyhow!(
-            "orla train --serial failed: {}",
+            "orla train --serial --config {config} failed: {}",
             String::from_utf8_lossy(&out.stderr)
         ))
     };
@@ -127,22 +196,22 @@ fn window_of(metrics: &Path, from: u64) -> Result<Window> {
     })
 }
 
-fn peer(python: &str, bench: &TrainingBench) -> Result<Window> {
+fn peer(python: &str, script: &str, frames: u64, bench: &TrainingBench) -> Result<Window> {
     anyhow::ensure!(
-        Path::new(PEER).is_file(),
-        "run from the repository root ({PEER} not found)"
+        Path::new(script).is_file(),
+        "run from the repository root ({script} not found)"
     );
     let out = Command::new(python)
-        .arg(PEER)
-        .args(["--frames", &bench.frames.to_string()])
+        .arg(script)
+        .args(["--frames", &frames.to_string()])
         .args(["--threads", &bench.threads.to_string()])
         .args(["--window-from", &bench.window_from.to_string()])
         .args(["--eps-start", "0.05"])
         .output()
-        .with_context(|| format!("running {python} {PEER}"))?;
+        .with_context(|| format!("running {python} {script}"))?;
     anyhow::ensure!(
         out.status.success(),
-        "the peer failed: {}",
+        "the peer {script} failed: {}",
         String::from_utf8_lossy(&out.stderr)
     );
     let stdout = String::from_utf8_lossy(&out.stdout);
