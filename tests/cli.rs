@@ -164,3 +164,49 @@ fn bench_envs_prints_one_json_figure_a_line() {
         assert!(r["value"].as_f64().unwrap() > 0.0);
     }
 }
+
+#[test]
+fn bench_training_names_unknown_loops_and_measures_a_graph_loop() {
+    let o = orla(&["bench", "training", "--loop", "lstm-dqn"]);
+    assert!(!o.status.success());
+    assert!(stderr(&o).contains("unknown loop \"lstm-dqn\""), "{}", stderr(&o));
+    let o = orla(&[
+        "bench",
+        "training",
+        "--loop",
+        "ggat-dqn",
+        "--window-from",
+        "5000",
+        "--frames",
+        "4000",
+    ]);
+    assert!(!o.status.success());
+    assert!(stderr(&o).contains("--window-from"), "{}", stderr(&o));
+    let o = orla(&[
+        "bench",
+        "training",
+        "--json",
+        "--loop",
+        "ggat-dqn",
+        "--frames",
+        "3000",
+        "--window-from",
+        "2000",
+        "--threads",
+        "1",
+    ]);
+    assert!(o.status.success(), "{}", stderr(&o));
+    let rows: Vec<serde_json::Value> = stdout(&o).lines().map(|l| serde_json::from_str(l).unwrap()).collect();
+    let names: Vec<&str> = rows.iter().map(|r| r["bench"].as_str().unwrap()).collect();
+    assert_eq!(
+        names,
+        [
+            "training/column-balls/ggat-dqn/frames-per-s/threads=1",
+            "training/column-balls/ggat-dqn/updates-per-s/threads=1"
+        ]
+    );
+    let (frames, updates) = (rows[0]["value"].as_f64().unwrap(), rows[1]["value"].as_f64().unwrap());
+    assert!(frames > 0.0 && updates > 0.0, "{rows:?}");
+    // The window is past `learning_starts` (2,000): one update every `train_every` (4) frames.
+    assert!((frames / updates - 4.0).abs() < 0.5, "{rows:?}");
+}
