@@ -261,7 +261,8 @@ fn domain_tables(
         let _ = writeln!(
             page,
             "\nProbability of improvement P(X > Y) over the test instances both were tested on [95% CI]; \
-             \"not distinguishable\" when the interval contains 0.5.\n"
+             \"not distinguishable\" when the interval contains 0.5, \"not measured\" when either side has \
+             fewer than {MIN_SEEDS} finished seeds (a bootstrap over one seed has no spread to show).\n"
         );
         let _ = writeln!(page, "| X | Y | instances | P(X > Y) | verdict |");
         let _ = writeln!(page, "|---|---|---|---|---|");
@@ -276,7 +277,9 @@ fn domain_tables(
             let Ok(p) = stats::probability_of_improvement_interval(&x.1, &y.1, options.reps, options.seed) else {
                 continue;
             };
-            let verdict = if p.lo > 0.5 {
+            let verdict = if x.1.len() < MIN_SEEDS || y.1.len() < MIN_SEEDS {
+                format!("not measured ({} / {} seeds)", x.1.len(), y.1.len())
+            } else if p.lo > 0.5 {
                 format!("{} better", x.0)
             } else if p.hi < 0.5 {
                 format!("{} better", y.0)
@@ -559,6 +562,14 @@ mod tests {
             page.contains("| same | strong | 2 | 0.500 ") && page.contains("not distinguishable"),
             "{page}"
         );
+        for other in ["same", "strong", "weak"] {
+            assert!(
+                page.contains(&format!(
+                    "| few | {other} | 2 | 0.000 [0.000, 0.000] | not measured (2 / 4 seeds) |"
+                )),
+                "a cell of 2 seeds is never called better or worse: {page}"
+            );
+        }
         let rows: Vec<&str> = page.lines().filter(|l| l.contains("| d/")).collect();
         assert!(
             rows[0].contains("| d/strong > d/weak | 4 / 4 | 1.000 [1.000, 1.000] | reproduced | **reproduced** |"),
