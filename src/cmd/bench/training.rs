@@ -85,7 +85,9 @@ pub fn run(report: &Report, bench: &TrainingBench) -> Result<()> {
         );
     }
     let tag = format!("threads={}", bench.threads);
-    let mut measured = Vec::new();
+    // Every loop's inputs are checked before the first one runs, so a missing extractor or a
+    // window past the run is an error at once, not after minutes of the other loops.
+    let mut chosen = Vec::new();
     for l in &LOOPS {
         if !bench.loops.is_empty() && !bench.loops.iter().any(|n| n == l.name) {
             continue;
@@ -105,6 +107,10 @@ pub fn run(report: &Report, bench: &TrainingBench) -> Result<()> {
             "--window-from ({}) must be below the frames of a run ({frames})",
             bench.window_from
         );
+        chosen.push((l, frames));
+    }
+    let mut measured = Vec::new();
+    for (l, frames) in chosen {
         let name = format!("training/column-balls/{}", l.name);
         let ours = ours(l.config, frames, bench)?;
         report.figure(&format!("{name}/frames-per-s/{tag}"), ours.frames_per_s, "frames/s");
