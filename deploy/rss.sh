@@ -37,9 +37,10 @@ while kill -0 "$launch" 2>/dev/null && (( SECONDS - t0 < minutes * 60 )); do
   [[ -n "$pid" ]] || continue
   rss=$(awk '/VmRSS/ { printf "%.1f", $2 / 1024 }' "/proc/$pid/status" 2>/dev/null || true)
   line=$(tail -n 1 "$run_dir/metrics.jsonl" 2>/dev/null || true)
-  frames=$(grep -o '"frames":[0-9]*' <<<"$line" | head -n1 | cut -d: -f2)
-  # The least filled buffer (fills are fractions of each instance's capacity).
-  fill=$(grep -o '"buffer/fill/[^"]*":[0-9.e-]*' <<<"$line" | cut -d: -f3 | sort -g | head -n1)
+  frames=$(grep -o '"frames":[0-9]*' <<<"$line" | head -n1 | cut -d: -f2 || true)
+  # The least filled buffer (fills are fractions of each instance's capacity). Before the first
+  # metrics line these greps match nothing: `|| true` keeps `set -e` from ending the script.
+  fill=$(grep -o '"buffer/fill/[^"]*":[0-9.e-]*' <<<"$line" | cut -d: -f3 | sort -g | head -n1 || true)
   echo "$(( SECONDS - t0 )),$rss,${frames:-0},${fill:-0}" | tee -a "$run_dir.csv"
   if [[ -z "$full_rss" && -n "$fill" ]] && awk "BEGIN { exit !($fill >= 0.999) }"; then full_rss=$rss; fi
 done

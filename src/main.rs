@@ -56,12 +56,13 @@ enum Command {
 
 /// Zenoh's runtime threads, unless `ZENOH_RUNTIME` says otherwise. Zenoh routes a message on the
 /// receive thread of the link it came in on, and with congestion control `Block` that thread waits
-/// while the outgoing queue is full. `orla train` runs the router and every role in one process, so
-/// they share Zenoh's receive threads (2 by default): two actors' chunks blocked on the learner's
-/// full queue took both, nothing was left to read the learner's socket, and the run stopped (the CNN
-/// config's 1 MB chunks did it within seconds). With more receive threads than links the learner's
-/// link always has one. Set for `orla train` only (the separate-process roles have a router of their
-/// own).
+/// while the outgoing queue is full. A router has 2 receive threads by default: two actors' chunks
+/// blocked on the learner's full queue took both, nothing was left to read the learner's socket,
+/// and the run stopped until the blocked-send timeout closed a link. It happened in `orla train`
+/// (the router and every role in one process, the CNN config's 1 MB chunks did it within seconds)
+/// and in a standalone `orla router` with 12 CNN actors. With more receive threads than links the
+/// learner's link always has one. Set for the commands that route: `orla train` and `orla router`
+/// (a client role reads one link, its router's).
 const ZENOH_RUNTIME_DEFAULT: &str = "(rx: (worker_threads: 16))";
 
 /// Every buffer of a training step (im2col columns, activations, gradients) is freshly allocated;
@@ -84,9 +85,10 @@ fn main() -> std::process::ExitCode {
         cmd::train::set_threads(n);
     }
     orla_models::shards::configure_threads();
-    // Only the one-process cluster needs it (separate processes have a router of their own); set
-    // before any thread exists and before Zenoh reads it (at its first use).
-    if matches!(cli.command, Command::Train(_)) && std::env::var_os("ZENOH_RUNTIME").is_none() {
+    // Only the commands that route need it; set before any thread exists and before Zenoh reads it
+    // (at its first use).
+    let routes = matches!(cli.command, Command::Train(_) | Command::Router(_));
+    if routes && std::env::var_os("ZENOH_RUNTIME").is_none() {
         std::env::set_var("ZENOH_RUNTIME", ZENOH_RUNTIME_DEFAULT);
     }
     tracing_subscriber::fmt()

@@ -137,6 +137,8 @@ struct Run {
     sets: Vec<String>,
     /// More flags for every role (e.g. `--secure DIR`).
     flags: Vec<String>,
+    /// The configuration every role reads.
+    config: String,
 }
 
 impl Run {
@@ -159,13 +161,14 @@ impl Run {
             dir: dir.to_path_buf(),
             sets,
             flags: Vec::new(),
+            config: "configs/column-balls/ggat-dqn.toml".into(),
         }
     }
 
     fn common(&self) -> Vec<String> {
         let mut a = vec![
             "--config".into(),
-            "configs/column-balls/ggat-dqn.toml".into(),
+            self.config.clone(),
             "--run-id".into(),
             self.id.clone(),
             "--connect".into(),
@@ -1189,4 +1192,116 @@ fn a_killed_eval_actor_is_replaced_and_the_run_still_ends_with_its_final_evaluat
         5,
         "{e:?}"
     );
+}
+
+/// `orla extractor serve` for `run`'s extractor model `model`, replica `id`.
+fn extractor_replica(run: &Run, model: &Path, id: u32) -> Proc {
+    let mut a = vec![
+        "extractor".to_string(),
+        "serve".into(),
+        "--model".into(),
+        model.display().to_string(),
+        "--id".into(),
+        id.to_string(),
+    ];
+    a.extend(run.common());
+    Proc::start(&format!("extractor replica {id}"), &a)
+}
+
+#[test]
+fn a_killed_extractor_replica_is_replaced_by_another_and_with_none_the_actors_wait() {
+    let _turn = ONE_AT_A_TIME.lock().unwrap_or_else(|e| e.into_inner());
+    let root = scratch("replica-kill");
+    util::tiny_extractor(&root);
+    let model = root.join("model");
+    // Seconds of training leave the tiny detector's heatmap under its 0.3 threshold everywhere, so
+    // it would find no object (and the learner refuses empty graphs): with a threshold of 0 every
+    // local peak is one, and no frame's graph is empty.
+    let detector = model.join("detector.json");
+    let mut shape: serde_json::Value = serde_json::from_str(&std::fs::read_to_string(&detector).unwrap()).unwrap();
+    shape["score_threshold"] = 0.0.into();
+    std::fs::write(&detector, shape.to_string()).unwrap();
+    let port = free_port();
+    let _router = router(port);
+    let endpoint = format!("tcp/127.0.0.1:{port}");
+    let mut run = Run::new("replica-kill", &endpoint, &root.join("run"), 9000);
+    run.config = "configs/column-balls/orla-dqn.toml".into();
+    run.sets.extend([
+        format!("method.extractor={}", model.display()),
+        "dqn.batch_size=8".into(),
+    ]);
+    let replicas = vec![extractor_replica(&run, &model, 0), extractor_replica(&run, &model, 1)];
+    let mut learner = run.learner();
+    let mut actors: Vec<Proc> = (0..3).map(|i| run.actor(i)).collect();
+    let mut eval = run.eval_actor();
+    let frames = || last_u64(&metrics(&run.dir), "frames");
+    wait_until(Duration::from_secs(120), "training", &[&learner], || {
+        last_u64(&metrics(&run.dir), "updates") > 50
+    });
+
+    // One replica dies: the other answers every query from then on.
+    let mut replicas = replicas.into_iter();
+    let mut dead = replicas.next().unwrap();
+    let survivor = replicas.next().unwrap();
+    dead.child.kill().unwrap();
+    dead.wait(Duration::from_secs(10));
+    let (at_kill, t0) = (frames(), Instant::now());
+    let procs: Vec<&Proc> = [&learner, &survivor].into_iter().chain(&actors).collect();
+    wait_until(Duration::from_secs(30), "a metrics line past the kill", &procs, || {
+        frames() > at_kill
+    });
+    let first = t0.elapsed();
+    wait_until(
+        Duration::from_secs(30),
+        "frames through the surviving replica",
+        &procs,
+        || frames() > at_kill + 600,
+    );
+    eprintln!(
+        "replica 0 killed at {at_kill} frames: the next metrics line {:.2} s after, {} frames more {:.2} s after",
+        first.as_secs_f64(),
+        frames() - at_kill,
+        t0.elapsed().as_secs_f64()
+    );
+
+    // No replica at all: the actors wait and say so, and the learner counts no frame meanwhile.
+    let mut last = survivor;
+    last.child.kill().unwrap();
+    last.wait(Duration::from_secs(10));
+    let procs: Vec<&Proc> = [&learner].into_iter().chain(&actors).collect();
+    wait_until(Duration::from_secs(30), "the actors saying they wait", &procs, || {
+        actors
+            .iter()
+            .all(|a| a.log_text().contains("no extractor replica answers"))
+    });
+    let paused = frames();
+    std::thread::sleep(Duration::from_secs(3));
+    assert_eq!(frames(), paused, "frames counted while no replica answers");
+    assert!(learner.is_running() && actors.iter_mut().all(Proc::is_running));
+
+    // A new replica: training goes on and the run ends with its final evaluations.
+    let _back = extractor_replica(&run, &model, 2);
+    let procs: Vec<&Proc> = [&learner].into_iter().chain(&actors).collect();
+    wait_until(
+        Duration::from_secs(60),
+        "frames through the new replica",
+        &procs,
+        || frames() > paused + 600,
+    );
+    assert!(
+        learner.wait(Duration::from_secs(240)).success(),
+        "{}",
+        learner.log_text()
+    );
+    for a in actors.iter_mut().chain([&mut eval]) {
+        assert!(a.wait(Duration::from_secs(60)).success(), "{}", a.log_text());
+    }
+    assert!(actors[0].log_text().contains("an extractor replica answers again"));
+    let e = evals(&run.dir);
+    assert_eq!(
+        e.iter().filter(|r| r["frames"].as_u64() >= Some(9000)).count(),
+        5,
+        "{e:?}"
+    );
+    let _ = std::fs::remove_dir_all(&root);
 }

@@ -4,44 +4,14 @@
 
 mod util;
 
-use util::{ok, orla, scratch, stderr};
+use util::{ok, orla, scratch, stderr, tiny_extractor, tiny_pipeline_args};
 
 #[test]
 fn the_pipeline_runs_every_stage_then_skips_them_and_an_orla_policy_trains_on_its_objects() {
     let root = scratch("pipeline");
     let r = root.to_str().unwrap();
-    let out = ok(&orla(&[
-        "extractor",
-        "collect",
-        "--domain",
-        "column-balls",
-        "--root",
-        r,
-        "--train-episodes",
-        "1",
-        "--val-episodes",
-        "1",
-        "--max-frames",
-        "48",
-    ]));
-    assert_eq!(out.lines().count(), 3, "one line per training instance: {out}");
-    let tiny = [
-        "extractor",
-        "pipeline",
-        "--domain",
-        "column-balls",
-        "--root",
-        r,
-        "--expert-seconds",
-        "2",
-        "--detector-seconds",
-        "2",
-        "--channels",
-        "4,8,8,8",
-        "--agent-steps",
-        "200",
-    ];
-    let out = ok(&orla(&tiny));
+    let out = tiny_extractor(&root);
+    let tiny = tiny_pipeline_args(r);
     for f in [
         "experts/i0/expert.json",
         "experts/i2/report.json",

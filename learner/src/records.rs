@@ -385,20 +385,32 @@ pub struct CheckpointMeta {
     pub incarnation: u64,
 }
 
-/// Read every line of a JSON-lines file as `T`, naming the file and line of the first bad one.
+/// Read every line of a JSON-lines file as `T`, naming the file and line of the first bad one. A
+/// last line without its newline that does not read is skipped: a writer is appending it, or died
+/// mid-write (a resume sets such a line aside, see `rundir::set_aside_after`).
 pub fn read_jsonl<T: serde::de::DeserializeOwned>(path: &Path) -> Result<Vec<T>> {
     let text = std::fs::read_to_string(path).map_err(io_err(path))?;
-    text.lines()
-        .enumerate()
-        .filter(|(_, l)| !l.trim().is_empty())
-        .map(|(i, l)| {
-            serde_json::from_str(l).map_err(|e| LearnerError::Record {
-                path: path.to_path_buf(),
-                line: i + 1,
-                reason: e.to_string(),
-            })
-        })
-        .collect()
+    let last = text.lines().count();
+    let mut records = Vec::new();
+    for (i, l) in text.lines().enumerate() {
+        if l.trim().is_empty() {
+            continue;
+        }
+        match serde_json::from_str(l) {
+            Ok(r) => records.push(r),
+            Err(_) if i + 1 == last && !text.ends_with('\n') => {
+                tracing::debug!(file = %path.display(), line = i + 1, "a last line still being written: skipped");
+            }
+            Err(e) => {
+                return Err(LearnerError::Record {
+                    path: path.to_path_buf(),
+                    line: i + 1,
+                    reason: e.to_string(),
+                })
+            }
+        }
+    }
+    Ok(records)
 }
 
 /// Serialise a record as one JSON line (without the newline).
@@ -486,6 +498,14 @@ mod tests {
         std::fs::write(&p, "\n{\"frames\": 1}\n").unwrap();
         let e = read_jsonl::<EvalRecord>(&p).unwrap_err().to_string();
         assert!(e.contains("eval.jsonl") && e.contains("line 2"), "{e}");
+        // A last line without its newline (being appended, or cut by a crash) is skipped; with
+        // its newline it is a bad line like any other.
+        let m = to_json_line(&line()).unwrap();
+        std::fs::write(&p, format!("{m}\n{{\"frames\": 50")).unwrap();
+        assert_eq!(read_jsonl::<MetricsLine>(&p).unwrap().len(), 1);
+        std::fs::write(&p, format!("{m}\n{{\"frames\": 50\n")).unwrap();
+        let e = read_jsonl::<MetricsLine>(&p).unwrap_err().to_string();
+        assert!(e.contains("line 2"), "{e}");
         std::fs::remove_dir_all(&dir).ok();
     }
 }

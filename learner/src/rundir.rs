@@ -331,6 +331,10 @@ pub struct SetAside {
     pub discarded: usize,
     /// Lines (numbered from 1) that did not read as their record, kept where they were.
     pub unreadable: Vec<usize>,
+    /// The file ended in a line cut short (no newline, not a record: a crash mid-write). It is
+    /// moved aside with the lines past the checkpoint (counted in `discarded`), so the next line
+    /// appended does not join it.
+    pub torn: bool,
 }
 
 /// Make the run's history end at a checkpoint of `frames` frames (on resume): every line of
@@ -358,6 +362,7 @@ fn set_aside_lines<T: serde::de::DeserializeOwned>(
     };
     let mut done = SetAside::default();
     let (mut kept, mut past) = (String::new(), String::new());
+    let last = text.lines().count();
     for (i, line) in text.lines().enumerate() {
         if line.trim().is_empty() {
             continue;
@@ -370,6 +375,13 @@ fn set_aside_lines<T: serde::de::DeserializeOwned>(
             Ok(_) => {
                 done.kept += 1;
                 &mut kept
+            }
+            Err(_) if i + 1 == last && !text.ends_with('\n') => {
+                tracing::warn!(file = %path.display(), line = i + 1,
+                    "the last line was cut short (a crash mid-write): set aside");
+                done.torn = true;
+                done.discarded += 1;
+                &mut past
             }
             Err(e) => {
                 tracing::warn!(file = %path.display(), line = i + 1, error = %e,
@@ -596,14 +608,16 @@ mod tests {
 
         let (metrics, eval) = set_aside_after(&run, 600).unwrap();
         assert_eq!((metrics.kept, metrics.discarded), (2, 2));
-        assert_eq!((eval.kept, eval.discarded, eval.unreadable.clone()), (4, 1, vec![5]));
+        // The cut last line (no newline) goes aside with the lines past the checkpoint.
+        assert_eq!((eval.kept, eval.discarded, eval.torn), (3, 2, true));
+        assert!(eval.unreadable.is_empty());
         let read = |name: &str| std::fs::read_to_string(run.join(name)).unwrap();
         assert_eq!(read("metrics.jsonl"), format!("{}\n{}\n", m[0], m[1]));
         assert_eq!(read("metrics.discarded.jsonl"), format!("{}\n{}\n", m[2], m[3]));
-        assert_eq!(read("eval.jsonl"), format!("{}\n{}\n{}\n{}\n", e[0], e[1], e[3], e[4]));
+        assert_eq!(read("eval.jsonl"), format!("{}\n{}\n{}\n", e[0], e[1], e[3]));
         assert_eq!(
             read("eval.discarded.jsonl"),
-            format!("{}\n{}\n", eval_line(5, "earlier"), e[2])
+            format!("{}\n{}\n{}\n", eval_line(5, "earlier"), e[2], e[4])
         );
         // The kept metrics read back as records, in order.
         let back: Vec<MetricsLine> = crate::records::read_jsonl(&run.join("metrics.jsonl")).unwrap();
@@ -614,6 +628,21 @@ mod tests {
         assert_eq!((metrics.kept, metrics.discarded), (2, 0));
         assert_eq!(read("metrics.discarded.jsonl"), format!("{}\n{}\n", m[2], m[3]));
         assert!(!names(&run).iter().any(|n| n.ends_with(".tmp")), "{:?}", names(&run));
+        // A line that does not read, in the middle (it ends in a newline), stays where it is.
+        let middle = format!("{}\nnot a record\n{}\n", m[0], m[1]);
+        std::fs::write(run.join("metrics.jsonl"), &middle).unwrap();
+        let (metrics, _) = set_aside_after(&run, 600).unwrap();
+        assert_eq!(
+            (metrics.kept, metrics.unreadable.clone(), metrics.torn),
+            (3, vec![2], false)
+        );
+        assert_eq!(read("metrics.jsonl"), middle);
+        // A cut last line alone (nothing past the checkpoint) still goes aside, so that the next
+        // line appended starts a line of its own.
+        std::fs::write(run.join("metrics.jsonl"), format!("{}\n{{\"frames\": 6", m[0])).unwrap();
+        let (metrics, _) = set_aside_after(&run, 600).unwrap();
+        assert_eq!((metrics.kept, metrics.discarded, metrics.torn), (1, 1, true));
+        assert_eq!(read("metrics.jsonl"), format!("{}\n", m[0]));
         // A run directory without records yet.
         let empty = scratch("aside-empty");
         assert_eq!(set_aside_after(&empty, 0).unwrap(), Default::default());

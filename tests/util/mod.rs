@@ -7,7 +7,7 @@
 
 #![allow(dead_code)]
 
-use std::path::PathBuf;
+use std::path::{Path, PathBuf};
 use std::process::{Command, Output};
 
 /// Run the `orla` binary built for these tests with `args` (logging at `warn`) and wait for it;
@@ -53,4 +53,47 @@ pub fn scratch(name: &str) -> PathBuf {
     let _ = std::fs::remove_dir_all(&dir);
     std::fs::create_dir_all(&dir).unwrap();
     dir
+}
+
+/// Train a tiny Column-Balls extractor under `root` (a few frames, seconds of training, narrow
+/// detector) with `orla extractor collect` then `pipeline`; the pipeline's stdout. Its model is
+/// `root/model`: no good detector, but a real one, for tests that need method `orla` to run.
+pub fn tiny_extractor(root: &Path) -> String {
+    let r = root.to_str().unwrap();
+    let out = ok(&orla(&[
+        "extractor",
+        "collect",
+        "--domain",
+        "column-balls",
+        "--root",
+        r,
+        "--train-episodes",
+        "1",
+        "--val-episodes",
+        "1",
+        "--max-frames",
+        "48",
+    ]));
+    assert_eq!(out.lines().count(), 3, "one line per training instance: {out}");
+    ok(&orla(&tiny_pipeline_args(r)))
+}
+
+/// The `orla extractor pipeline` arguments of [`tiny_extractor`] for the root `root`.
+pub fn tiny_pipeline_args(root: &str) -> [&str; 14] {
+    [
+        "extractor",
+        "pipeline",
+        "--domain",
+        "column-balls",
+        "--root",
+        root,
+        "--expert-seconds",
+        "2",
+        "--detector-seconds",
+        "2",
+        "--channels",
+        "4,8,8,8",
+        "--agent-steps",
+        "200",
+    ]
 }

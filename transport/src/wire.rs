@@ -367,20 +367,44 @@ pub fn put_json(session: &Session, key: &str, value: &serde_json::Value) -> Resu
 /// Bytes a queryable answers with; replaced as newer values are published.
 pub type LatestBytes = Arc<Mutex<Option<Arc<Vec<u8>>>>>;
 
+/// Queries a [`serve_latest`] holds for its replier; more are dropped (their askers ask again).
+const QUERIES_WAITING: usize = 256;
+
 /// Answer every query on `key` with the bytes in `slot` (no reply while it is empty).
+///
+/// The replies are sent from a thread of their own, never from Zenoh's receive thread: a reply
+/// blocks while the link to the router is full, and a receive thread blocked in it stops reading
+/// that router, whose own receive threads may then block forwarding to us. (With the replies in
+/// the callback, a 12-actor CNN run under `deploy/launch.sh` stopped moving for the full
+/// blocked-send timeout right after its start.) The thread ends when the queryable is dropped.
 pub fn serve_latest(session: &Session, key: &str, slot: LatestBytes) -> Result<Queryable<()>> {
-    session
+    let (tx, rx) = std::sync::mpsc::sync_channel::<zenoh::query::Query>(QUERIES_WAITING);
+    let queryable = session
         .declare_queryable(key.to_string())
         .callback(move |query| {
-            let bytes = slot.lock().unwrap_or_else(|e| e.into_inner()).clone();
-            if let Some(b) = bytes {
-                if let Err(e) = query.reply(query.key_expr().clone(), b.as_ref().clone()).wait() {
-                    tracing::warn!(key = %query.key_expr(), error = %e, "reply failed");
+            let _ = tx.try_send(query);
+        })
+        .wait()
+        .map_err(declare_err("a queryable", key))?;
+    let name = format!("reply {key}");
+    std::thread::Builder::new()
+        .name(name.chars().take(15).collect())
+        .spawn(move || {
+            for query in rx {
+                let bytes = slot.lock().unwrap_or_else(|e| e.into_inner()).clone();
+                if let Some(b) = bytes {
+                    if let Err(e) = query.reply(query.key_expr().clone(), b.as_ref().clone()).wait() {
+                        tracing::warn!(key = %query.key_expr(), error = %e, "reply failed");
+                    }
                 }
             }
         })
-        .wait()
-        .map_err(declare_err("a queryable", key))
+        .map_err(|e| TransportError::Declare {
+            what: "a replier thread",
+            key: key.to_string(),
+            reason: e.to_string(),
+        })?;
+    Ok(queryable)
 }
 
 /// Query `key` once and decode the first reply that decodes as `M`; `None` when nothing answered
