@@ -1,17 +1,28 @@
 #!/usr/bin/env bash
-# Two hosts in Linux network namespaces, joined by a veth pair, one router each, the secure
-# profile on: host A runs a router and the learner, host B a router, the three actors and the eval
-# actor. The check cuts B's link for 20 s (actors lose the learner, pause, and carry on when it is
-# back), then kills host A's router with SIGKILL and restarts it (every role reconnects), and
-# requires the run to finish with its final evaluation. It prints how long each phase took.
+# Three hosts in Linux network namespaces, one router each, the secure profile on, a method-`orla`
+# run (objects from the extractor service): host A runs a router and the learner; host B, joined
+# to A by a veth pair, a router, the three actors and the eval actor; host C, joined to A by
+# another, a router and two extractor replicas. The check cuts B's link for 20 s (actors lose the
+# learner and the extractor, pause, and carry on when they are back), then kills host A's router
+# with SIGKILL and restarts it (every role reconnects, C's replicas too), then kills one replica
+# with SIGKILL (the other answers), and requires the run to finish with its final evaluation. It
+# prints how long each phase took. HOSTS=2 leaves host C out and runs the G-GAT config (gold
+# objects, no extractor): what the CI test runs (see deploy/README.md for why).
 #
-#   [KEEP=1] deploy/netns-check.sh [FRAMES]      (root; ORLA: the binary, default target/release/orla)
+#   [KEEP=1] [HOSTS=2|3] [EXTRACTOR=DIR] deploy/netns-check.sh [FRAMES]
+#
+# (root; ORLA: the binary, default target/release/orla.) EXTRACTOR is a Column-Balls extractor
+# model; without it the check trains a tiny one first (seconds of training, its detection
+# threshold set to 0 so that every frame has objects: the check is of the network, not of the
+# objects).
 #
 # Exit status: 0 the run survived; 1 it did not (the logs are kept and named); 77 not root or no
 # `ip` (skipped, with a message).
 set -euo pipefail
 
 frames=${1:-60000}
+hosts=${HOSTS:-3}
+[[ "$hosts" == 2 || "$hosts" == 3 ]] || { echo "netns-check: HOSTS=$hosts: expected 2 or 3" >&2; exit 2; }
 here=$(cd "$(dirname "$0")/.." && pwd)
 orla=${ORLA:-$here/target/release/orla}
 if [[ $(id -u) -ne 0 ]] || ! command -v ip >/dev/null; then
@@ -21,36 +32,74 @@ fi
 [[ -x "$orla" ]] || { echo "netns-check: no orla binary at $orla (cargo build --release, or set ORLA)" >&2; exit 2; }
 
 tag=o$$
-a=$tag-a; b=$tag-b
+a=$tag-a; b=$tag-b; c=$tag-c
 ip_a=10.77.$(( $$ % 250 )).1; ip_b=10.77.$(( $$ % 250 )).2
+ip_ac=10.78.$(( $$ % 250 )).1; ip_c=10.78.$(( $$ % 250 )).2
 work=$(mktemp -d /tmp/orla-netns-XXXXXX)
 pids=()
 cleanup() {
   for p in "${pids[@]}"; do { kill -KILL "$p" && wait "$p"; } 2>/dev/null || true; done
-  ip netns del "$a" 2>/dev/null || true
-  ip netns del "$b" 2>/dev/null || true
+  for ns in "$a" "$b" "$c"; do ip netns del "$ns" 2>/dev/null || true; done
 }
 trap cleanup EXIT
 fail() { echo "netns-check: FAILED: $*; logs in $work" >&2; trap - EXIT; cleanup; exit 1; }
 
-ip netns add "$a"; ip netns add "$b"
-ip link add "va$tag" type veth peer name "vb$tag"
-ip link set "va$tag" netns "$a"; ip link set "vb$tag" netns "$b"
-ip -n "$a" addr add "$ip_a/24" dev "va$tag"; ip -n "$b" addr add "$ip_b/24" dev "vb$tag"
-for ns in "$a" "$b"; do ip -n "$ns" link set lo up; done
-ip -n "$a" link set "va$tag" up; ip -n "$b" link set "vb$tag" up
+namespaces=("$a" "$b"); (( hosts == 3 )) && namespaces+=("$c")
+for ns in "${namespaces[@]}"; do ip netns add "$ns"; ip -n "$ns" link set lo up; done
+# veth_pair NS1 NAME1 IP1 NS2 NAME2 IP2: a cable between two hosts.
+veth_pair() {
+  ip link add "$2" type veth peer name "$5"
+  ip link set "$2" netns "$1"; ip link set "$5" netns "$4"
+  ip -n "$1" addr add "$3/24" dev "$2"; ip -n "$4" addr add "$6/24" dev "$5"
+  ip -n "$1" link set "$2" up; ip -n "$4" link set "$5" up
+}
+veth_pair "$a" "va$tag" "$ip_a" "$b" "vb$tag" "$ip_b"
+(( hosts == 3 )) && veth_pair "$a" "vac$tag" "$ip_ac" "$c" "vc$tag" "$ip_c"
 
-"$orla" keys init "$work/keys" --router-host "$ip_a" --router-host "$ip_b" >/dev/null
+model=${EXTRACTOR:-}
+if (( hosts == 3 )) && [[ -z "$model" ]]; then
+  t0=$SECONDS
+  "$orla" extractor collect --domain column-balls --root "$work/extractor" --train-episodes 1 \
+    --val-episodes 1 --max-frames 48 >"$work/extractor.log" 2>&1 || fail "the tiny extractor's frames"
+  "$orla" extractor pipeline --domain column-balls --root "$work/extractor" --expert-seconds 2 \
+    --detector-seconds 2 --channels 4,8,8,8 --agent-steps 200 >>"$work/extractor.log" 2>&1 || fail "the tiny extractor"
+  model=$work/extractor/model
+  sed -i 's/"score_threshold": *[0-9.]*/"score_threshold": 0.0/' "$model/detector.json"
+  echo "netns-check: a tiny extractor trained in $((SECONDS - t0)) s"
+fi
+if (( hosts == 3 )); then
+  [[ -f "$model/detector.json" || -f "$model/expert.json" ]] || fail "no extractor in $model"
+  method=(--config "$here/configs/column-balls/orla-dqn.toml" --set "method.extractor=$model")
+else
+  method=(--config "$here/configs/column-balls/ggat-dqn.toml")
+fi
+
+router_hosts=(--router-host "$ip_a" --router-host "$ip_b")
+(( hosts == 3 )) && router_hosts+=(--router-host "$ip_ac" --router-host "$ip_c")
+"$orla" keys init "$work/keys" "${router_hosts[@]}" >/dev/null
 run=netns-$$
-common=(--config "$here/configs/column-balls/ggat-dqn.toml" --run-id "$run" --secure "$work/keys"
+common=("${method[@]}" --run-id "$run" --secure "$work/keys"
   --set "train.frames=$frames" --set train.eval_every=20000 --set train.eval_episodes=2
   --set train.baseline_episodes=2 --set train.log_every=1000 --set train.checkpoint_every=10000
   --set distributed.final_eval_timeout_s=120)
 in_ns() { local ns=$1 log=$2; shift 2; ip netns exec "$ns" "$@" >>"$work/$log" 2>&1 & pids+=($!); }
-router_a() { in_ns "$a" router-a.log "$orla" router --secure "$work/keys" --listen "tls/$ip_a:7447" --run-id "$run"; router_a_pid=$!; }
+router_a() {
+  local listen=(--listen "tls/$ip_a:7447"); (( hosts == 3 )) && listen+=(--listen "tls/$ip_ac:7447")
+  in_ns "$a" router-a.log "$orla" router --secure "$work/keys" "${listen[@]}" --run-id "$run"
+  router_a_pid=$!
+}
 
 router_a
 in_ns "$b" router-b.log "$orla" router --secure "$work/keys" --listen "tls/$ip_b:7447" --connect "tls/$ip_a:7447" --run-id "$run"
+replica_pids=()
+if (( hosts == 3 )); then
+  in_ns "$c" router-c.log "$orla" router --secure "$work/keys" --listen "tls/$ip_c:7447" --connect "tls/$ip_ac:7447" --run-id "$run"
+  for id in 0 1; do
+    in_ns "$c" "extractor-$id.log" "$orla" extractor serve --model "$model" --id "$id" "${common[@]}" \
+      --connect "tls/$ip_c:7447"
+    replica_pids+=($!)
+  done
+fi
 in_ns "$a" learner.log "$orla" learner "${common[@]}" --run-dir "$work/run" --connect "tls/$ip_a:7447"
 learner_pid=$!
 for i in 0 1 2; do
@@ -76,8 +125,8 @@ echo "netns-check: training across the hosts: 5,000 frames after ${t_start} s"
 # A watcher on host B sees both routers, each with a link to the other.
 view=$(ip netns exec "$b" "$orla" watch --once --run-id "$run" --secure "$work/keys" --connect "tls/$ip_b:7447" 2>>"$work/watch.log") \
   || fail "orla watch saw no learner"
-[[ $(grep -c "^  router .*routers [0-9a-f]\{8\} (tls/" <<<"$view") -eq 2 ]] || fail "the watcher did not see two linked routers: $view"
-echo "netns-check: the watcher sees both routers linked: $(grep "^  router" <<<"$view" | tr -s ' ' | paste -sd ';')"
+[[ $(grep -c "^  router .*routers [0-9a-f]\{8\}" <<<"$view") -eq "$hosts" ]] || fail "the watcher did not see $hosts linked routers: $view"
+echo "netns-check: the watcher sees the $hosts routers linked: $(grep "^  router" <<<"$view" | tr -s ' ' | paste -sd ';')"
 
 ip -n "$b" link set "vb$tag" down
 at_cut=$(frames_now); sleep 20
@@ -90,6 +139,13 @@ before=$(frames_now)
 sleep 1; router_a
 t_router=$(wait_frames $(( before + 3000 )) 120)
 echo "netns-check: host A's router killed at $before frames and restarted; training again (+3,000 frames) ${t_router} s later"
+
+if (( hosts == 3 )); then
+  before=$(frames_now)
+  { kill -KILL "${replica_pids[0]}" && wait "${replica_pids[0]}"; } 2>/dev/null || true
+  t_replica=$(wait_frames $(( before + 3000 )) 120)
+  echo "netns-check: extractor replica 0 on host C killed at $before frames; +3,000 frames through replica 1 ${t_replica} s later"
+fi
 
 t0=$SECONDS
 while kill -0 "$learner_pid" 2>/dev/null; do

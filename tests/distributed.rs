@@ -832,11 +832,12 @@ fn the_secure_profile_runs_separate_processes_over_tls_and_orla_train_in_one() {
 }
 
 /// Run a check script of `deploy/` (root-only checks exit 77 when they cannot run here, and say
-/// why) with the test binary: `None` when it skipped, else its stdout and stderr once it passed.
-fn run_check_script(script: &str, arg: &str, what: &str) -> Option<String> {
+/// why) with the test binary and the environment variables `vars`: `None` when it skipped, else its stdout and stderr once it passed.
+fn run_check_script(script: &str, arg: &str, vars: &[(&str, &str)], what: &str) -> Option<String> {
     let path = Path::new(env!("CARGO_MANIFEST_DIR")).join(script);
     let out = Command::new(&path)
         .arg(arg)
+        .envs(vars.iter().copied())
         .env("ORLA", env!("CARGO_BIN_EXE_orla"))
         .output()
         .unwrap_or_else(|e| panic!("{script} does not run: {e}"));
@@ -858,7 +859,13 @@ fn run_check_script(script: &str, arg: &str, what: &str) -> Option<String> {
 #[test]
 fn two_hosts_in_network_namespaces_survive_a_cut_link_and_a_killed_router_under_the_secure_profile() {
     let _turn = ONE_AT_A_TIME.lock().unwrap_or_else(|e| e.into_inner());
-    if let Some(log) = run_check_script("deploy/netns-check.sh", "30000", "the two-host run did not survive") {
+    // Two hosts, gold objects: the three-host method-`orla` variant (HOSTS=3) meets Zenoh's TLS
+    // link bug (deploy/README.md) too often to gate CI on it.
+    let failed = "the two-host run did not survive";
+    if let Some(log) = run_check_script("deploy/netns-check.sh", "30000", &[("HOSTS", "2")], failed) {
+        for phase in ["2 routers linked", "link down 20 s", "router killed"] {
+            assert!(log.contains(phase), "no `{phase}` in\n{log}");
+        }
         assert!(log.contains("finished") && log.contains("final evaluation"), "{log}");
     }
 }
@@ -867,7 +874,7 @@ fn two_hosts_in_network_namespaces_survive_a_cut_link_and_a_killed_router_under_
 fn a_slurm_job_trains_stops_on_scancel_with_a_checkpoint_and_resumes() {
     let _turn = ONE_AT_A_TIME.lock().unwrap_or_else(|e| e.into_inner());
     let failed = "the Slurm job did not train, stop on scancel and resume";
-    if let Some(log) = run_check_script("deploy/slurm/check.sh", "3000", failed) {
+    if let Some(log) = run_check_script("deploy/slurm/check.sh", "3000", &[], failed) {
         assert!(log.contains("all held") && log.contains("first update"), "{log}");
     }
 }
