@@ -1,13 +1,14 @@
 #!/usr/bin/env bash
-# Three hosts in Linux network namespaces, one router each, the secure profile on, a method-`orla`
-# run (objects from the extractor service): host A runs a router and the learner; host B, joined
-# to A by a veth pair, a router, the three actors and the eval actor; host C, joined to A by
-# another, a router and two extractor replicas. The check cuts B's link for 20 s (actors lose the
-# learner and the extractor, pause, and carry on when they are back), then kills host A's router
-# with SIGKILL and restarts it (every role reconnects, C's replicas too), then kills one replica
+# Hosts in Linux network namespaces, one router each, the secure profile on. With HOSTS=2 (the
+# default, and what the CI test runs): host A runs a router and the learner, host B, joined to A by
+# a veth pair, a router, the three actors and the eval actor, on the G-GAT config (gold objects).
+# HOSTS=3 adds host C, joined to A by another pair, with a router and two extractor replicas, and
+# runs method `orla` (objects from the extractor service); it passed 1 of 4 runs here, the other three
+# stopped inside Zenoh's links (deploy/README.md). The check cuts B's link for 20 s (actors lose the
+# learner, and the extractor, pause, and carry on when they are back), then kills host A's router
+# with SIGKILL and restarts it (every role reconnects), with three hosts then kills one replica
 # with SIGKILL (the other answers), and requires the run to finish with its final evaluation. It
-# prints how long each phase took. HOSTS=2 leaves host C out and runs the G-GAT config (gold
-# objects, no extractor): what the CI test runs (see deploy/README.md for why).
+# prints how long each phase took.
 #
 #   [KEEP=1] [HOSTS=2|3] [EXTRACTOR=DIR] deploy/netns-check.sh [FRAMES]
 #
@@ -21,7 +22,7 @@
 set -euo pipefail
 
 frames=${1:-60000}
-hosts=${HOSTS:-3}
+hosts=${HOSTS:-2}
 [[ "$hosts" == 2 || "$hosts" == 3 ]] || { echo "netns-check: HOSTS=$hosts: expected 2 or 3" >&2; exit 2; }
 here=$(cd "$(dirname "$0")/.." && pwd)
 orla=${ORLA:-$here/target/release/orla}

@@ -859,8 +859,9 @@ fn run_check_script(script: &str, arg: &str, vars: &[(&str, &str)], what: &str) 
 #[test]
 fn two_hosts_in_network_namespaces_survive_a_cut_link_and_a_killed_router_under_the_secure_profile() {
     let _turn = ONE_AT_A_TIME.lock().unwrap_or_else(|e| e.into_inner());
-    // Two hosts, gold objects: the three-host method-`orla` variant (HOSTS=3) meets Zenoh's TLS
-    // link bug (deploy/README.md) too often to gate CI on it.
+    // Two hosts, gold objects (HOSTS=2, the script's default): the three-host method-`orla`
+    // variant passed 1 of 4 runs, stopped by Zenoh's links (deploy/README.md), too often to gate
+    // CI on it.
     let failed = "the two-host run did not survive";
     if let Some(log) = run_check_script("deploy/netns-check.sh", "30000", &[("HOSTS", "2")], failed) {
         for phase in ["2 routers linked", "link down 20 s", "router killed"] {
