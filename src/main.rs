@@ -58,11 +58,12 @@ enum Command {
 /// receive thread of the link it came in on, and with congestion control `Block` that thread waits
 /// while the outgoing queue is full. A router has 2 receive threads by default: two actors' chunks
 /// blocked on the learner's full queue took both, nothing was left to read the learner's socket,
-/// and the run stopped until the blocked-send timeout closed a link. It happened in `orla train`
-/// (the router and every role in one process, the CNN config's 1 MB chunks did it within seconds)
-/// and in a standalone `orla router` with 12 CNN actors. With more receive threads than links the
-/// learner's link always has one. Set for the commands that route: `orla train` and `orla router`
-/// (a client role reads one link, its router's).
+/// and the run stopped until the blocked-send timeout closed a link. That happened in `orla train`
+/// (the router and every role in one process; the CNN config's 1 MB chunks did it within seconds).
+/// A standalone `orla router` with 12 CNN actors also stalled with a receive thread blocked in a
+/// push (fixed together with `wire::serve_latest`'s replier). With more receive threads than links
+/// the learner's link always has one. Set for the commands that route: `orla train` and `orla
+/// router` (a client role reads one link, its router's).
 const ZENOH_RUNTIME_DEFAULT: &str = "(rx: (worker_threads: 16))";
 
 /// Every buffer of a training step (im2col columns, activations, gradients) is freshly allocated;
