@@ -343,6 +343,14 @@ impl<'a> Learner<'a> {
 
     /// Publish the online weights as the next version (and keep them for `weights/latest`).
     fn publish_weights(&mut self, last: bool) -> Result<()> {
+        let bytes = self.next_weights(last)?;
+        self.links.weights.put_encoded(bytes)?;
+        Ok(())
+    }
+
+    /// The next weights version, encoded and kept as the latest for late joiners' queries, not
+    /// yet published.
+    fn next_weights(&mut self, last: bool) -> Result<Vec<u8>> {
         self.version += 1;
         let w = Weights {
             incarnation: self.incarnation,
@@ -356,8 +364,7 @@ impl<'a> Learner<'a> {
         };
         let bytes = orla_proto::encode(&w).map_err(orla_transport::TransportError::from)?;
         *self.links.latest.lock().unwrap_or_else(|e| e.into_inner()) = Some(Arc::new(bytes.clone()));
-        self.links.weights.put_encoded(bytes)?;
-        Ok(())
+        Ok(bytes)
     }
 
     /// Tell the actors how many frames the run may have produced, when it changed or every 20 ms.
@@ -515,8 +522,11 @@ impl<'a> Learner<'a> {
         )
     }
 
-    /// The end: a last metrics line, the last weights for the eval actor, a checkpoint; unless
-    /// interrupted, actors told to stop and the final evaluations.
+    /// The end: a checkpoint, a last metrics line, the last weights for the eval actor; unless
+    /// interrupted, actors told to stop and the final evaluations. The checkpoint comes before
+    /// anything is put on the network: a stop is often the whole job's (Slurm signals every
+    /// process of a job at once), and a put to a router that is going down can stall until the
+    /// learner is killed. A checkpoint at the stop is what `--resume` needs.
     fn finish(
         mut self,
         interrupted: bool,
@@ -524,8 +534,10 @@ impl<'a> Learner<'a> {
         observer: &mut dyn FnMut(&Progress),
     ) -> Result<RunSummary> {
         let frames = self.intake.frames();
+        let last_weights = self.next_weights(!interrupted)?;
+        self.write_checkpoint()?;
         self.write_metrics_line()?;
-        self.publish_weights(!interrupted)?;
+        self.links.weights.put_encoded(last_weights)?;
         if !interrupted {
             // Interrupted, the run is not over: actors wait for a resumed learner instead.
             self.links.credit.put(&Credit {
@@ -537,9 +549,6 @@ impl<'a> Learner<'a> {
                 per_actor: Vec::new(),
                 done: true,
             })?;
-        }
-        self.write_checkpoint()?;
-        if !interrupted {
             self.final_evaluations(shutdown)?;
         }
         observer(&self.progress());
