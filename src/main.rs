@@ -80,6 +80,7 @@ fn main() -> std::process::ExitCode {
         Command::Learner(a) => a.threads(),
         Command::Actor(_) | Command::Eval(_) | Command::Coverage(_) => Some(1),
         Command::Bench(cmd::bench::BenchCommand::Transport { .. }) => Some(1),
+        Command::Bench(cmd::bench::BenchCommand::Scale { threads, .. }) => Some(*threads as usize),
         _ => None,
     };
     if let Some(n) = threads {

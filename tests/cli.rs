@@ -210,3 +210,78 @@ fn bench_training_names_unknown_loops_and_measures_a_graph_loop() {
     // The window is past `learning_starts` (2,000): one update every `train_every` (4) frames.
     assert!((frames / updates - 4.0).abs() < 0.5, "{rows:?}");
 }
+
+#[test]
+fn bench_scale_measures_its_curves_and_draws_them() {
+    let o = orla(&["bench", "scale", "--nodes", "0,4"]);
+    assert!(!o.status.success());
+    assert!(stderr(&o).contains("--nodes"), "{}", stderr(&o));
+    // Refused before anything is measured.
+    let o = orla(&["bench", "scale", "--training-actors", "0"]);
+    assert!(!o.status.success());
+    assert!(stderr(&o).contains("--training-actors"), "{}", stderr(&o));
+    let dir = std::env::temp_dir().join(format!("orla-cli-scale-{}", std::process::id()));
+    let svg = dir.to_str().unwrap();
+    let o = orla(&[
+        "bench",
+        "scale",
+        "--json",
+        "--nodes",
+        "2,5",
+        "--actors",
+        "1,2",
+        "--seconds",
+        "0.05",
+        "--svg",
+        svg,
+        "--training-actors",
+        "1",
+        "--train-every",
+        "64",
+        "--training-frames",
+        "2000",
+    ]);
+    assert!(o.status.success(), "{}", stderr(&o));
+    let rows: Vec<serde_json::Value> = stdout(&o).lines().map(|l| serde_json::from_str(l).unwrap()).collect();
+    let names: Vec<&str> = rows.iter().map(|r| r["bench"].as_str().unwrap()).collect();
+    for n in [2, 5] {
+        assert!(
+            names.contains(&format!("scale/gat-dqn-update/threads=1/nodes={n}").as_str()),
+            "{names:?}"
+        );
+        assert!(
+            names.contains(&format!("scale/gat-act/threads=1/nodes={n}").as_str()),
+            "{names:?}"
+        );
+    }
+    for a in [1, 2] {
+        for kind in ["gat", "cnn"] {
+            for what in ["orla", "raw_zenoh"] {
+                let name = format!("scale/weights-{kind}-broadcast-{what}/actors={a}");
+                assert!(names.contains(&name.as_str()), "{name} missing: {names:?}");
+            }
+        }
+    }
+    for what in ["frames-per-s", "updates-per-s", "weights-versions-per-s", "peak-rss"] {
+        let name = format!("scale/training/train_every=64/actors_per_instance=1/{what}");
+        assert!(names.contains(&name.as_str()), "{name} missing: {names:?}");
+    }
+    assert!(rows.iter().all(|r| r["value"].as_f64().unwrap() > 0.0), "{rows:?}");
+    // A dot per point: ours at 2 node counts (no peer); orla and raw at 2 actor counts; one
+    // training run.
+    for (file, dots) in [
+        ("gat-update-vs-nodes.svg", 2),
+        ("weights-broadcast-gat-vs-actors.svg", 4),
+        ("weights-broadcast-cnn-vs-actors.svg", 4),
+        ("training-frames-vs-actors.svg", 1),
+        ("training-updates-vs-actors.svg", 1),
+        ("training-rss-vs-actors.svg", 1),
+    ] {
+        let text = std::fs::read_to_string(dir.join(file)).unwrap();
+        assert!(
+            text.starts_with("<svg") && text.matches("<circle").count() == dots,
+            "{file}: {text}"
+        );
+    }
+    let _ = std::fs::remove_dir_all(&dir);
+}

@@ -1,7 +1,7 @@
 //! The report's figures as SVG, written by hand (no plotting or font dependency: the viewer draws
 //! the text): normalised score against frames, one line per cell with its 95% band over seeds;
-//! and Navigation's goal-coverage maps, one grid per cell shaded by the fraction of seeds whose
-//! final policy reaches each goal cell.
+//! Navigation's goal-coverage maps, one grid per cell shaded by the fraction of seeds whose final
+//! policy reaches each goal cell; and plain measured curves on labelled axes (`orla bench scale`).
 
 use std::fmt::Write as _;
 
@@ -77,16 +77,7 @@ pub fn bands_svg(title: &str, bands: &[Band]) -> String {
             upper.join(" "),
             lower.join(" ")
         );
-        let line: Vec<String> = b
-            .points
-            .iter()
-            .map(|p| format!("{:.1},{:.1}", x(p.0), y(p.1)))
-            .collect();
-        let _ = write!(
-            s,
-            r#"<polyline points="{}" fill="none" stroke="{color}" stroke-width="2"/>"#,
-            line.join(" ")
-        );
+        polyline(&mut s, b.points.iter().map(|p| (x(p.0), y(p.1))), color);
         let ly = top + 14.0 + 18.0 * k as f64;
         let _ = write!(
             s,
@@ -100,6 +91,123 @@ pub fn bands_svg(title: &str, bands: &[Band]) -> String {
     }
     s.push_str("</svg>\n");
     s
+}
+
+/// One measured curve of [`lines_svg`]: `(x, y)` points in x order.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Series {
+    /// The legend's label.
+    pub label: String,
+    /// The points.
+    pub points: Vec<(f64, f64)>,
+}
+
+/// An SVG of `series` as lines with a dot at each point, on linear axes from 0 to a round number
+/// above the largest value, five labelled ticks each, titled `title`.
+pub fn lines_svg(title: &str, x_label: &str, y_label: &str, series: &[Series]) -> String {
+    let (w, h, left, top, pw, ph) = (900.0, 440.0, 70.0, 36.0, 560.0, 340.0);
+    let all = || series.iter().flat_map(|s| s.points.iter());
+    let x_max = round_up(all().map(|p| p.0).fold(0.0, f64::max));
+    let y_max = round_up(all().map(|p| p.1).fold(0.0, f64::max));
+    let x = |v: f64| left + pw * v / x_max;
+    let y = |v: f64| top + ph * (1.0 - v / y_max);
+    let mut s = String::new();
+    let _ = write!(
+        s,
+        r#"<svg xmlns="http://www.w3.org/2000/svg" width="{w}" height="{h}" font-family="sans-serif" font-size="12"><rect width="{w}" height="{h}" fill="white"/>"#
+    );
+    let _ = write!(s, r#"<text x="{left}" y="20" font-size="14">{}</text>"#, escape(title));
+    let (bottom, right) = (top + ph, left + pw);
+    let _ = write!(
+        s,
+        r##"<line x1="{left}" y1="{bottom}" x2="{right}" y2="{bottom}" stroke="#333"/><line x1="{left}" y1="{top}" x2="{left}" y2="{bottom}" stroke="#333"/>"##
+    );
+    for k in 0..=5 {
+        let (xv, yv) = (x_max * k as f64 / 5.0, y_max * k as f64 / 5.0);
+        let _ = write!(
+            s,
+            r##"<line x1="{0}" y1="{bottom}" x2="{0}" y2="{1}" stroke="#333"/><text x="{0}" y="{2}" text-anchor="middle">{3}</text>"##,
+            x(xv),
+            bottom + 5.0,
+            bottom + 18.0,
+            tick(xv)
+        );
+        let _ = write!(
+            s,
+            r##"<line x1="{0}" y1="{1}" x2="{left}" y2="{1}" stroke="#333"/><line x1="{left}" y1="{1}" x2="{right}" y2="{1}" stroke="#eee"/><text x="{2}" y="{3}" text-anchor="end">{4}</text>"##,
+            left - 5.0,
+            y(yv),
+            left - 8.0,
+            y(yv) + 4.0,
+            tick(yv)
+        );
+    }
+    let _ = write!(
+        s,
+        r#"<text x="{}" y="{}" text-anchor="middle">{}</text><text x="16" y="{}" text-anchor="middle" transform="rotate(-90 16 {})">{}</text>"#,
+        left + pw / 2.0,
+        bottom + 36.0,
+        escape(x_label),
+        top + ph / 2.0,
+        top + ph / 2.0,
+        escape(y_label)
+    );
+    for (k, line) in series.iter().enumerate() {
+        let color = COLORS[k % COLORS.len()];
+        polyline(&mut s, line.points.iter().map(|p| (x(p.0), y(p.1))), color);
+        for p in &line.points {
+            let _ = write!(
+                s,
+                r#"<circle cx="{:.1}" cy="{:.1}" r="3" fill="{color}"/>"#,
+                x(p.0),
+                y(p.1)
+            );
+        }
+        let ly = top + 14.0 + 18.0 * k as f64;
+        let _ = write!(
+            s,
+            r#"<line x1="{}" y1="{ly}" x2="{}" y2="{ly}" stroke="{color}" stroke-width="3"/><text x="{}" y="{}">{}</text>"#,
+            right + 30.0,
+            right + 50.0,
+            right + 56.0,
+            ly + 4.0,
+            escape(&line.label)
+        );
+    }
+    s.push_str("</svg>\n");
+    s
+}
+
+/// The smallest of 1, 2, 2.5, 5 times a power of ten that is at least `v` (1 when `v` is not
+/// positive), so that five ticks fall on round numbers.
+fn round_up(v: f64) -> f64 {
+    if v.is_nan() || v <= 0.0 || v.is_infinite() {
+        return 1.0;
+    }
+    let p = 10f64.powf(v.log10().floor());
+    [1.0, 2.0, 2.5, 5.0, 10.0]
+        .into_iter()
+        .map(|m| m * p)
+        .find(|c| *c >= v * (1.0 - 1e-12))
+        .unwrap_or(10.0 * p)
+}
+
+fn tick(v: f64) -> String {
+    if v == v.round() {
+        format!("{v:.0}")
+    } else {
+        format!("{v:.2}").trim_end_matches('0').to_string()
+    }
+}
+
+/// Append a 2-px line through `points` (SVG coordinates).
+fn polyline(s: &mut String, points: impl Iterator<Item = (f64, f64)>, color: &str) {
+    let pts: Vec<String> = points.map(|(x, y)| format!("{x:.1},{y:.1}")).collect();
+    let _ = write!(
+        s,
+        r#"<polyline points="{}" fill="none" stroke="{color}" stroke-width="2"/>"#,
+        pts.join(" ")
+    );
 }
 
 fn escape(t: &str) -> String {
@@ -127,6 +235,31 @@ mod tests {
         assert_eq!(svg.matches("<polyline").count(), 2);
         assert!(svg.contains("ggat &lt;a&amp;b&gt;"));
         assert!(svg.starts_with("<svg") && svg.trim_end().ends_with("</svg>"));
+    }
+
+    #[test]
+    fn a_line_figure_has_a_line_and_a_dot_per_point_on_round_axes() {
+        let series = vec![
+            Series {
+                label: "orla".into(),
+                points: vec![(2.0, 1.0), (4.0, 2.5), (32.0, 37.0)],
+            },
+            Series {
+                label: "PyTorch".into(),
+                points: vec![(2.0, 3.0)],
+            },
+        ];
+        let svg = lines_svg("GAT <update>", "nodes", "ms", &series);
+        assert_eq!(svg.matches("<polyline").count(), 2);
+        assert_eq!(svg.matches("<circle").count(), 4);
+        assert!(svg.contains("GAT &lt;update&gt;"));
+        // x runs to 50 (the round number above 32), y to 50 (above 37): ticks at tenths of each.
+        assert!(svg.contains(">50</text>") && svg.contains(">40</text>") && svg.contains(">10</text>"));
+        assert_eq!(round_up(0.0), 1.0);
+        assert_eq!(round_up(3.2), 5.0);
+        assert_eq!(round_up(200.0), 200.0);
+        assert!((round_up(0.021) - 0.025).abs() < 1e-12);
+        assert_eq!(tick(0.5), "0.5");
     }
 }
 

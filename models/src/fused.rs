@@ -83,6 +83,51 @@ fn dot(a: &[f32], b: &[f32]) -> f32 {
     acc.iter().sum::<f32>() + tail
 }
 
+/// `dst[c] += Σ_t w_t · src[offset_t + c]` for every channel `c` of `dst`, the terms added one
+/// after another in the order given (so each channel's sum is the plain loop's, bit for bit).
+/// Channels are held in registers 32 and then 8 at a time across all the terms: four independent
+/// accumulator chains instead of a load, add and store per term and channel.
+#[inline(always)]
+fn add_weighted_rows(dst: &mut [f32], src: &[f32], terms: &[(f32, usize)]) {
+    let o = dst.len();
+    let mut c0 = 0;
+    while c0 + 32 <= o {
+        let mut acc = [[0f32; 8]; 4];
+        for (q, a) in acc.iter_mut().enumerate() {
+            a.copy_from_slice(&dst[c0 + 8 * q..c0 + 8 * q + 8]);
+        }
+        for &(w, off) in terms {
+            let row = &src[off + c0..off + c0 + 32];
+            for (q, a) in acc.iter_mut().enumerate() {
+                for k in 0..8 {
+                    a[k] += w * row[8 * q + k];
+                }
+            }
+        }
+        for (q, a) in acc.iter().enumerate() {
+            dst[c0 + 8 * q..c0 + 8 * q + 8].copy_from_slice(a);
+        }
+        c0 += 32;
+    }
+    while c0 + 8 <= o {
+        let mut acc = [0f32; 8];
+        acc.copy_from_slice(&dst[c0..c0 + 8]);
+        for &(w, off) in terms {
+            let row = &src[off + c0..off + c0 + 8];
+            for k in 0..8 {
+                acc[k] += w * row[k];
+            }
+        }
+        dst[c0..c0 + 8].copy_from_slice(&acc);
+        c0 += 8;
+    }
+    for &(w, off) in terms {
+        for (d, &v) in dst[c0..].iter_mut().zip(&src[off + c0..off + o]) {
+            *d += w * v;
+        }
+    }
+}
+
 /// A tensor's values on the host (f32).
 fn host(t: &Tensor) -> Result<Vec<f32>> {
     t.flatten_all()?.to_vec1::<f32>()
@@ -489,15 +534,19 @@ impl GatAttention {
             if max == f32::NEG_INFINITY {
                 continue; // no real neighbour: all weights stay 0
             }
+            // The exponentials in one branch-free loop (it vectorises), then their sum in j order.
+            let row = &mut alpha[i * n..(i + 1) * n];
+            for (w, &r) in row.iter_mut().zip(real) {
+                let e = exp_neg(*w - max);
+                *w = if r > 0.0 { e } else { 0.0 };
+            }
             let mut sum = 0f32;
-            for j in 0..n {
-                if real[j] > 0.0 {
-                    let w = exp_neg(alpha[i * n + j] - max);
-                    alpha[i * n + j] = w;
+            for (&w, &r) in row.iter().zip(real) {
+                if r > 0.0 {
                     sum += w;
                 }
             }
-            for w in &mut alpha[i * n..(i + 1) * n] {
+            for w in row.iter_mut() {
                 *w /= sum;
             }
         }
@@ -511,21 +560,21 @@ impl GatAttention {
         let [bb, n, hh, o] = self.dims;
         let od = self.out_dim();
         let mut out = vec![0f32; bb * n * od];
+        let mut terms = Vec::with_capacity(n);
         for b in 0..bb {
             for h in 0..hh {
                 let att = self.head(wh, a_src, a_dst, b, h);
                 let col = if self.concat { h * o } else { 0 };
                 for i in 0..n {
                     let dst = &mut out[(b * n + i) * od + col..(b * n + i) * od + col + o];
-                    for j in 0..n {
-                        let w = att.alpha[i * n + j] * scale;
+                    terms.clear();
+                    for (j, &a) in att.alpha[i * n..(i + 1) * n].iter().enumerate() {
+                        let w = a * scale;
                         if w != 0.0 {
-                            let src = &wh[self.at(b, j, h)..self.at(b, j, h) + o];
-                            for (d, &s) in dst.iter_mut().zip(src) {
-                                *d += w * s;
-                            }
+                            terms.push((w, self.at(b, j, h)));
                         }
                     }
+                    add_weighted_rows(dst, wh, &terms);
                 }
             }
         }
@@ -576,25 +625,35 @@ impl Kernel for AttentionBackward<'_> {
         let scale = if op.concat { 1.0 } else { 1.0 / hh as f32 };
         let mut dalpha = vec![0f32; n * n];
         let (mut ds_src, mut ds_dst) = (vec![0f32; n], vec![0f32; n]);
+        let mut terms = Vec::with_capacity(n);
         for b in 0..bb {
             for h in 0..hh {
                 let att = op.head(wh, a_src, a_dst, b, h);
                 let col = if op.concat { h * o } else { 0 };
                 // out_i = scale · Σ_j α_ij Wh_j  ⇒  dα_ij = scale · G_i·Wh_j,  dWh_j += scale · α_ij G_i.
+                let g_row = |i: usize| (b * n + i) * od + col;
                 for i in 0..n {
-                    let gi = &g[(b * n + i) * od + col..(b * n + i) * od + col + o];
+                    let gi = &g[g_row(i)..g_row(i) + o];
                     for j in 0..n {
-                        let w = att.alpha[i * n + j];
-                        if w == 0.0 {
-                            dalpha[i * n + j] = 0.0;
-                            continue;
-                        }
                         let jo = op.at(b, j, h);
-                        dalpha[i * n + j] = scale * dot(gi, &wh[jo..jo + o]);
-                        for (d, &gv) in dwh[jo..jo + o].iter_mut().zip(gi) {
-                            *d += scale * w * gv;
+                        dalpha[i * n + j] = if att.alpha[i * n + j] == 0.0 {
+                            0.0
+                        } else {
+                            scale * dot(gi, &wh[jo..jo + o])
+                        };
+                    }
+                }
+                // dWh_j = Σ_i scale·α_ij G_i, in i order (this head's rows of dwh are zero here).
+                for j in 0..n {
+                    terms.clear();
+                    for i in 0..n {
+                        let w = att.alpha[i * n + j];
+                        if w != 0.0 {
+                            terms.push((scale * w, g_row(i)));
                         }
                     }
+                    let jo = op.at(b, j, h);
+                    add_weighted_rows(&mut dwh[jo..jo + o], g, &terms);
                 }
                 // Softmax and LeakyReLU backward, then the two score sums.
                 ds_src.iter_mut().for_each(|v| *v = 0.0);

@@ -30,7 +30,7 @@ use rand::{Rng, SeedableRng};
 use super::report::Report;
 
 /// Median rate (calls per second) of `f` over `windows` windows of about `seconds / windows` each.
-fn rate(mut f: impl FnMut() -> Result<()>, seconds: f64, windows: usize) -> Result<f64> {
+pub(super) fn rate(mut f: impl FnMut() -> Result<()>, seconds: f64, windows: usize) -> Result<f64> {
     for _ in 0..3 {
         f()?;
     }
@@ -47,12 +47,30 @@ fn rate(mut f: impl FnMut() -> Result<()>, seconds: f64, windows: usize) -> Resu
     super::report::median_of(&rates, "timed windows")
 }
 
-fn random_graph(rng: &mut impl Rng, nodes: usize) -> Obs {
+/// A graph of `nodes` nodes with 9 random features each.
+pub(super) fn random_graph(rng: &mut impl Rng, nodes: usize) -> Obs {
     Obs::Graph(Graph {
         num_nodes: nodes,
         feature_dim: 9,
         features: (0..nodes * 9).map(|_| rng.random::<f32>() * 2.0 - 1.0).collect(),
     })
+}
+
+/// 32 transitions between random graphs (`nodes` draws each pair's node count), random actions
+/// of 3 and rewards in [-1, 1].
+pub(super) fn random_transitions<R: Rng>(rng: &mut R, mut nodes: impl FnMut(&mut R) -> usize) -> Vec<Transition> {
+    (0..32)
+        .map(|_| {
+            let n = nodes(rng);
+            Transition {
+                obs: random_graph(rng, n),
+                action: rng.random_range(0..3),
+                reward: rng.random::<f32>() * 2.0 - 1.0,
+                discount: 0.99,
+                next_obs: random_graph(rng, n),
+            }
+        })
+        .collect()
 }
 
 /// Measure this process's figures (thread count fixed by the parent through RAYON_NUM_THREADS).
@@ -76,18 +94,9 @@ pub fn measure_here(report: &Report, threads: usize, seconds: f64) -> Result<()>
     };
     let mut dqn = Dqn::new(spec, cfg, 0)?;
     // As in the peer: 4 real nodes, and each of the last 2 present with probability 1/2.
-    let transitions: Vec<Transition> = (0..32)
-        .map(|_| {
-            let n = 4 + usize::from(rng.random::<bool>()) + usize::from(rng.random::<bool>());
-            Transition {
-                obs: random_graph(&mut rng, n),
-                action: rng.random_range(0..3),
-                reward: rng.random::<f32>() * 2.0 - 1.0,
-                discount: 0.99,
-                next_obs: random_graph(&mut rng, n),
-            }
-        })
-        .collect();
+    let transitions = random_transitions(&mut rng, |r| {
+        4 + usize::from(r.random::<bool>()) + usize::from(r.random::<bool>())
+    });
     let batch: Vec<&Transition> = transitions.iter().collect();
     let update = rate(|| Ok(dqn.update(&batch).map(|_| ())?), seconds, 5)?;
     report.figure(
@@ -248,15 +257,20 @@ fn measure_peer(python: &str) -> Result<Vec<(String, f64, String)>> {
 
 /// Run peer script `name` on `threads` threads; its `key value` output lines.
 pub fn run_peer(python: &str, name: &str, threads: usize) -> Result<Vec<(String, f64)>> {
-    let script = peer_script(name)?;
+    run_peer_script(python, &peer_script(name)?, &[threads.to_string()])
+}
+
+/// Run `script` with `python` and `args`; its `key value` output lines (others are skipped).
+pub fn run_peer_script(python: &str, script: &std::path::Path, args: &[String]) -> Result<Vec<(String, f64)>> {
     let out = Command::new(python)
-        .arg(&script)
-        .arg(threads.to_string())
+        .arg(script)
+        .args(args)
         .output()
         .with_context(|| format!("running {python} {}", script.display()))?;
     anyhow::ensure!(
         out.status.success(),
-        "peer failed: {}",
+        "peer {} failed: {}",
+        script.display(),
         String::from_utf8_lossy(&out.stderr)
     );
     Ok(String::from_utf8_lossy(&out.stdout)

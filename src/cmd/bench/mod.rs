@@ -13,6 +13,7 @@ use orla_envs::Frame;
 mod extractor;
 mod learner;
 mod report;
+mod scale;
 mod training;
 mod transport;
 
@@ -103,6 +104,42 @@ pub enum BenchCommand {
         #[arg(long)]
         peer: Option<String>,
     },
+    /// How costs grow: the G-GAT update against nodes per graph and the weights broadcast against
+    /// actors (beside PyTorch with --peer), with --svg plots of the curves.
+    Scale {
+        /// One JSON object a line.
+        #[arg(long)]
+        json: bool,
+        /// Nodes per graph of the GAT curve (comma-separated).
+        #[arg(long, value_delimiter = ',', default_value = "2,4,8,16,32")]
+        nodes: Vec<usize>,
+        /// Actor sessions of the broadcast curve (comma-separated).
+        #[arg(long, value_delimiter = ',', default_value = "1,2,4,8,16,32")]
+        actors: Vec<usize>,
+        /// Seconds to measure each figure.
+        #[arg(long, default_value_t = 2.0)]
+        seconds: f64,
+        /// Threads for tensor maths, ours and the peer's.
+        #[arg(long, default_value_t = 1, value_parser = clap::value_parser!(u32).range(1..=256))]
+        threads: u32,
+        /// A Python with torch (see bench/peers/README.md) to run the GAT peer in the same sitting.
+        #[arg(long)]
+        peer: Option<String>,
+        /// Write the curves as SVGs into this directory.
+        #[arg(long)]
+        svg: Option<std::path::PathBuf>,
+        /// Also the training-throughput curve: a whole `orla train` run (the default G-GAT
+        /// Column-Balls config) per count of actors per training instance (comma-separated) and
+        /// per --train-every. Minutes: quiet the machine first.
+        #[arg(long, value_delimiter = ',')]
+        training_actors: Vec<usize>,
+        /// `dqn.train_every` of the training curve's runs (comma-separated), one curve each.
+        #[arg(long, value_delimiter = ',', default_value = "4,64")]
+        train_every: Vec<u64>,
+        /// Frames of each training-curve run.
+        #[arg(long, default_value_t = 40_000)]
+        training_frames: u64,
+    },
     /// One thread count of `bench learner`, in its own process (used by `bench learner`).
     #[command(hide = true)]
     LearnerChild {
@@ -152,6 +189,34 @@ pub fn run(cmd: BenchCommand) -> Result<()> {
                 window_from,
                 threads,
                 peer: peer.as_deref(),
+            },
+        ),
+        BenchCommand::Scale {
+            json,
+            nodes,
+            actors,
+            seconds,
+            threads,
+            peer,
+            svg,
+            training_actors,
+            train_every,
+            training_frames,
+        } => scale::run(
+            &Report::new(json),
+            &scale::ScaleBench {
+                nodes: &nodes,
+                actors: &actors,
+                seconds,
+                threads: threads as usize,
+                peer: peer.as_deref(),
+                svg: svg.as_deref(),
+                training: (!training_actors.is_empty()).then_some(scale::TrainingCurve {
+                    actors_per_instance: &training_actors,
+                    train_every: &train_every,
+                    frames: training_frames,
+                    config: "configs/column-balls/ggat-dqn.toml",
+                }),
             },
         ),
         BenchCommand::LearnerChild { threads, seconds } => learner::measure_here(&Report::new(true), threads, seconds),

@@ -70,9 +70,9 @@ const LOOPS: [Loop; 3] = [
 ];
 
 /// Frames/s and updates/s over a window.
-struct Window {
-    frames_per_s: f64,
-    updates_per_s: f64,
+pub(super) struct Window {
+    pub frames_per_s: f64,
+    pub updates_per_s: f64,
 }
 
 /// Run the bench.
@@ -147,15 +147,7 @@ pub fn run(report: &Report, bench: &TrainingBench) -> Result<()> {
 }
 
 fn ours(config: &str, frames: u64, bench: &TrainingBench) -> Result<Window> {
-    anyhow::ensure!(
-        Path::new(config).is_file(),
-        "run from the repository root ({config} not found)"
-    );
-    let out_dir = std::env::temp_dir().join(format!("orla-bench-training-{}", std::process::id()));
-    let exe = std::env::current_exe().context("locating the orla binary")?;
     let sets = [
-        format!("run.out_dir={}", out_dir.display()),
-        "run.name=bench".to_string(),
         format!("train.frames={frames}"),
         "train.log_every=1000".to_string(),
         format!("train.eval_every={frames}"),
@@ -163,28 +155,98 @@ fn ours(config: &str, frames: u64, bench: &TrainingBench) -> Result<Window> {
         "train.baseline_episodes=1".to_string(),
         "dqn.eps_start=0.05".to_string(),
     ];
-    let mut cmd = Command::new(&exe);
-    cmd.args(["train", "--serial", "--quiet", "--config", config, "--threads"])
-        .arg(bench.threads.to_string());
-    for s in &sets {
-        cmd.arg("--set").arg(s);
-    }
-    let out = cmd.output().context("running orla train --serial")?;
-    let result = if out.status.success() {
-        window_of(&out_dir.join("bench").join("metrics.jsonl"), bench.window_from)
-    } else {
-        Err(anyhow::anyhow!(
-            "orla train --serial --config {config} failed: {}",
-            String::from_utf8_lossy(&out.stderr)
-        ))
-    };
+    let threads = bench.threads.to_string();
+    let run = train_child(config, &["--serial", "--threads", &threads], &sets)?;
+    window_of(&run.lines, &run.metrics, bench.window_from)
+}
+
+/// A finished `orla train` child: its metrics lines and the most resident memory it was seen to
+/// hold.
+pub(super) struct ChildRun {
+    /// Where its `metrics.jsonl` was (removed with the run directory; for messages).
+    pub metrics: std::path::PathBuf,
+    pub lines: Vec<MetricsLine>,
+    /// `VmHWM` of the child, read every 50 ms while it ran (Linux; `None` elsewhere).
+    pub peak_rss_mib: Option<f64>,
+}
+
+/// Run `orla train --quiet --config CONFIG ARGS` with `--set` for each of `sets` in a child
+/// process on a temporary run directory (removed afterwards) and read its records.
+pub(super) fn train_child(config: &str, args: &[&str], sets: &[String]) -> Result<ChildRun> {
+    use std::sync::atomic::{AtomicU32, Ordering};
+    static RUNS: AtomicU32 = AtomicU32::new(0);
+    anyhow::ensure!(
+        Path::new(config).is_file(),
+        "run from the repository root ({config} not found)"
+    );
+    let out_dir = std::env::temp_dir().join(format!(
+        "orla-bench-train-{}-{}",
+        std::process::id(),
+        RUNS.fetch_add(1, Ordering::Relaxed)
+    ));
+    std::fs::create_dir_all(&out_dir).with_context(|| format!("creating {}", out_dir.display()))?;
+    let result = run_child(config, args, sets, &out_dir);
     let _ = std::fs::remove_dir_all(&out_dir);
     result
 }
 
-/// The rates between the first metrics line at or past `from` frames and the last line.
-fn window_of(metrics: &Path, from: u64) -> Result<Window> {
-    let lines: Vec<MetricsLine> = read_jsonl(metrics)?;
+fn run_child(config: &str, args: &[&str], sets: &[String], out_dir: &Path) -> Result<ChildRun> {
+    let exe = std::env::current_exe().context("locating the orla binary")?;
+    let log = out_dir.join("train.log");
+    let mut cmd = Command::new(&exe);
+    cmd.args(["train", "--quiet", "--config", config]).args(args);
+    let dir_sets = [
+        format!("run.out_dir={}", out_dir.display()),
+        "run.name=bench".to_string(),
+    ];
+    for s in dir_sets.iter().chain(sets) {
+        cmd.arg("--set").arg(s);
+    }
+    // The output goes to a file, not a pipe nobody reads while the child runs.
+    let file = std::fs::File::create(&log).with_context(|| format!("creating {}", log.display()))?;
+    cmd.stdout(file.try_clone()?).stderr(file);
+    let mut child = cmd.spawn().context("running orla train")?;
+    let status_path = format!("/proc/{}/status", child.id());
+    let mut peak_kib: Option<u64> = None;
+    let status = loop {
+        if let Some(status) = child.try_wait().context("waiting for orla train")? {
+            break status;
+        }
+        if let Some(kib) = std::fs::read_to_string(&status_path)
+            .ok()
+            .as_deref()
+            .and_then(vm_hwm_kib)
+        {
+            peak_kib = Some(peak_kib.map_or(kib, |p| p.max(kib)));
+        }
+        std::thread::sleep(std::time::Duration::from_millis(50));
+    };
+    if !status.success() {
+        let text = std::fs::read_to_string(&log).unwrap_or_default();
+        let tail: Vec<&str> = text.lines().rev().take(5).collect();
+        anyhow::bail!(
+            "orla train --config {config} {} failed ({status}): {}",
+            args.join(" "),
+            tail.into_iter().rev().collect::<Vec<_>>().join("\n")
+        );
+    }
+    let metrics = out_dir.join("bench").join("metrics.jsonl");
+    Ok(ChildRun {
+        lines: read_jsonl(&metrics)?,
+        metrics,
+        peak_rss_mib: peak_kib.map(|k| k as f64 / 1024.0),
+    })
+}
+
+/// The `VmHWM:` (peak resident set) of a `/proc/PID/status` text, in KiB.
+fn vm_hwm_kib(status: &str) -> Option<u64> {
+    let line = status.lines().find(|l| l.starts_with("VmHWM:"))?;
+    line.split_whitespace().nth(1)?.parse().ok()
+}
+
+/// The rates between the first metrics line at or past `from` frames and the last line (`metrics`
+/// names the file in errors).
+pub(super) fn window_of(lines: &[MetricsLine], metrics: &Path, from: u64) -> Result<Window> {
     let first = lines
         .iter()
         .find(|l| l.frames >= from)

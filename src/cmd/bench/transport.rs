@@ -26,6 +26,7 @@ use orla_learner::net::{NetInput, NetSpec, QNetwork};
 use orla_learner::state::{GoldGraphSource, StateSource};
 use orla_learner::wire::to_proto;
 use orla_proto::{encode, ExperienceChunk, Transition, Weights};
+use orla_transport::secure::{RoleKind, SecureProfile};
 use orla_transport::wire::{self, LatestBytes};
 use orla_transport::{router, Counters, Mode, ZenohArgs};
 use rand::{Rng, SeedableRng};
@@ -36,11 +37,18 @@ use super::report::{median_of, Report};
 const CHUNK: usize = 64;
 const ACTORS: usize = 3;
 
-fn gat_spec() -> NetSpec {
+/// The Column-Balls G-GAT (gold objects: 7 features, 2 types).
+pub(super) fn gat_spec() -> NetSpec {
+    shipped_gat(7, 2)
+}
+
+/// The shipped G-GAT's network (hidden 128, 4 heads, 2 layers) over graphs of `feature_dim`
+/// features and `num_types` types.
+pub(super) fn shipped_gat(feature_dim: usize, num_types: usize) -> NetSpec {
     NetSpec {
         input: NetInput::Graph {
-            feature_dim: 7,
-            num_types: 2,
+            feature_dim,
+            num_types,
             hidden: 128,
             heads: 4,
             layers: 2,
@@ -51,7 +59,7 @@ fn gat_spec() -> NetSpec {
     }
 }
 
-fn cnn_spec() -> NetSpec {
+pub(super) fn cnn_spec() -> NetSpec {
     NetSpec {
         input: NetInput::Pixels {
             channels: 12,
@@ -99,50 +107,74 @@ fn sample_chunk(seq: u64) -> Result<ExperienceChunk> {
     })
 }
 
+/// A router on a free loopback port (with the secure profile and fresh keys if asked), and the
+/// client sessions the benches open on it.
+pub(super) struct Loopback {
+    router: Session,
+    endpoint: String,
+    /// The secure profile's keys directory (removed at close).
+    keys: Option<std::path::PathBuf>,
+}
+
+impl Loopback {
+    /// Start the router.
+    pub(super) fn start(secure: bool) -> Result<Self> {
+        let keys = std::env::temp_dir().join(format!("orla-bench-keys-{}", std::process::id()));
+        if secure {
+            let _ = std::fs::remove_dir_all(&keys);
+            orla_transport::secure::init(&keys, &[], None)?;
+        }
+        let port = router::free_local_port()?;
+        let endpoint = match secure {
+            true => format!("tls/localhost:{port}"),
+            false => format!("tcp/127.0.0.1:{port}"),
+        };
+        let keys = secure.then_some(keys);
+        let router_args = ZenohArgs {
+            mode: Some(Mode::Router),
+            listen: vec![endpoint.clone()],
+            secure: keys.as_ref().map(|k| SecureProfile::new(k, RoleKind::Router)),
+            ..ZenohArgs::default()
+        };
+        let router = orla_transport::open(&router_args, Mode::Router).context("bench router")?;
+        Ok(Self { router, endpoint, keys })
+    }
+
+    /// A client session of role `kind` (its credentials when secure).
+    pub(super) fn client(&self, kind: RoleKind) -> Result<Session> {
+        let client = ZenohArgs {
+            secure: self.keys.as_ref().map(|k| SecureProfile::new(k, kind)),
+            ..ZenohArgs::client_of(&self.endpoint)
+        };
+        Ok(orla_transport::open(&client, Mode::Client)?)
+    }
+
+    /// Close `sessions` and the router; remove the keys.
+    pub(super) fn close(self, sessions: impl IntoIterator<Item = Session>) {
+        for s in sessions.into_iter().chain([self.router]) {
+            let _ = s.close().wait();
+        }
+        if let Some(keys) = self.keys {
+            let _ = std::fs::remove_dir_all(keys);
+        }
+    }
+}
+
 /// Run the transport benches, with the secure profile if `secure`.
 pub fn run(report: &Report, seconds: f64, secure: bool) -> Result<()> {
-    use orla_transport::secure::{RoleKind, SecureProfile};
-    let keys = std::env::temp_dir().join(format!("orla-bench-keys-{}", std::process::id()));
-    let profile = |kind| secure.then(|| SecureProfile::new(&keys, kind));
-    if secure {
-        let _ = std::fs::remove_dir_all(&keys);
-        orla_transport::secure::init(&keys, &[], None)?;
-    }
     let report = &report.renamed("transport/", if secure { "transport-secure/" } else { "transport/" });
-    let port = router::free_local_port()?;
-    let endpoint = match secure {
-        true => format!("tls/localhost:{port}"),
-        false => format!("tcp/127.0.0.1:{port}"),
-    };
-    let router_args = ZenohArgs {
-        mode: Some(Mode::Router),
-        listen: vec![endpoint.clone()],
-        secure: profile(RoleKind::Router),
-        ..ZenohArgs::default()
-    };
-    let router_session = orla_transport::open(&router_args, Mode::Router).context("bench router")?;
-    let open = |kind| {
-        let client = ZenohArgs {
-            secure: profile(kind),
-            ..ZenohArgs::client_of(&endpoint)
-        };
-        orla_transport::open(&client, Mode::Client)
-    };
-    let learner = open(RoleKind::Learner)?;
-    let actors: Vec<Session> = (0..ACTORS).map(|_| open(RoleKind::Actor)).collect::<Result<_, _>>()?;
+    let net = Loopback::start(secure)?;
+    let learner = net.client(RoleKind::Learner)?;
+    let actors: Vec<Session> = (0..ACTORS)
+        .map(|_| net.client(RoleKind::Actor))
+        .collect::<Result<_>>()?;
 
     ingest(report, &actors[0], &learner, seconds)?;
     for (name, spec) in [("gat", gat_spec()), ("cnn", cnn_spec())] {
         broadcast(report, name, spec, &learner, &actors, seconds)?;
     }
     query(report, &learner, &actors[0], seconds)?;
-
-    for s in actors.into_iter().chain([learner, router_session]) {
-        let _ = s.close().wait();
-    }
-    if secure {
-        let _ = std::fs::remove_dir_all(&keys);
-    }
+    net.close(actors.into_iter().chain([learner]));
     Ok(())
 }
 
@@ -255,8 +287,23 @@ fn broadcast(
     actors: &[Session],
     seconds: f64,
 ) -> Result<()> {
+    let bytes = encode(&weights_message(spec)?)?;
+    report.figure(&format!("transport/weights_{name}_bytes"), bytes.len() as f64, "bytes");
+    for orla in [false, true] {
+        let p50 = broadcast_p50(spec, name, learner, actors, seconds, orla)?;
+        let figure = format!(
+            "transport/weights_{name}_broadcast_{}_p50",
+            if orla { "orla" } else { "raw_zenoh" }
+        );
+        report.figure(&figure, p50, "µs to 3 actors");
+    }
+    Ok(())
+}
+
+/// A weights message of a fresh network of `spec` (version 1).
+pub(super) fn weights_message(spec: NetSpec) -> Result<Weights> {
     let net = QNetwork::new(spec, 1, &candle_core::Device::Cpu)?;
-    let weights = Weights {
+    Ok(Weights {
         incarnation: 1,
         version: 1,
         model: spec.model_name().into(),
@@ -265,87 +312,86 @@ fn broadcast(
         epsilon: 0.1,
         last: false,
         safetensors: net.to_bytes()?,
-    };
-    let bytes = encode(&weights)?;
-    report.figure(&format!("transport/weights_{name}_bytes"), bytes.len() as f64, "bytes");
-    let rounds = ((seconds * 20.0) as usize).clamp(5, 200);
+    })
+}
 
-    for orla in [false, true] {
-        let key = format!("orla/bench-{}-{name}/weights", if orla { "orla" } else { "raw" });
-        // Each actor records when it has the version (raw: the bytes; orla: decoded and loaded).
-        let seen: Arc<Mutex<Vec<u64>>> = Arc::new(Mutex::new(vec![0; actors.len()]));
-        let mut keep = Vec::new();
-        let mut appliers = Vec::new();
-        for (i, a) in actors.iter().enumerate() {
-            if orla {
-                let inbox = wire::subscribe::<Weights>(a, &key, wire::Bound::messages(4), Counters::new())?;
-                let seen = seen.clone();
-                let local = QNetwork::new(spec, 2, &candle_core::Device::Cpu)?;
-                appliers.push(std::thread::spawn(move || {
-                    while let Some(r) = inbox.recv_timeout(Duration::from_secs(10)) {
-                        if local.load_bytes(&r.msg.safetensors).is_ok() {
-                            seen.lock().unwrap_or_else(|e| e.into_inner())[i] = r.msg.version;
-                        }
+/// The median time (µs) from the learner's put of a weights version until every one of `actors`
+/// has it: with `orla`, decoded and loaded into a network of `spec` (as an actor does); raw Zenoh,
+/// the bytes arrived. Versions are sent one at a time, for about `seconds` (5 to 200 of them).
+/// `tag` gives the measurement keys of its own: an earlier measurement's subscribers linger.
+pub(super) fn broadcast_p50(
+    spec: NetSpec,
+    tag: &str,
+    learner: &Session,
+    actors: &[Session],
+    seconds: f64,
+    orla: bool,
+) -> Result<f64> {
+    let weights = weights_message(spec)?;
+    let rounds = ((seconds * 20.0) as usize).clamp(5, 200);
+    let key = format!("orla/bench-{}-{tag}/weights", if orla { "orla" } else { "raw" });
+    // Each actor records when it has the version (raw: the bytes; orla: decoded and loaded).
+    let seen: Arc<Mutex<Vec<u64>>> = Arc::new(Mutex::new(vec![0; actors.len()]));
+    let mut keep = Vec::new();
+    let mut appliers = Vec::new();
+    for (i, a) in actors.iter().enumerate() {
+        if orla {
+            let inbox = wire::subscribe::<Weights>(a, &key, wire::Bound::messages(4), Counters::new())?;
+            let seen = seen.clone();
+            let local = QNetwork::new(spec, 2, &candle_core::Device::Cpu)?;
+            appliers.push(std::thread::spawn(move || {
+                while let Some(r) = inbox.recv_timeout(Duration::from_secs(10)) {
+                    if local.load_bytes(&r.msg.safetensors).is_ok() {
+                        seen.lock().unwrap_or_else(|e| e.into_inner())[i] = r.msg.version;
                     }
-                }));
-            } else {
-                let seen = seen.clone();
-                keep.push(
-                    a.declare_subscriber(key.clone())
-                        .callback(move |s| {
-                            let b = s.payload().to_bytes();
-                            let v = u64::from(b.len() > 8);
-                            let mut g = seen.lock().unwrap_or_else(|e| e.into_inner());
-                            g[i] += v;
-                        })
-                        .wait()
-                        .map_err(|e| anyhow::anyhow!("{e}"))?,
-                );
-            }
-        }
-        let publisher = orla_transport::TypedPublisher::<Weights>::new(learner, &key)?;
-        std::thread::sleep(Duration::from_millis(300));
-        let mut lat = Vec::new();
-        for v in 1..=rounds as u64 {
-            let mut w = weights.clone();
-            w.version = v;
-            let payload = encode(&w)?;
-            let t0 = Instant::now();
-            publisher.put_encoded(payload)?;
-            let deadline = t0 + Duration::from_secs(10);
-            while seen.lock().unwrap_or_else(|e| e.into_inner()).iter().any(|s| *s < v) {
-                if Instant::now() > deadline {
-                    anyhow::bail!("weights version {v} did not reach every actor within 10 s");
                 }
-                std::hint::spin_loop();
-            }
-            lat.push(t0.elapsed().as_secs_f64() * 1e6);
+            }));
+        } else {
+            let seen = seen.clone();
+            keep.push(
+                a.declare_subscriber(key.clone())
+                    .callback(move |s| {
+                        let b = s.payload().to_bytes();
+                        let v = u64::from(b.len() > 8);
+                        let mut g = seen.lock().unwrap_or_else(|e| e.into_inner());
+                        g[i] += v;
+                    })
+                    .wait()
+                    .map_err(|e| anyhow::anyhow!("{e}"))?,
+            );
         }
-        drop(publisher);
-        drop(keep);
-        let figure = format!(
-            "transport/weights_{name}_broadcast_{}_p50",
-            if orla { "orla" } else { "raw_zenoh" }
-        );
-        report.figure(&figure, median_of(&lat, &figure)?, "µs to 3 actors");
-        // The appliers end when their inbox has been quiet for 10 s; do not wait for that.
-        drop(appliers);
     }
-    Ok(())
+    let publisher = orla_transport::TypedPublisher::<Weights>::new(learner, &key)?;
+    std::thread::sleep(Duration::from_millis(300));
+    let mut lat = Vec::new();
+    for v in 1..=rounds as u64 {
+        let mut w = weights.clone();
+        w.version = v;
+        let payload = encode(&w)?;
+        let t0 = Instant::now();
+        publisher.put_encoded(payload)?;
+        let deadline = t0 + Duration::from_secs(10);
+        while seen.lock().unwrap_or_else(|e| e.into_inner()).iter().any(|s| *s < v) {
+            if Instant::now() > deadline {
+                anyhow::bail!("weights version {v} did not reach every actor within 10 s");
+            }
+            // Yield rather than spin: with more actors than cores, they need this core.
+            std::thread::yield_now();
+        }
+        lat.push(t0.elapsed().as_secs_f64() * 1e6);
+    }
+    drop(publisher);
+    drop(keep);
+    // The appliers end when their inbox has been quiet for 10 s; do not wait for that.
+    drop(appliers);
+    median_of(&lat, &format!("weights broadcast on {key}"))
 }
 
 /// Latest-weights query round trip against raw `get`s.
 fn query(report: &Report, learner: &Session, actor: &Session, seconds: f64) -> Result<()> {
-    let net = QNetwork::new(gat_spec(), 1, &candle_core::Device::Cpu)?;
     let bytes = encode(&Weights {
-        incarnation: 1,
         version: 7,
-        model: gat_spec().model_name().into(),
-        frames: 0,
-        episodes: 0,
-        epsilon: 0.1,
-        last: false,
-        safetensors: net.to_bytes()?,
+        ..weights_message(gat_spec())?
     })?;
     let size = bytes.len();
     let slot: LatestBytes = Arc::new(Mutex::new(Some(Arc::new(bytes))));
