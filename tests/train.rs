@@ -475,5 +475,18 @@ seeds = [0]
         (2, 1),
         "{err}"
     );
+
+    // Part of a campaign: `--cell` keeps the named cells; a name it does not have is refused.
+    let o = orla(&["sweep", c, "--list", "--cell", "column-balls/ggat-dqn-distributed"]);
+    let listed = ok(&o);
+    assert_eq!(listed.lines().count(), 1, "{listed}");
+    assert!(listed.contains("column-balls/ggat-dqn-distributed/seed0"), "{listed}");
+    let o = orla(&["sweep", c, "--cell", "column-balls/cnn-dqn"]);
+    assert!(!o.status.success());
+    let err = stderr(&o);
+    assert!(
+        err.contains("no cell named \"column-balls/cnn-dqn\"") && err.contains("column-balls/ggat-dqn-distributed"),
+        "{err}"
+    );
     std::fs::remove_dir_all(out).ok();
 }

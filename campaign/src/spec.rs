@@ -126,6 +126,24 @@ impl Campaign {
         Self::parse(&text, &path.display().to_string())
     }
 
+    /// Keep only the cells named in `names` (in the campaign's order), so that a sweep runs part
+    /// of a campaign into the same records; an empty list keeps every cell. A name that is not a
+    /// cell of the campaign is an error that lists the cells.
+    pub fn only_cells(&mut self, names: &[String]) -> Result<(), CampaignError> {
+        if names.is_empty() {
+            return Ok(());
+        }
+        if let Some(unknown) = names.iter().find(|n| !self.cells.iter().any(|c| &c.name == *n)) {
+            let known: Vec<&str> = self.cells.iter().map(|c| c.name.as_str()).collect();
+            return Err(CampaignError::Invalid {
+                origin: self.campaign.name.clone(),
+                what: format!("no cell named {unknown:?}; its cells are {}", known.join(", ")),
+            });
+        }
+        self.cells.retain(|c| names.contains(&c.name));
+        Ok(())
+    }
+
     /// Parse and validate campaign text (`origin` names it in errors).
     pub fn parse(text: &str, origin: &str) -> Result<Self, CampaignError> {
         let c: Campaign = toml::from_str(text).map_err(|e| CampaignError::Parse {
@@ -271,6 +289,25 @@ seeds = [3]
         assert_eq!(jobs[2].seed, 3);
         assert_eq!(c.results_dir(), Path::new("docs/results/t"));
         assert_eq!(c.campaign.final_episodes, 100);
+    }
+
+    #[test]
+    fn only_cells_keeps_the_named_cells_and_refuses_a_name_it_does_not_have() {
+        let mut c = Campaign::parse(OK, "t.toml").unwrap();
+        c.only_cells(&[]).unwrap();
+        assert_eq!(c.jobs().len(), 3);
+        let err = c.only_cells(&["column-balls/cnn-dqn".into()]).unwrap_err().to_string();
+        assert!(
+            err.contains("\"column-balls/cnn-dqn\"") && err.contains("column-balls/random"),
+            "{err}"
+        );
+        assert_eq!(c.jobs().len(), 3, "a refused filter leaves the campaign whole");
+        c.only_cells(&["column-balls/random".into()]).unwrap();
+        let jobs = c.jobs();
+        assert_eq!(
+            (jobs.len(), jobs[0].slug()),
+            (1, PathBuf::from("column-balls/random/seed3"))
+        );
     }
 
     #[test]

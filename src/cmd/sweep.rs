@@ -25,11 +25,16 @@ pub struct SweepArgs {
     /// Print every job and whether its results exist, then exit.
     #[arg(long)]
     list: bool,
+    /// Run (or list) only this cell of the campaign; repeat for more. Its records go where the
+    /// whole campaign's do. Default: every cell.
+    #[arg(long = "cell", value_name = "NAME")]
+    cells: Vec<String>,
 }
 
 /// Run `orla sweep`.
 pub fn run(a: SweepArgs) -> Result<()> {
-    let campaign = Campaign::load(&a.campaign)?;
+    let mut campaign = Campaign::load(&a.campaign)?;
+    campaign.only_cells(&a.cells)?;
     anyhow::ensure!(a.jobs >= 1, "--jobs must be at least 1");
     campaign.check_configs(std::path::Path::new("."))?;
     if a.list {
