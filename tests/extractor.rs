@@ -29,6 +29,25 @@ fn the_pipeline_runs_every_stage_then_skips_them_and_an_orla_policy_trains_on_it
         .count();
     assert_eq!(table, 5, "{out}");
     assert!(out.contains("column-balls:balls=5,columns=random"), "{out}");
+    // ... kept beside the model, split as the suite is.
+    let kept: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(root.join("model/evaluation.json")).unwrap()).unwrap();
+    let envs = |split: &str| -> Vec<String> {
+        kept[split]
+            .as_array()
+            .unwrap()
+            .iter()
+            .map(|i| i["env"].as_str().unwrap().to_string())
+            .collect()
+    };
+    assert_eq!(envs("train").len(), 3, "{kept}");
+    assert_eq!(
+        envs("test"),
+        [
+            "column-balls:balls=4,columns=random",
+            "column-balls:balls=5,columns=random"
+        ]
+    );
     // A second run finds every artefact and only evaluates.
     let again = orla(&tiny);
     let err = stderr(&again);
@@ -89,6 +108,37 @@ fn the_pipeline_runs_every_stage_then_skips_them_and_an_orla_policy_trains_on_it
     }
     ok(&orla(&args));
     assert!(runs.join("orla/eval.jsonl").is_file());
+    // A campaign job of method `orla` keeps its extractor's evaluation with its records, and the
+    // report shows it.
+    let campaign = root.join("tiny.toml");
+    let cell_sets: Vec<String> = sets[..1].iter().chain(&sets[3..]).map(|s| format!("{s:?}")).collect();
+    std::fs::write(
+        &campaign,
+        format!(
+            "[campaign]\nname = \"tiny\"\nresults = \"{}\"\nruns = \"{}\"\nfinal_episodes = 1\n\
+             [[cell]]\nname = \"column-balls/orla-dqn\"\nconfig = \"configs/column-balls/orla-dqn.toml\"\n\
+             set = [{}]\nseeds = [0]\n",
+            root.join("results").display(),
+            root.join("sweep-runs").display(),
+            cell_sets.join(", ")
+        ),
+    )
+    .unwrap();
+    ok(&orla(&["sweep", campaign.to_str().unwrap(), "--cores", "1"]));
+    let record = root.join("results/column-balls/orla-dqn/seed0/extractor.json");
+    assert_eq!(
+        std::fs::read_to_string(&record).unwrap(),
+        std::fs::read_to_string(root.join("model/evaluation.json")).unwrap()
+    );
+    ok(&orla(&["report", root.join("results").to_str().unwrap()]));
+    let page = std::fs::read_to_string(root.join("results/report.md")).unwrap();
+    assert!(
+        page.contains(&format!(
+            "The extractor `{}`, read by orla-dqn",
+            root.join("model").display()
+        )) && page.contains("| column-balls:balls=5,columns=random | test |"),
+        "{page}"
+    );
     // `orla eval` reads the checkpoint through the extractor its run read (the policy learnt the
     // extractor's type ids), or through --extractor.
     let checkpoint = runs.join("orla");

@@ -1,7 +1,8 @@
 //! `orla report`: a campaign's records as a Markdown page with figures — per domain the curves of
 //! normalised score against frames (95% band over seeds), the final scores per test instance, the
 //! aggregate IQM per cell across the domain's test instances with stratified-bootstrap 95%
-//! confidence intervals, and the probability of improvement between cells.
+//! confidence intervals, and the probability of improvement between cells; for method-`orla`
+//! cells, the evaluation against gold of the extractor their policies read.
 //!
 //! Every number is computed from the committed records; the bootstrap seed is pinned, so the page
 //! is a pure function of the records.
@@ -108,6 +109,7 @@ pub fn write_report(
         );
         figures.push(figure);
         domain_tables(&mut page, domain, cells, options)?;
+        extractor_section(&mut page, cells);
         if let Some(figure) = coverage_section(&mut page, &figures_dir, domain, cells, options)? {
             figures.push(figure);
         }
@@ -300,6 +302,55 @@ fn domain_tables(
     Ok(())
 }
 
+/// The extractors a domain's method-`orla` jobs read, each once with the cells that read it: its
+/// evaluation against gold on its suite's instances, as the pipeline measured it.
+fn extractor_section(page: &mut String, cells: &[&CellResults]) {
+    let mut extractors: Vec<(&orla_extractor::stages::Evaluation, Vec<&str>)> = Vec::new();
+    for c in cells {
+        for e in c.jobs.iter().filter_map(|j| j.extractor.as_ref()) {
+            match extractors.iter_mut().find(|(known, _)| *known == e) {
+                Some((_, readers)) if readers.contains(&c.method()) => {}
+                Some((_, readers)) => readers.push(c.method()),
+                None => extractors.push((e, vec![c.method()])),
+            }
+        }
+    }
+    for (e, readers) in extractors {
+        let _ = writeln!(
+            page,
+            "The extractor `{}`, read by {}: `orla extractor pipeline`'s evaluation against the gold \
+             objects (used only to measure) on fresh random-play frames; a detection counts within {} px \
+             of a gold centre.\n",
+            e.model,
+            readers.join(", "),
+            e.tolerance
+        );
+        let _ = writeln!(
+            page,
+            "| instance | split | frames | precision | recall | centre error (px) | type accuracy | count accuracy |"
+        );
+        let _ = writeln!(page, "|---|---|---|---|---|---|---|---|");
+        let opt = |v: Option<f64>, digits: usize| v.map_or("n/a".to_string(), |v| format!("{v:.digits$}"));
+        for (split, instances) in [("train", &e.train), ("test", &e.test)] {
+            for i in instances {
+                let r = &i.report;
+                let _ = writeln!(
+                    page,
+                    "| {} | {split} | {} | {:.3} | {:.3} | {} | {} | {:.3} |",
+                    i.env,
+                    r.frames,
+                    r.precision,
+                    r.recall,
+                    opt(r.mean_center_error_px, 2),
+                    opt(r.type_accuracy, 3),
+                    r.count_accuracy
+                );
+            }
+        }
+        let _ = writeln!(page);
+    }
+}
+
 /// One column of a score matrix (one task) as a `scores[seed][task]` matrix.
 fn column(scores: &[f64]) -> Vec<Vec<f64>> {
     scores.iter().map(|s| vec![*s]).collect()
@@ -485,6 +536,7 @@ mod tests {
                     last,
                     curve: vec![],
                     coverage: None,
+                    extractor: None,
                 }],
             }
         };
@@ -529,6 +581,35 @@ mod tests {
             };
             let path = root.join(format!("d/strong/seed{seed}/coverage.json"));
             std::fs::write(path, serde_json::to_string(&map).unwrap()).unwrap();
+        }
+        // `strong` read an extractor; its evaluation is shown once for the cell's four jobs.
+        let report = |recall: f64| orla_extractor::Report {
+            frames: 100,
+            predicted: 200,
+            gold: 200,
+            matched: 190,
+            precision: 0.95,
+            recall,
+            mean_center_error_px: Some(0.012),
+            type_accuracy: None,
+            type_mapping: vec![],
+            count_accuracy: 0.9,
+        };
+        let evaluation = orla_extractor::stages::Evaluation {
+            model: "runs/extractor/d/model".into(),
+            tolerance: 2.0,
+            train: vec![orla_extractor::stages::EnvReport {
+                env: "d:a=1".into(),
+                report: report(0.95),
+            }],
+            test: vec![orla_extractor::stages::EnvReport {
+                env: "d:a=4".into(),
+                report: report(0.875),
+            }],
+        };
+        for seed in 0..4 {
+            let path = root.join(format!("d/strong/seed{seed}")).join(crate::sweep::EXTRACTOR);
+            std::fs::write(path, serde_json::to_string(&evaluation).unwrap()).unwrap();
         }
         // A job stopped half-way (no job.json) is not read.
         std::fs::create_dir_all(root.join("d/weak/seed9.tmp")).unwrap();
@@ -593,6 +674,17 @@ mod tests {
         );
         assert!(
             page.contains("| strong | 4 | 8 | 6.5 [") && page.contains("| 5, 6, 7, 8 |"),
+            "{page}"
+        );
+        assert_eq!(
+            page.matches("The extractor `runs/extractor/d/model`, read by strong:")
+                .count(),
+            1,
+            "{page}"
+        );
+        assert!(
+            page.contains("| d:a=1 | train | 100 | 0.950 | 0.950 | 0.01 | n/a | 0.900 |")
+                && page.contains("| d:a=4 | test | 100 | 0.950 | 0.875 | 0.01 | n/a | 0.900 |"),
             "{page}"
         );
         let coverage = std::fs::read_to_string(&s.figures[1]).unwrap();

@@ -23,6 +23,9 @@ pub struct JobResults {
     pub curve: Vec<EvalRecord>,
     /// The goal-coverage map of the final checkpoint (Navigation jobs).
     pub coverage: Option<orla_learner::inspect::CoverageMap>,
+    /// The evaluation of the extractor the policy read (method-`orla` jobs whose extractor kept
+    /// one).
+    pub extractor: Option<orla_extractor::stages::Evaluation>,
 }
 
 impl JobResults {
@@ -96,24 +99,13 @@ pub fn load(results: &Path) -> Result<BTreeMap<String, CellResults>, CampaignErr
             origin: job_json.display().to_string(),
             message: e.to_string(),
         })?;
-        let coverage_path = dir.join(crate::sweep::COVERAGE);
-        let coverage = match std::fs::read_to_string(&coverage_path) {
-            Ok(text) => Some(serde_json::from_str(&text).map_err(|e| CampaignError::Parse {
-                origin: coverage_path.display().to_string(),
-                message: e.to_string(),
-            })?),
-            Err(e) if e.kind() == std::io::ErrorKind::NotFound => None,
-            Err(source) => {
-                return Err(CampaignError::Io {
-                    path: coverage_path,
-                    source,
-                })
-            }
-        };
+        let coverage = read_optional(&dir.join(crate::sweep::COVERAGE))?;
+        let extractor = read_optional(&dir.join(crate::sweep::EXTRACTOR))?;
         let results = JobResults {
             last: read_jsonl(&dir.join("final.jsonl"))?,
             curve: read_jsonl(&dir.join("eval.jsonl"))?,
             coverage,
+            extractor,
             job,
         };
         let cell = cells.entry(results.job.cell.clone()).or_insert_with(|| CellResults {
@@ -126,6 +118,21 @@ pub fn load(results: &Path) -> Result<BTreeMap<String, CellResults>, CampaignErr
         c.jobs.sort_by_key(|j| j.job.seed);
     }
     Ok(cells)
+}
+
+/// The JSON file `path` as a `T`, or `None` when there is no such file.
+fn read_optional<T: serde::de::DeserializeOwned>(path: &Path) -> Result<Option<T>, CampaignError> {
+    match std::fs::read_to_string(path) {
+        Ok(text) => serde_json::from_str(&text).map(Some).map_err(|e| CampaignError::Parse {
+            origin: path.display().to_string(),
+            message: e.to_string(),
+        }),
+        Err(e) if e.kind() == std::io::ErrorKind::NotFound => Ok(None),
+        Err(source) => Err(CampaignError::Io {
+            path: path.to_path_buf(),
+            source,
+        }),
+    }
 }
 
 /// Every `job.json` below `dir` (sorted, so reports are stable).

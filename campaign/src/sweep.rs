@@ -5,8 +5,9 @@
 //! running together use the cores without oversubscribing them: `orla train --serial` into the
 //! job's run directory, then `orla eval --run-instances` (the final evaluation on every train and
 //! test instance, paired seeds) of its final checkpoint. Then the job's records — the in-run
-//! `eval.jsonl` curve, `metrics.jsonl`, `config.toml`, `baselines.json`, `final.jsonl` and
-//! `job.json` — are written to `<results>/<cell>/seed<k>.tmp/` and renamed into place, so a job's
+//! `eval.jsonl` curve, `metrics.jsonl`, `config.toml`, `baselines.json`, `final.jsonl`,
+//! `job.json`, and for method-`orla` jobs `extractor.json`, the evaluation of the extractor the
+//! policy read — are written to `<results>/<cell>/seed<k>.tmp/` and renamed into place, so a job's
 //! results folder is complete or absent. A job whose results exist is skipped; a job stopped
 //! half-way (its run directory without results) starts again from scratch, so a sweep survives
 //! being stopped and restarted. With `commit`, each finished job's records are committed with git
@@ -199,7 +200,8 @@ fn run_job(campaign: &Campaign, job: &Job, options: &SweepOptions, threads: usiz
         .map_err(|e| fail(format!("final evaluation: {e}")))?;
     // Navigation jobs also get the goal-coverage map of their final checkpoint (paper Figure 4);
     // not the random policy's, whose checkpoint holds an untrained network it never acted with.
-    let navigation = orla_learner::config::TrainConfig::load(&run_dir.join("config.toml"), &[]).is_ok_and(|r| {
+    let resolved = orla_learner::config::TrainConfig::load(&run_dir.join("config.toml"), &[]).ok();
+    let navigation = resolved.as_ref().is_some_and(|r| {
         r.domain == orla_envs::Domain::Navigation && r.config.method.kind != orla_learner::config::Method::Random
     });
     if navigation {
@@ -216,6 +218,9 @@ fn run_job(campaign: &Campaign, job: &Job, options: &SweepOptions, threads: usiz
         run_child(&options.program, &coverage, threads, &log, None).map_err(|e| fail(format!("coverage: {e}")))?;
     }
     let eval_s = t1.elapsed().as_secs_f64();
+    if let Some(r) = resolved.filter(|r| r.config.method.kind == orla_learner::config::Method::Orla) {
+        keep_extractor_evaluation(&r, &run_dir).map_err(fail)?;
+    }
 
     let meta = orla_learner::rundir::read_meta(&orla_learner::rundir::find_checkpoint(&run_dir)?)?;
     let record = JobRecord {
@@ -278,6 +283,28 @@ fn run_child(
 /// A Navigation job's goal-coverage map, beside its other records.
 pub const COVERAGE: &str = "coverage.json";
 
+/// A method-`orla` job's copy of its extractor's evaluation against gold (`evaluation.json`,
+/// written by `orla extractor pipeline`), beside its other records.
+pub const EXTRACTOR: &str = "extractor.json";
+
+/// Copy the evaluation of the extractor a method-`orla` run read into its run directory, so the
+/// job's records say which objects its policy saw. An extractor made before the pipeline kept
+/// its evaluation has none: the job is recorded without it.
+fn keep_extractor_evaluation(resolved: &orla_learner::config::Resolved, run_dir: &Path) -> Result<(), String> {
+    let source = orla_learner::setup::extractor_dir(resolved).join(orla_extractor::stages::EVALUATION_FILE);
+    if !source.is_file() {
+        tracing::warn!(
+            "{} is missing: the job's records will not hold its extractor's evaluation",
+            source.display()
+        );
+        return Ok(());
+    }
+    // Read first, so a broken file fails the job here rather than the report later.
+    orla_extractor::stages::Evaluation::read(&source).map_err(|e| e.to_string())?;
+    std::fs::copy(&source, run_dir.join(EXTRACTOR)).map_err(|e| format!("{}: {e}", source.display()))?;
+    Ok(())
+}
+
 /// Copy a finished run's records into `dest`, through `dest.tmp` and a rename.
 fn write_results(dest: &Path, run_dir: &Path, record: &JobRecord) -> std::io::Result<()> {
     let tmp = dest.with_extension("tmp");
@@ -294,8 +321,10 @@ fn write_results(dest: &Path, run_dir: &Path, record: &JobRecord) -> std::io::Re
     ] {
         std::fs::copy(run_dir.join(f), tmp.join(f))?;
     }
-    if run_dir.join(COVERAGE).is_file() {
-        std::fs::copy(run_dir.join(COVERAGE), tmp.join(COVERAGE))?;
+    for optional in [COVERAGE, EXTRACTOR] {
+        if run_dir.join(optional).is_file() {
+            std::fs::copy(run_dir.join(optional), tmp.join(optional))?;
+        }
     }
     let json = serde_json::to_string_pretty(record).map_err(std::io::Error::other)?;
     std::fs::write(tmp.join("job.json"), json)?;

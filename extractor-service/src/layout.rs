@@ -7,8 +7,9 @@
 //! <root>/data/                 the dataset (see crate::dataset)
 //! <root>/experts/<slug>/       expert.safetensors, expert.json, report.json
 //! <root>/labels/<slug>.jsonl   the expert's labels of its instance's training frames
-//! <root>/model/                detector.safetensors, detector.json, types.json, report.json:
-//!                              the extractor that actors and the service load
+//! <root>/model/                detector.safetensors, detector.json, types.json, agent.json:
+//!                              the extractor that actors and the service load;
+//!                              evaluation.json: its figures against gold on the suite
 //! ```
 //!
 //! The default root of a domain is `runs/extractor/<domain>`.

@@ -15,7 +15,7 @@
 use std::collections::BTreeMap;
 
 use orla_envs::GoldObject;
-use serde::Serialize;
+use serde::{Deserialize, Serialize};
 
 use crate::error::ExtractorError;
 use crate::types::Detection;
@@ -27,7 +27,7 @@ pub type Result<T> = std::result::Result<T, ExtractorError>;
 const MAX_EXHAUSTIVE_TYPES: usize = 8;
 
 /// The extractor's figures over a set of frames.
-#[derive(Debug, Clone, PartialEq, Serialize)]
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct Report {
     /// Frames evaluated.
     pub frames: usize,

@@ -1,6 +1,11 @@
-//! Measuring an extractor against gold objects on fresh random-policy frames of chosen instances.
+//! Measuring an extractor against gold objects on fresh random-policy frames of chosen instances,
+//! and the record of it the pipeline keeps beside the model ([`Evaluation`], `evaluation.json`),
+//! which `orla sweep` copies into every method-`orla` job's records so its report can show the
+//! extractor a policy read.
 
-use std::path::PathBuf;
+use std::path::{Path, PathBuf};
+
+use serde::{Deserialize, Serialize};
 
 use orla_envs::EnvSpec;
 
@@ -42,12 +47,46 @@ impl Default for EvaluateStage {
 }
 
 /// One instance's figures.
-#[derive(Debug, Clone, PartialEq)]
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct EnvReport {
     /// The instance's spec, as given.
     pub env: String,
     /// The extractor's figures on it.
     pub report: Report,
+}
+
+/// The file of an extractor directory that holds its [`Evaluation`].
+pub const EVALUATION_FILE: &str = "evaluation.json";
+
+/// An extractor measured on its suite's instances: what the pipeline writes as
+/// `<model>/evaluation.json` after its last stage.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct Evaluation {
+    /// The extractor directory, as the pipeline named it.
+    pub model: String,
+    /// A detection counted within this many pixels of a gold centre.
+    pub tolerance: f32,
+    /// The figures on the suite's training instances.
+    pub train: Vec<EnvReport>,
+    /// The figures on its test instances.
+    pub test: Vec<EnvReport>,
+}
+
+impl Evaluation {
+    /// Write it as `dir/evaluation.json`.
+    pub fn write(&self, dir: &Path) -> Result<(), ExtractorError> {
+        let path = dir.join(EVALUATION_FILE);
+        let json =
+            serde_json::to_string_pretty(self).map_err(|e| ExtractorError::invalid("evaluation", e.to_string()))?;
+        std::fs::write(&path, json).map_err(|e| ExtractorError::io(&path, e))
+    }
+
+    /// Read `path` (an `evaluation.json`).
+    pub fn read(path: &Path) -> Result<Self, ExtractorError> {
+        let text = std::fs::read_to_string(path).map_err(|e| ExtractorError::io(path, e))?;
+        serde_json::from_str(&text)
+            .map_err(|e| ExtractorError::invalid("evaluation", format!("{}: {e}", path.display())))
+    }
 }
 
 /// Fresh random-policy frames of `spec` on evaluation seeds.
@@ -80,4 +119,43 @@ pub fn evaluate(
         reports.push(report);
     }
     Ok(reports)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn an_evaluation_reads_back_as_written_and_a_broken_file_is_named() {
+        let report = Report {
+            frames: 2,
+            predicted: 3,
+            gold: 4,
+            matched: 3,
+            precision: 1.0,
+            recall: 0.75,
+            mean_center_error_px: Some(0.5),
+            type_accuracy: None,
+            type_mapping: vec![(0, 1), (1, 0)],
+            count_accuracy: 0.5,
+        };
+        let instance = |env: &str| EnvReport {
+            env: env.into(),
+            report: report.clone(),
+        };
+        let evaluation = Evaluation {
+            model: "runs/extractor/d/model".into(),
+            tolerance: 2.0,
+            train: vec![instance("d:a=1")],
+            test: vec![instance("d:a=4"), instance("d:a=5")],
+        };
+        let dir = std::env::temp_dir().join(format!("orla-evaluation-{}", std::process::id()));
+        std::fs::create_dir_all(&dir).unwrap();
+        evaluation.write(&dir).unwrap();
+        assert_eq!(Evaluation::read(&dir.join(EVALUATION_FILE)).unwrap(), evaluation);
+        std::fs::write(dir.join(EVALUATION_FILE), "{\"model\": 3}").unwrap();
+        let err = Evaluation::read(&dir.join(EVALUATION_FILE)).unwrap_err().to_string();
+        assert!(err.contains(EVALUATION_FILE), "{err}");
+        std::fs::remove_dir_all(&dir).ok();
+    }
 }

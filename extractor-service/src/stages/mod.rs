@@ -24,7 +24,7 @@ use std::path::Path;
 pub use agent::{fit_agent_stage, load_agent, AgentStage, AGENT_FILE};
 pub use collect::{collect, CollectStage};
 pub use detector::{labelled_frames, train_detector, DetectorStage, DetectorTrained};
-pub use evaluate::{eval_frames, evaluate, EnvReport, EvaluateStage, EVAL_SEED};
+pub use evaluate::{eval_frames, evaluate, EnvReport, EvaluateStage, Evaluation, EVALUATION_FILE, EVAL_SEED};
 pub use expert::{train_expert, ExpertReport, ExpertStage, ExpertStart};
 pub use label::{label, LabelReport, LabelStage, LABEL_FRAMES};
 pub use pipeline::{pipeline, PipelineStage};

@@ -1,12 +1,12 @@
 //! Every stage in order, skipping those whose artefact exists, then the model measured on every
-//! training and test instance of the suite.
+//! training and test instance of the suite (kept as `<model>/evaluation.json`).
 
 use std::path::Path;
 
 use super::{
     collect, dataset, evaluate, fit_agent_stage, fit_types, label, train_detector, train_expert, AgentStage,
-    CollectStage, DetectorStage, EnvReport, EvaluateStage, ExpertStage, LabelStage, StageProgress, TypesStage,
-    AGENT_FILE,
+    CollectStage, DetectorStage, EnvReport, EvaluateStage, Evaluation, ExpertStage, LabelStage, StageProgress,
+    TypesStage, AGENT_FILE,
 };
 use crate::layout::Layout;
 use crate::suite::Suite;
@@ -49,7 +49,7 @@ impl Default for PipelineStage {
 
 /// Run collect, every instance's expert, labels, detector, types and the agent's type, each unless its artefact
 /// exists (reporting [`StageProgress::Skipped`]), then evaluate the model on the suite's training
-/// and test instances.
+/// and test instances and write that as the model's [`Evaluation`].
 pub fn pipeline(
     suite: &Suite,
     layout: &Layout,
@@ -116,14 +116,21 @@ pub fn pipeline(
         .chain(suite.test())
         .map(|s| s.to_string())
         .collect();
-    evaluate(
-        &EvaluateStage {
-            model: layout.model(),
-            envs,
-            ..Default::default()
-        },
-        on,
-    )
+    let evaluate_stage = EvaluateStage {
+        model: layout.model(),
+        envs,
+        ..Default::default()
+    };
+    let reports = evaluate(&evaluate_stage, on)?;
+    let (train, test) = reports.split_at(suite.train().len().min(reports.len()));
+    Evaluation {
+        model: layout.model().display().to_string(),
+        tolerance: evaluate_stage.tolerance,
+        train: train.to_vec(),
+        test: test.to_vec(),
+    }
+    .write(&layout.model())?;
+    Ok(reports)
 }
 
 /// Whether `path` exists; if so, report that `stage` is skipped.
