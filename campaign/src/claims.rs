@@ -19,7 +19,9 @@
 //! relation with fewer than [`MIN_SEEDS`] finished seeds on either side (a bootstrap over one seed
 //! gives a zero-width interval), or whose cells share no test instance, is "not measured". A claim
 //! is reproduced when all its relations hold, contradicted when one is contradicted, and otherwise
-//! not settled.
+//! not settled. An `A ≈ B` that holds while neither cell is better than its domain's random policy
+//! (the cell `<domain>/random`) is flagged [`RelationCheck::neither_above_random`]: it holds only
+//! because both fail, which the report says beside the verdict.
 
 use std::collections::BTreeMap;
 use std::fmt;
@@ -132,6 +134,9 @@ pub struct RelationCheck {
     pub seeds: (usize, usize),
     /// The verdict.
     pub verdict: Verdict,
+    /// An `≈` that holds with neither cell better than the domain's random policy (`<domain>/random`,
+    /// measured with enough seeds): both fail alike.
+    pub neither_above_random: bool,
 }
 
 /// Check `relation` against the cells' records.
@@ -146,6 +151,7 @@ pub fn check_relation(
         p: None,
         seeds,
         verdict: Verdict::NotMeasured,
+        neither_above_random: false,
     };
     let (Some(l), Some(r)) = (cells.get(&relation.left), cells.get(&relation.right)) else {
         let n = |name: &str| cells.get(name).map_or(0, |c| c.jobs.len());
@@ -175,12 +181,36 @@ pub fn check_relation(
         Order::Same if p.contains(0.5) => Verdict::Reproduced,
         Order::Same => Verdict::Contradicted,
     };
+    let neither_above_random = relation.order == Order::Same
+        && verdict == Verdict::Reproduced
+        && [&relation.left, &relation.right]
+            .into_iter()
+            .all(|cell| not_above_random(cell, cells, reps, seed));
     RelationCheck {
         relation: relation.clone(),
         p: Some(p),
         seeds,
         verdict,
+        neither_above_random,
     }
+}
+
+/// Whether `cell` is measured not to be better than its domain's random policy: `cell > <domain>/random`
+/// gets a verdict and it is not "reproduced". False when the random cell is `cell` itself or is
+/// not measured.
+fn not_above_random(cell: &str, cells: &BTreeMap<String, CellResults>, reps: usize, seed: u64) -> bool {
+    let domain = cell.split('/').next().unwrap_or(cell);
+    let random = format!("{domain}/random");
+    if cell == random {
+        return false;
+    }
+    let against = Relation {
+        left: cell.to_string(),
+        order: Order::Better,
+        right: random,
+    };
+    let check = check_relation(&against, cells, reps, seed);
+    !matches!(check.verdict, Verdict::Reproduced | Verdict::NotMeasured)
 }
 
 /// A claim's verdict from its relations'.
@@ -225,9 +255,82 @@ mod tests {
                 p: None,
                 seeds: (0, 0),
                 verdict,
+                neither_above_random: false,
             })
             .collect();
         claim_verdict(&checks)
+    }
+
+    /// A cell of four seeds, seed k scoring `score + 0.01 k` on one test instance.
+    fn cell(name: &str, score: f64) -> (String, CellResults) {
+        let jobs = (0..4u64)
+            .map(|seed| {
+                let record = orla_learner::records::EvalRecord {
+                    frames: 1,
+                    weights_version: 0,
+                    env: "d:a=4".into(),
+                    split: orla_learner::records::Split::Test,
+                    episodes: 10,
+                    mean: 0.0,
+                    std: 0.0,
+                    sem: 0.0,
+                    median: 0.0,
+                    normalised: Some(score + seed as f64 * 0.01),
+                    oracle: 1.0,
+                    random: 0.0,
+                };
+                crate::results::JobResults {
+                    job: serde_json::from_value(serde_json::json!({"cell": name, "seed": seed, "config": "c",
+                        "set": [], "frames": 1, "threads": 1, "train_s": 1, "eval_s": 1, "final_episodes": 10}))
+                    .unwrap(),
+                    last: vec![record],
+                    curve: vec![],
+                    coverage: None,
+                    extractor: None,
+                }
+            })
+            .collect();
+        (
+            name.to_string(),
+            CellResults {
+                name: name.into(),
+                jobs,
+            },
+        )
+    }
+
+    #[test]
+    fn two_cells_that_both_fail_are_alike_only_in_failing() {
+        let cells: BTreeMap<String, CellResults> = [
+            cell("d/random", 0.0),
+            cell("d/fails", 0.0),
+            cell("d/fails-too", 0.0),
+            cell("d/learns", 0.8),
+            cell("d/learns-too", 0.8),
+        ]
+        .into_iter()
+        .collect();
+        let check = |text: &str| check_relation(&Relation::parse(text).unwrap(), &cells, 500, 0);
+        let failing = check("d/fails ≈ d/fails-too");
+        assert_eq!(failing.verdict, Verdict::Reproduced);
+        assert!(failing.neither_above_random);
+        let learning = check("d/learns ≈ d/learns-too");
+        assert_eq!(learning.verdict, Verdict::Reproduced);
+        assert!(!learning.neither_above_random);
+        assert!(!check("d/learns > d/fails").neither_above_random, "only `≈` is flagged");
+        assert!(
+            !check("d/fails ≈ d/random").neither_above_random,
+            "a claim that a cell is like random is not flagged"
+        );
+        let mut without_random = cells.clone();
+        without_random.remove("d/random");
+        let unknown = check_relation(
+            &Relation::parse("d/fails ≈ d/fails-too").unwrap(),
+            &without_random,
+            500,
+            0,
+        );
+        assert!(!unknown.neither_above_random, "no random cell, no flag");
     }
 
     #[test]

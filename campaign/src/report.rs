@@ -136,7 +136,9 @@ fn claims_table(page: &mut String, claims: &[Claim], cells: &BTreeMap<String, Ce
          cells share: `A > B` holds when the 95% interval of P(A > B) lies above 0.5, `A ≈ B` when \
          it contains 0.5 (`≫` is tested as `>`: the records cannot tell \"much better\" apart). \
          A claim is reproduced when every relation holds and contradicted when one is; a relation \
-         with fewer than {MIN_SEEDS} finished seeds on either side is \"not measured\".\n"
+         with fewer than {MIN_SEEDS} finished seeds on either side is \"not measured\". An `A ≈ B` that \
+         holds while neither cell is better than the domain's random policy is marked \"neither above \
+         random\": the two are alike only in failing.\n"
     );
     let _ = writeln!(
         page,
@@ -169,7 +171,11 @@ fn claims_table(page: &mut String, claims: &[Claim], cells: &BTreeMap<String, Ce
                 c.seeds.0,
                 c.seeds.1,
                 c.p.as_ref().map_or("–".to_string(), fmt_interval),
-                c.verdict
+                if c.neither_above_random {
+                    format!("{} (neither above random)", c.verdict)
+                } else {
+                    c.verdict.to_string()
+                }
             );
         }
     }
