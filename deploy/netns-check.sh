@@ -10,9 +10,10 @@
 # with SIGKILL (the other answers), and requires the run to finish with its final evaluation. It
 # prints how long each phase took.
 #
-#   [KEEP=1] [HOSTS=2|3] [EXTRACTOR=DIR] deploy/netns-check.sh [FRAMES]
+#   [KEEP=1] [HOSTS=2|3] [ROUTER_KILLS=N] [EXTRACTOR=DIR] deploy/netns-check.sh [FRAMES]
 #
-# (root; ORLA: the binary, default target/release/orla.) EXTRACTOR is a Column-Balls extractor
+# (root; ORLA: the binary, default target/release/orla.) ROUTER_KILLS (default 1) repeats the
+# router phase that many times, a stress of Zenoh's reconnection. EXTRACTOR is a Column-Balls extractor
 # model; without it the check trains a tiny one first (seconds of training, its detection
 # threshold set to 0 so that every frame has objects: the check is of the network, not of the
 # objects).
@@ -23,6 +24,8 @@ set -euo pipefail
 
 frames=${1:-60000}
 hosts=${HOSTS:-2}
+router_kills=${ROUTER_KILLS:-1}
+[[ "$router_kills" =~ ^[1-9][0-9]*$ ]] || { echo "netns-check: ROUTER_KILLS=$router_kills: expected a positive count" >&2; exit 2; }
 [[ "$hosts" == 2 || "$hosts" == 3 ]] || { echo "netns-check: HOSTS=$hosts: expected 2 or 3" >&2; exit 2; }
 here=$(cd "$(dirname "$0")/.." && pwd)
 orla=${ORLA:-$here/target/release/orla}
@@ -43,7 +46,18 @@ cleanup() {
   for ns in "$a" "$b" "$c"; do ip netns del "$ns" 2>/dev/null || true; done
 }
 trap cleanup EXIT
-fail() { echo "netns-check: FAILED: $*; logs in $work" >&2; trap - EXIT; cleanup; exit 1; }
+# On failure, the last lines of every role's log go to stderr too, so that a CI log that keeps only
+# the output shows what each process saw.
+fail() {
+  echo "netns-check: FAILED: $*; logs in $work" >&2
+  trap - EXIT; cleanup
+  for log in "$work"/*.log; do
+    [[ -f "$log" ]] || continue
+    echo "--- the last lines of $(basename "$log")" >&2
+    grep -v '^\s*$' "$log" | tail -n 8 | cut -c1-240 >&2
+  done
+  exit 1
+}
 
 namespaces=("$a" "$b"); (( hosts == 3 )) && namespaces+=("$c")
 for ns in "${namespaces[@]}"; do ip netns add "$ns"; ip -n "$ns" link set lo up; done
@@ -135,11 +149,13 @@ ip -n "$b" link set "vb$tag" up
 t_back=$(wait_frames $(( at_cut + 3000 )) 120)
 echo "netns-check: host B's link down 20 s at $at_cut frames; training again (+3,000 frames) ${t_back} s after it came back"
 
-before=$(frames_now)
-{ kill -KILL "$router_a_pid" && wait "$router_a_pid"; } 2>/dev/null || true
-sleep 1; router_a
-t_router=$(wait_frames $(( before + 3000 )) 120)
-echo "netns-check: host A's router killed at $before frames and restarted; training again (+3,000 frames) ${t_router} s later"
+for (( kill = 1; kill <= router_kills; kill++ )); do
+  before=$(frames_now)
+  { kill -KILL "$router_a_pid" && wait "$router_a_pid"; } 2>/dev/null || true
+  sleep 1; router_a
+  t_router=$(wait_frames $(( before + 3000 )) 120)
+  echo "netns-check: host A's router killed at $before frames and restarted; training again (+3,000 frames) ${t_router} s later"
+done
 
 if (( hosts == 3 )); then
   before=$(frames_now)

@@ -834,6 +834,11 @@ fn the_secure_profile_runs_separate_processes_over_tls_and_orla_train_in_one() {
 /// Run a check script of `deploy/` (root-only checks exit 77 when they cannot run here, and say
 /// why) with the test binary and the environment variables `vars`: `None` when it skipped, else its stdout and stderr once it passed.
 fn run_check_script(script: &str, arg: &str, vars: &[(&str, &str)], what: &str) -> Option<String> {
+    try_check_script(script, arg, vars).unwrap_or_else(|log| panic!("{what}:\n{log}"))
+}
+
+/// [`run_check_script`], with the script's output as the error when it failed.
+fn try_check_script(script: &str, arg: &str, vars: &[(&str, &str)]) -> Result<Option<String>, String> {
     let path = Path::new(env!("CARGO_MANIFEST_DIR")).join(script);
     let out = Command::new(&path)
         .arg(arg)
@@ -849,10 +854,10 @@ fn run_check_script(script: &str, arg: &str, vars: &[(&str, &str)], what: &str) 
     match out.status.code() {
         Some(77) => {
             eprintln!("{log}");
-            None
+            Ok(None)
         }
-        Some(0) => Some(log),
-        _ => panic!("{what}:\n{log}"),
+        Some(0) => Ok(Some(log)),
+        _ => Err(log),
     }
 }
 
@@ -862,8 +867,19 @@ fn two_hosts_in_network_namespaces_survive_a_cut_link_and_a_killed_router_under_
     // Two hosts, gold objects (HOSTS=2, the script's default): the three-host method-`orla`
     // variant passed 1 of 4 runs, stopped by Zenoh's links (deploy/README.md), too often to gate
     // CI on it.
-    let failed = "the two-host run did not survive";
-    if let Some(log) = run_check_script("deploy/netns-check.sh", "30000", &[("HOSTS", "2")], failed) {
+    //
+    // A second attempt is allowed, once, and the first one's output is printed: Zenoh's TLS link
+    // is unsound upstream (eclipse-zenoh/zenoh#2557), and one CI run stalled after the router
+    // kill with the learner up, which runs here did not reproduce (deploy/README.md).
+    // Two failures in a row fail the test.
+    let script = "deploy/netns-check.sh";
+    let attempt = || try_check_script(script, "30000", &[("HOSTS", "2")]);
+    let outcome = attempt().or_else(|first| {
+        eprintln!("netns-check: the first attempt failed; trying once more. Its output:\n{first}");
+        attempt().map_err(|second| format!("the first attempt:\n{first}\nthe second:\n{second}"))
+    });
+    let outcome = outcome.unwrap_or_else(|logs| panic!("the two-host run did not survive twice:\n{logs}"));
+    if let Some(log) = outcome {
         for phase in ["2 routers linked", "link down 20 s", "router killed"] {
             assert!(log.contains(phase), "no `{phase}` in\n{log}");
         }
