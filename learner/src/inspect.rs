@@ -57,9 +57,9 @@ pub fn evaluate_checkpoint(
         }
     };
     let extractor = checkpoint_extractor(checkpoint, &meta, extractor)?;
-    // Method `random` never learnt: its policy is uniform actions (from a fixed seed), not its
-    // untrained network's greedy action.
-    let mut rng = rand::rngs::SmallRng::seed_from_u64(EVAL_SEED_BASE);
+    // Method `random` never learnt: its policy is uniform actions, not its untrained network's
+    // greedy action, drawn from its run's seed so that seeds of a random cell are seeds.
+    let mut rng = rand::rngs::SmallRng::seed_from_u64(random_policy_seed(checkpoint));
     let num_actions = net.spec().num_actions;
     let random = meta.method == Method::Random;
     let mut records = Vec::with_capacity(targets.len());
@@ -84,6 +84,15 @@ pub fn evaluate_checkpoint(
         ));
     }
     Ok((meta, records))
+}
+
+/// The seed of method `random`'s uniform actions in [`evaluate_checkpoint`]: its run's
+/// `run.seed` (from the run's `config.toml`) offset by [`EVAL_SEED_BASE`], so that the actions
+/// differ between seeds of a cell and from the ones the run played while training; a checkpoint
+/// outside its run plays as seed 0.
+fn random_policy_seed(checkpoint: &Path) -> u64 {
+    let run_seed = crate::setup::run_config(checkpoint).map_or(0, |r| r.config.run.seed);
+    EVAL_SEED_BASE.wrapping_add(run_seed)
 }
 
 /// Which goal cells of a Navigation grid a checkpoint's greedy policy reaches: `coverage.json`,
@@ -145,5 +154,54 @@ fn reached_goal(env: &mut dyn Env, source: &mut dyn StateSource, net: &QNetwork)
             return Ok((step.terminated, env.steps()));
         }
         obs = source.observe(env);
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::config::TrainConfig;
+
+    fn random_run(out: &Path, seed: u64) -> std::path::PathBuf {
+        let text = format!(
+            r#"
+[run]
+name = "random-{seed}"
+out_dir = "{}"
+seed = {seed}
+[env]
+domain = "column-balls"
+train = ["column-balls:balls=1"]
+test = ["column-balls:balls=4,columns=random"]
+[method]
+kind = "random"
+[train]
+frames = 200
+eval_every = 200
+eval_episodes = 1
+baseline_episodes = 1
+checkpoint_every = 100000
+"#,
+            out.display()
+        );
+        let resolved = TrainConfig::from_toml(&text, "random", &[]).unwrap();
+        crate::serial::run(&resolved, &mut |_| {}).unwrap().dir
+    }
+
+    /// Two seeds of a random cell are two samples: their final evaluations differ (they were the
+    /// same when the policy's seed was fixed), and one seed evaluated twice is the same.
+    #[test]
+    fn seeds_of_method_random_play_different_actions_in_the_final_evaluation() {
+        let out = std::env::temp_dir().join(format!("orla-inspect-{}", std::process::id()));
+        let _ = std::fs::remove_dir_all(&out);
+        let returns = |run: &Path| -> Vec<f64> {
+            let (meta, records) = evaluate_checkpoint(run, &EvalSuite::RunInstances, 8, None).unwrap();
+            assert_eq!(meta.method, Method::Random);
+            records.iter().map(|r| r.mean).collect()
+        };
+        let (a, b) = (random_run(&out, 0), random_run(&out, 1));
+        assert_ne!(returns(&a), returns(&b));
+        assert_eq!(returns(&a), returns(&a));
+        std::fs::remove_dir_all(out).ok();
     }
 }
