@@ -8,10 +8,12 @@
 //! - [`sweep`]: running jobs, skipping finished ones, writing and committing their records.
 //! - [`results`]: a campaign's records read back, by cell.
 //! - [`stats`]: IQM, stratified-bootstrap intervals and probability of improvement, as rliable.
-//! - [`report`] and [`figure`]: the Markdown page and its SVG figures.
+//! - [`report`] and [`figure`]: the Markdown page and its SVG figures; [`progress`]: what is
+//!   left of the campaign and what it costs.
 
 pub mod claims;
 pub mod figure;
+pub mod progress;
 pub mod report;
 pub mod results;
 pub mod spec;

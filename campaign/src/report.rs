@@ -2,7 +2,8 @@
 //! normalised score against frames (95% band over seeds), the final scores per test instance, the
 //! aggregate IQM per cell across the domain's test instances with stratified-bootstrap 95%
 //! confidence intervals, and the probability of improvement between cells; for method-`orla`
-//! cells, the evaluation against gold of the extractor their policies read.
+//! cells, the evaluation against gold of the extractor their policies read; with the campaign's
+//! cells, what is left of it and what that costs (`crate::progress`).
 //!
 //! Every number is computed from the committed records; the bootstrap seed is pinned, so the page
 //! is a pure function of the records.
@@ -13,7 +14,9 @@ use std::path::Path;
 
 use crate::claims::{check_relation, claim_verdict, Claim, Relation, MIN_SEEDS};
 use crate::figure::{bands_svg, coverage_svg, Band, CoverageGrid};
+use crate::progress::{progress, progress_section};
 use crate::results::{load, CellResults};
+use crate::spec::Cell;
 use crate::stats::{self, Aggregate, Interval};
 use crate::CampaignError;
 
@@ -50,11 +53,13 @@ fn fmt_interval(i: &Interval) -> String {
 }
 
 /// Read the records under `results` and write `results/report.md` and `results/figures/*.svg`,
-/// with `claims` (the campaign's) checked first.
+/// with `claims` (the campaign's) checked first, then the progress of `planned` (the campaign's
+/// cells; none: no such section).
 pub fn write_report(
     results: &Path,
     title: &str,
     claims: &[Claim],
+    planned: &[Cell],
     options: ReportOptions,
 ) -> Result<ReportSummary, CampaignError> {
     let cells = load(results)?;
@@ -90,6 +95,9 @@ pub fn write_report(
     );
     if !claims.is_empty() {
         claims_table(&mut page, claims, &cells, options);
+    }
+    if !planned.is_empty() {
+        progress_section(&mut page, &progress(planned, &cells));
     }
     let mut figures = Vec::new();
     for (domain, cells) in &by_domain {
@@ -630,13 +638,30 @@ mod tests {
             claim(&["d/strong > d/missing"]),
             claim(&["d/strong > d/few"]),
         ];
-        let s = write_report(&root, "t", &claims, ReportOptions { reps: 500, seed: 1 }).unwrap();
+        let planned = |name: &str, seeds: &[u64]| Cell {
+            name: name.into(),
+            config: "configs/d.toml".into(),
+            set: vec![],
+            seeds: seeds.to_vec(),
+            runtime: Default::default(),
+        };
+        let planned = [planned("d/strong", &[0, 1, 2, 3]), planned("d/missing", &[0, 1, 2])];
+        let s = write_report(&root, "t", &claims, &planned, ReportOptions { reps: 500, seed: 1 }).unwrap();
+        let page = std::fs::read_to_string(&s.page).unwrap();
+        assert!(page.contains("| d/strong | 4 / 4 |"), "{page}");
+        assert!(
+            page.contains("| d/missing | 0 / 3 | – | – | – | not measured |"),
+            "{page}"
+        );
+        assert!(
+            page.contains("1 cells have no finished seed, so no cost measured here (d/missing)"),
+            "{page}"
+        );
         assert_eq!(
             (s.cells, s.jobs, s.figures.len()),
             (4, 14, 2),
             "the curves and the coverage maps"
         );
-        let page = std::fs::read_to_string(&s.page).unwrap();
         assert!(
             page.contains("| strong | 4 | 2 | 0.865 ["),
             "the IQM of strong's 8 scores: {page}"
@@ -702,7 +727,7 @@ mod tests {
         let svg = std::fs::read_to_string(&s.figures[0]).unwrap();
         assert_eq!(svg.matches("<polyline").count(), 4);
         // The page is a function of the records: written twice, identical.
-        write_report(&root, "t", &claims, ReportOptions { reps: 500, seed: 1 }).unwrap();
+        write_report(&root, "t", &claims, &planned, ReportOptions { reps: 500, seed: 1 }).unwrap();
         assert_eq!(std::fs::read_to_string(&s.page).unwrap(), page);
         std::fs::remove_dir_all(&root).ok();
     }

@@ -22,7 +22,7 @@ pub struct ReportArgs {
     /// The bootstrap's seed (pinned, so the page is a function of the records).
     #[arg(long, default_value_t = 0)]
     seed: u64,
-    /// The campaign file whose `[[claim]]`s the page checks. Default:
+    /// The campaign file whose `[[claim]]`s the page checks and whose cells' progress it shows. Default:
     /// `configs/campaigns/<folder name>.toml` when it exists.
     #[arg(long)]
     campaign: Option<PathBuf>,
@@ -44,11 +44,14 @@ pub fn run(a: ReportArgs) -> Result<()> {
         Some(path) => Some(path),
         None => default_campaign.is_file().then_some(default_campaign),
     };
-    let claims = match &campaign {
-        Some(path) => Campaign::load(path)?.claims,
-        None => Vec::new(),
+    let (claims, planned) = match &campaign {
+        Some(path) => {
+            let c = Campaign::load(path)?;
+            (c.claims, c.cells)
+        }
+        None => (Vec::new(), Vec::new()),
     };
-    let s = write_report(&a.dir, &title, &claims, options)?;
+    let s = write_report(&a.dir, &title, &claims, &planned, options)?;
     println!(
         "wrote {} ({} cells, {} jobs) and {} figures",
         s.page.display(),
