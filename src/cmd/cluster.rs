@@ -67,7 +67,7 @@ pub fn learner(a: LearnerArgs) -> Result<()> {
     let settings = learner_settings(&a.run, a.run_dir, a.resume, None)?;
     let shutdown = Shutdown::new();
     stop_on_signals(&shutdown);
-    let session = orla_transport::open(&a.zenoh.role_args(RoleKind::Learner), Mode::Client)?;
+    let (session, _watch) = orla_transport::open_watched(&a.zenoh.role_args(RoleKind::Learner), Mode::Client)?;
     let summary = distributed::run(&settings, &session, &shutdown, &mut |_| {});
     let _ = session.close().wait();
     report(&summary?);
@@ -117,7 +117,7 @@ pub fn actor(a: ActorArgs) -> Result<()> {
         ActorRole::Eval => RoleKind::Eval,
     };
     let args = orla_cluster::actor_session_args(&a.zenoh.role_args(kind), role, id);
-    let session = orla_transport::open(&args, Mode::Client)?;
+    let (session, _watch) = orla_transport::open_watched(&args, Mode::Client)?;
     let settings = ActorSettings {
         resolved,
         run_id,

@@ -575,7 +575,7 @@ fn serve(a: &ServeArgs) -> Result<()> {
     let shutdown = orla_transport::Shutdown::new();
     super::signals::stop_on_signals(&shutdown);
     let kind = orla_transport::secure::RoleKind::Extractor;
-    let session = orla_transport::open(&a.zenoh.role_args(kind), orla_transport::Mode::Client)?;
+    let (session, _watch) = orla_transport::open_watched(&a.zenoh.role_args(kind), orla_transport::Mode::Client)?;
     let result = orla_extractor::service::run(&settings, &session, &shutdown);
     let _ = zenoh::Wait::wait(session.close());
     let s = result?;

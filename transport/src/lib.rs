@@ -11,18 +11,21 @@
 //!   (never crashing on) bytes that do not decode, and a typed "latest value" query.
 //! - [`shutdown`]: a flag with a wait, shared by the roles of one process and set by Ctrl-C.
 //! - [`router`]: a Zenoh router from the library, so no other binary is needed.
+//! - [`link_watch`]: a role's warning when it has been without any router for 30 s.
 //! - [`secure`]: the secure profile (`orla keys init`, `--secure DIR`): TLS with role
 //!   certificates, user/password and the routers' access control.
 //!
 //! The roles use Zenoh's synchronous API (`.wait()`) from their own threads: learning and acting
 //! are CPU-bound loops, and Zenoh runs its own runtime underneath.
 
+pub mod link_watch;
 pub mod router;
 pub mod secure;
 pub mod session;
 pub mod shutdown;
 pub mod wire;
 
+pub use link_watch::open_watched;
 pub use session::{open, Mode, ZenohArgs};
 pub use shutdown::Shutdown;
 pub use wire::{Counters, Inbox, Received, TypedPublisher};
