@@ -173,11 +173,18 @@ pub(crate) enum Act {
 }
 
 /// `f(x_rc + b_c)` over rows of `b.len()`, monomorphised per `f` so each loop vectorises.
+///
+/// In place over a copy of `x`, not `Vec::extend`: `extend` is a function of its own, compiled
+/// for the baseline target, so the activation ran there without the kernel's SIMD target
+/// (callgrind, GAT update at the bench's shapes: the bias + ELU forward 8.8% → 7.5% of its
+/// instructions).
 #[inline(always)]
 fn map_bias(x: &[f32], b: &[f32], f: impl Fn(f32) -> f32) -> Vec<f32> {
-    let mut y = Vec::with_capacity(x.len());
-    for xr in x.chunks_exact(b.len()) {
-        y.extend(xr.iter().zip(b).map(|(&x, &bb)| f(x + bb)));
+    let mut y = x.to_vec();
+    for row in y.chunks_exact_mut(b.len()) {
+        for (v, &bb) in row.iter_mut().zip(b) {
+            *v = f(*v + bb);
+        }
     }
     y
 }

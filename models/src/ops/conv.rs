@@ -201,6 +201,15 @@ fn to_phases(x: &[f32], nb: usize, g: &Geometry, ph: Phases, xs: &mut [f32]) {
                 return;
             }
         }
+        if s == 1 {
+            // Stride 1 (the detector's padded 3×3 layers): each row lands whole, `pad` in. A
+            // row copy, not the per-pixel deal below (callgrind: 120k instructions a 12×24×24
+            // input at batch 1, most of a frame's phase copies).
+            for (y, row) in src.chunks(g.w).enumerate() {
+                dst[(y + g.pad) * ph.ws + g.pad..][..g.w].copy_from_slice(row);
+            }
+            return;
+        }
         for (y, row) in src.chunks(g.w).enumerate() {
             let (py, i) = ((y + g.pad) % s, (y + g.pad) / s);
             for px in 0..s {
