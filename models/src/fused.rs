@@ -176,8 +176,8 @@ pub(crate) enum Act {
 ///
 /// In place over a copy of `x`, not `Vec::extend`: `extend` is a function of its own, compiled
 /// for the baseline target, so the activation ran there without the kernel's SIMD target
-/// (callgrind, GAT update at the bench's shapes: the bias + ELU forward 8.8% → 7.5% of its
-/// instructions).
+/// (the serial G-GAT loop ran 1.18× faster with this loop, though callgrind counted only 1.4%
+/// fewer instructions: the scalar exp's latency, not its instruction count, was the cost).
 #[inline(always)]
 fn map_bias(x: &[f32], b: &[f32], f: impl Fn(f32) -> f32) -> Vec<f32> {
     let mut y = x.to_vec();
