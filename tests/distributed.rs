@@ -919,11 +919,17 @@ fn a_learner_killed_with_its_actors_up_is_resumed_and_followed_at_once() {
         mut eval,
         _router,
     } = start_run("crash", 9000, &["train.checkpoint_every=1000"]);
+    // Every actor up first: on a loaded machine two actors can reach the checkpoint before the
+    // third has its first weights, and an actor that never followed this learner cannot pause.
+    let up: Vec<&Proc> = actors.iter().chain([&eval]).collect();
     wait_until(
         Duration::from_secs(180),
-        "a checkpoint at 2,000 frames",
-        &[&learner],
-        || latest_checkpoint(&run.dir).is_some_and(|m| m["frames"].as_u64() >= Some(2000)),
+        "every actor up and a checkpoint at 2,000 frames",
+        &[&learner, up[0], up[1], up[2], up[3]],
+        || {
+            up.iter().all(|p| p.log_text().contains("actor up"))
+                && latest_checkpoint(&run.dir).is_some_and(|m| m["frames"].as_u64() >= Some(2000))
+        },
     );
 
     // kill -9: no checkpoint, no goodbye; the actors stay up.
