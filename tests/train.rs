@@ -389,8 +389,8 @@ final_episodes = 2
 name = "column-balls/ggat-dqn"
 config = "configs/column-balls/ggat-dqn.toml"
 set = ["train.frames=600", "train.eval_every=300", "train.eval_episodes=1", "train.baseline_episodes=1",
-       "train.log_every=300", "dqn.learning_starts=200", "env.train=[\"column-balls:balls=1\"]",
-       "env.test=[\"column-balls:balls=2\"]"]
+       "train.log_every=300", "train.checkpoint_every=300", "dqn.learning_starts=200",
+       "env.train=[\"column-balls:balls=1\"]", "env.test=[\"column-balls:balls=2\"]"]
 seeds = [0, 1]
 [[cell]]
 name = "column-balls/ggat-dqn-distributed"
@@ -459,8 +459,12 @@ seeds = [0]
     };
     assert_ne!(w(0), w(1));
 
-    // Again: nothing left to run. A job whose results go missing (stopped half-way) runs again.
+    // Again: nothing left to run. A job whose results go missing (stopped half-way) runs again,
+    // from its run's latest checkpoint: here the one at 300 frames, as if stopped before 600.
     std::fs::remove_dir_all(out.join("results/column-balls/ggat-dqn/seed1")).unwrap();
+    let checkpoints = out.join("runs/column-balls/ggat-dqn/seed1/checkpoints");
+    std::fs::remove_dir_all(checkpoints.join("frames-600")).unwrap();
+    std::fs::write(checkpoints.join("latest"), "frames-300").unwrap();
     let o = orla(&["sweep", c, "--list"]);
     let listed = ok(&o);
     assert!(
@@ -474,6 +478,28 @@ seeds = [0]
         (err.matches("skipped ").count(), err.matches("finished ").count()),
         (2, 1),
         "{err}"
+    );
+    let dir = out.join("results/column-balls/ggat-dqn/seed1");
+    let job: serde_json::Value = serde_json::from_str(&std::fs::read_to_string(dir.join("job.json")).unwrap()).unwrap();
+    assert_eq!(job["resumed_from"], serde_json::json!([300]), "{job}");
+    assert_eq!(job["frames"].as_u64(), Some(600), "{job}");
+    let metrics: Vec<orla_learner::records::MetricsLine> =
+        orla_learner::records::read_jsonl(&dir.join("metrics.jsonl")).unwrap();
+    let frames: Vec<u64> = metrics.iter().map(|m| m.frames).collect();
+    assert_eq!(
+        frames,
+        [300, 600],
+        "one history: the line past the checkpoint set aside, then rewritten"
+    );
+    assert!(
+        metrics[1].updates > metrics[0].updates,
+        "it trained again after the resume"
+    );
+    let finals: Vec<orla_learner::records::EvalRecord> =
+        orla_learner::records::read_jsonl(&dir.join("final.jsonl")).unwrap();
+    assert!(
+        finals.iter().all(|r| r.frames == 600),
+        "the final evaluation is of the 600-frame checkpoint"
     );
 
     // Part of a campaign: `--cell` keeps the named cells; a name it does not have is refused.

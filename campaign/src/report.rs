@@ -93,6 +93,7 @@ pub fn write_report(
         options.reps,
         options.seed
     );
+    resumed_note(&mut page, &cells);
     if !claims.is_empty() {
         claims_table(&mut page, claims, &cells, options);
     }
@@ -477,6 +478,28 @@ fn curve_band(cell: &CellResults, instances: &[String], options: ReportOptions) 
     }
 }
 
+/// The jobs whose training was stopped and resumed from a checkpoint (their replay buffers
+/// refilled at each resume), if any: a reader should know which seeds were not trained in one go.
+fn resumed_note(page: &mut String, cells: &BTreeMap<String, CellResults>) {
+    let resumed: Vec<String> = cells
+        .values()
+        .flat_map(|c| &c.jobs)
+        .filter(|j| !j.job.resumed_from.is_empty())
+        .map(|j| {
+            let at: Vec<String> = j.job.resumed_from.iter().map(|f| f.to_string()).collect();
+            format!("`{}` seed {} (from {} frames)", j.job.cell, j.job.seed, at.join(", "))
+        })
+        .collect();
+    if !resumed.is_empty() {
+        let _ = writeln!(
+            page,
+            "Resumed from a checkpoint after a stop (networks, optimiser and counters restored; the replay \
+             buffers refilled, for `dqn.learning_starts` frames, before updating again): {}.\n",
+            resumed.join("; ")
+        );
+    }
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -514,6 +537,11 @@ mod tests {
             eval_s: 1.0,
             final_episodes: 10,
             runtime: crate::spec::Runtime::Serial,
+            resumed_from: if cell == "d/strong" && seed == 1 {
+                vec![500]
+            } else {
+                vec![]
+            },
         };
         std::fs::write(dir.join("job.json"), serde_json::to_string(&job).unwrap()).unwrap();
         let lines = |rs: Vec<EvalRecord>| {
@@ -649,6 +677,10 @@ mod tests {
         let s = write_report(&root, "t", &claims, &planned, ReportOptions { reps: 500, seed: 1 }).unwrap();
         let page = std::fs::read_to_string(&s.page).unwrap();
         assert!(page.contains("| d/strong | 4 / 4 |"), "{page}");
+        assert!(
+            page.contains("after a stop") && page.contains("`d/strong` seed 1 (from 500 frames)."),
+            "the one resumed job is named: {page}"
+        );
         assert!(
             page.contains("| d/missing | 0 / 3 | – | – | – | not measured |"),
             "{page}"

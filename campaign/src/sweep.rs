@@ -9,8 +9,12 @@
 //! `job.json`, and for method-`orla` jobs `extractor.json`, the evaluation of the extractor the
 //! policy read — are written to `<results>/<cell>/seed<k>.tmp/` and renamed into place, so a job's
 //! results folder is complete or absent. A job whose results exist is skipped; a job stopped
-//! half-way (its run directory without results) starts again from scratch, so a sweep survives
-//! being stopped and restarted. With `commit`, each finished job's records are committed with git
+//! half-way (its run directory without results) continues from its run's latest checkpoint
+//! (`orla train --resume`) when it can — a DQN job, serial or distributed, whose run directory
+//! holds a complete checkpoint and the same configuration the job would write — and otherwise
+//! starts again from scratch, so a sweep survives being stopped and restarted and a long job
+//! loses at most its checkpoint interval. Each resume's frames are kept (`RESUMES`, then the
+//! job record's `resumed_from`), so the records say which seeds were continued. With `commit`, each finished job's records are committed with git
 //! at once, so no finished job is ever lost.
 
 use std::path::{Path, PathBuf};
@@ -60,6 +64,10 @@ pub struct JobRecord {
     /// How it trained.
     #[serde(default)]
     pub runtime: Runtime,
+    /// The frames of each checkpoint its training was resumed from, in order (empty: trained in
+    /// one go). `train_s` then counts only the last training process, from its resume.
+    #[serde(default, skip_serializing_if = "Vec::is_empty")]
+    pub resumed_from: Vec<u64>,
 }
 
 /// What happened to one job.
@@ -159,26 +167,42 @@ fn run_job(campaign: &Campaign, job: &Job, options: &SweepOptions, threads: usiz
     let runs = campaign.runs_dir().join(&job.cell);
     let name = format!("seed{}", job.seed);
     let run_dir = runs.join(&name);
-    if run_dir.exists() {
-        // A job stopped before its results were written starts again.
-        std::fs::remove_dir_all(&run_dir).map_err(|e| fail(format!("removing {}: {e}", run_dir.display())))?;
-    }
-    std::fs::create_dir_all(&runs).map_err(|e| fail(format!("{}: {e}", runs.display())))?;
-    let log = runs.join(format!("{name}.log"));
     let mut set = job.set.clone();
     set.push(format!("run.seed={}", job.seed));
     set.push(format!("run.name={name}"));
     set.push(format!("run.out_dir={}", runs.display()));
+    let resume = resume_point(job, &set, &run_dir);
+    if resume.is_none() && run_dir.exists() {
+        // A job stopped before its results were written that cannot continue starts again.
+        std::fs::remove_dir_all(&run_dir).map_err(|e| fail(format!("removing {}: {e}", run_dir.display())))?;
+    }
+    std::fs::create_dir_all(&runs).map_err(|e| fail(format!("{}: {e}", runs.display())))?;
+    let log = runs.join(format!("{name}.log"));
+    if let Some(frames) = resume {
+        tracing::info!(job = %job.slug().display(), frames, "resuming from the run's latest checkpoint");
+        let mut f = std::fs::OpenOptions::new()
+            .create(true)
+            .append(true)
+            .open(run_dir.join(RESUMES))
+            .map_err(|e| fail(format!("{}: {e}", run_dir.join(RESUMES).display())))?;
+        std::io::Write::write_all(&mut f, format!("{frames}\n").as_bytes())
+            .map_err(|e| fail(format!("{}: {e}", run_dir.join(RESUMES).display())))?;
+    }
 
     let t0 = Instant::now();
     let mut train = vec!["train".to_string(), "--quiet".into()];
     if job.runtime == Runtime::Serial {
         train.push("--serial".into());
     }
-    train.extend(["--threads".into(), threads.to_string(), "--config".into()]);
-    train.push(job.config.display().to_string());
-    for s in &set {
-        train.extend(["--set".into(), s.clone()]);
+    train.extend(["--threads".into(), threads.to_string()]);
+    if resume.is_some() {
+        // The run directory's config.toml already holds the job's settings.
+        train.extend(["--resume".into(), run_dir.display().to_string()]);
+    } else {
+        train.extend(["--config".into(), job.config.display().to_string()]);
+        for s in &set {
+            train.extend(["--set".into(), s.clone()]);
+        }
     }
     run_child(&options.program, &train, threads, &log, None).map_err(|e| fail(format!("training: {e}")))?;
     let train_s = t0.elapsed().as_secs_f64();
@@ -234,9 +258,39 @@ fn run_job(campaign: &Campaign, job: &Job, options: &SweepOptions, threads: usiz
         eval_s,
         final_episodes: campaign.campaign.final_episodes,
         runtime: job.runtime,
+        resumed_from: read_resumes(&run_dir).map_err(fail)?,
     };
     write_results(&results_of(campaign, job), &run_dir, &record).map_err(|e| fail(e.to_string()))?;
     Ok(record)
+}
+
+/// The file in a job's run directory that lists the frames of each checkpoint the sweep resumed
+/// its training from, one a line.
+pub const RESUMES: &str = "sweep-resumes.txt";
+
+/// The checkpoint frames `job` can continue from in `run_dir`, if it can: a DQN job (the serial
+/// PPO loop does not resume), a complete checkpoint, and a `config.toml` equal to what the job's
+/// config with `set` resolves to (a cell whose settings changed since starts again).
+fn resume_point(job: &Job, set: &[String], run_dir: &Path) -> Option<u64> {
+    use orla_learner::config::{Algo, TrainConfig};
+    let written = TrainConfig::load(&run_dir.join("config.toml"), &[]).ok()?;
+    let wanted = TrainConfig::load(&job.config, set).ok()?;
+    if written.config != wanted.config || wanted.config.method.algo != Algo::Dqn {
+        return None;
+    }
+    let checkpoint = orla_learner::rundir::find_checkpoint(run_dir).ok()?;
+    Some(orla_learner::rundir::read_meta(&checkpoint).ok()?.frames)
+}
+
+/// The frames of each resume of the job in `run_dir` ([`RESUMES`]; none if the file is absent).
+fn read_resumes(run_dir: &Path) -> Result<Vec<u64>, String> {
+    let path = run_dir.join(RESUMES);
+    let Ok(text) = std::fs::read_to_string(&path) else {
+        return Ok(Vec::new());
+    };
+    text.lines()
+        .map(|l| l.trim().parse().map_err(|e| format!("{}: {l:?}: {e}", path.display())))
+        .collect()
 }
 
 /// Run `program args` with `threads` tensor threads, appending its stderr (and stdout, unless

@@ -185,7 +185,9 @@ checkpoint_every = 100000
             out.display()
         );
         let resolved = TrainConfig::from_toml(&text, "random", &[]).unwrap();
-        crate::serial::run(&resolved, &mut |_| {}).unwrap().dir
+        crate::serial::run(&resolved, &crate::harness::Placement::Fresh, &mut |_| {})
+            .unwrap()
+            .dir
     }
 
     /// Two seeds of a random cell are two samples: their final evaluations differ (they were the

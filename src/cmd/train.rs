@@ -7,7 +7,7 @@ use clap::Args;
 use indicatif::{ProgressBar, ProgressDrawTarget, ProgressStyle};
 use orla_envs::baseline::Stats;
 use orla_envs::{EnvSpec, Frame, FrameSize, Rgb, Shape, Sprite};
-use orla_learner::harness::Progress;
+use orla_learner::harness::{Placement, Progress};
 use orla_learner::inspect;
 use orla_learner::serial;
 
@@ -28,8 +28,9 @@ pub struct TrainArgs {
     /// DQN on Column-Balls 1-3, tested on 4 and 5).
     #[command(flatten)]
     run: super::flags::RunFlags,
-    /// Continue the distributed run in this directory from its latest checkpoint.
-    #[arg(long, value_name = "RUN_DIR", conflicts_with_all = ["config", "serial"])]
+    /// Continue the run in this directory from its latest checkpoint (its config.toml, with any
+    /// `--set` on top). With `--serial`, DQN runs only: the replay buffers refill.
+    #[arg(long, value_name = "RUN_DIR", conflicts_with = "config")]
     resume: Option<PathBuf>,
     /// No progress bar (also off when stderr is not a terminal).
     #[arg(long)]
@@ -77,7 +78,11 @@ pub fn train(a: TrainArgs) -> Result<()> {
     };
     let resolved = match &local {
         Some(l) => l.learner.resolved.clone(),
-        None => a.run.resolve(Some(default))?,
+        None => learner_settings(&a.run, None, a.resume.clone(), Some(default))?.resolved,
+    };
+    let placement = match &a.resume {
+        Some(dir) => Placement::Resume(dir.clone()),
+        None => Placement::Fresh,
     };
     let cfg = &resolved.config;
     eprintln!(
@@ -122,7 +127,7 @@ pub fn train(a: TrainArgs) -> Result<()> {
             stop_on_signals(&shutdown);
             orla_cluster::run_local(l, &shutdown, observer)?
         }
-        None => serial::run(&resolved, &mut observer)?,
+        None => serial::run(&resolved, &placement, &mut observer)?,
     };
     bar.finish_and_clear();
     report(&summary);

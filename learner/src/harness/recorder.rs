@@ -10,7 +10,7 @@ use crate::records::{CheckpointMeta, EvalRecord, MetricsLine};
 use crate::setup::ExtractorHandle;
 
 use super::cadence::{Cadence, RateClock};
-use super::{checkpoint_meta, Counters, Evaluator, Placement, Progress, RecentReturns, RunStart, RunSummary};
+use super::{checkpoint_meta, Counters, Evaluator, Placement, Progress, RecentReturns, Resumed, RunStart, RunSummary};
 
 /// What the recorder needs of a loop's learning state.
 pub trait Trained {
@@ -38,13 +38,17 @@ pub struct Recorder<'a> {
     eval: Cadence,
     checkpoint: Cadence,
     rate: RateClock,
+    /// Frames of the checkpoint the run resumed from (0 for a fresh run).
+    frames0: u64,
 }
 
 impl<'a> Recorder<'a> {
-    /// Open a fresh run directory for `resolved` and an evaluator of its targets (graphs from
-    /// `extractor` for method `orla`).
-    pub fn open(resolved: &'a Resolved, extractor: Option<&ExtractorHandle>) -> Result<Self> {
-        let start = RunStart::open(resolved, &Placement::Fresh)?;
+    /// Open the run directory for `resolved` as `placement` says (fresh, or resumed from its latest
+    /// checkpoint: the intervals then count on from the checkpoint's frames) and an evaluator of
+    /// its targets (graphs from `extractor` for method `orla`).
+    pub fn open(resolved: &'a Resolved, extractor: Option<&ExtractorHandle>, placement: &Placement) -> Result<Self> {
+        let start = RunStart::open(resolved, placement)?;
+        let frames0 = start.resumed.as_ref().map_or(0, |r| r.meta.frames);
         let t = &resolved.config.train;
         let evaluator = Evaluator::new(&start.targets, &start.spec, extractor, t.eval_episodes)?;
         Ok(Self {
@@ -53,11 +57,17 @@ impl<'a> Recorder<'a> {
             evaluator,
             start,
             last_eval: Vec::new(),
-            log: Cadence::new(t.log_every, 0),
-            eval: Cadence::new(t.eval_every, 0),
-            checkpoint: Cadence::new(t.checkpoint_every, 0),
-            rate: RateClock::new(0),
+            log: Cadence::new(t.log_every, frames0),
+            eval: Cadence::new(t.eval_every, frames0),
+            checkpoint: Cadence::new(t.checkpoint_every, frames0),
+            rate: RateClock::new(frames0),
+            frames0,
         })
+    }
+
+    /// The checkpoint the run continues from, if it was resumed.
+    pub fn resumed(&self) -> Option<&Resumed> {
+        self.start.resumed.as_ref()
     }
 
     /// The run's preamble (directory, network spec, targets).
@@ -135,7 +145,7 @@ impl<'a> Recorder<'a> {
             dir: self.start.dir.path().to_path_buf(),
             final_eval: self.last_eval,
             frames,
-            resumed_from: 0,
+            resumed_from: self.frames0,
             seconds: self.start.clock.seconds(),
         })
     }

@@ -23,7 +23,7 @@ use crate::config::{Method, Resolved};
 use crate::dqn::{Dqn, UpdateStats};
 use crate::error::Result;
 use crate::harness::recorder::{Recorder, Trained};
-use crate::harness::{Evaluator, Progress, RunSummary, UpdateSchedule};
+use crate::harness::{Evaluator, Placement, Progress, RunSummary, UpdateSchedule};
 use crate::records::{CheckpointMeta, EvalRecord, MetricsLine};
 use crate::replay::{InstanceReplays, NStep, Transition};
 use crate::setup::{episode_seed, instance, load_extractor};
@@ -31,13 +31,20 @@ use crate::state::{Obs, StateSource};
 
 /// The seed of the loop's RNG (exploration and replay sampling) for a run seeded `seed`.
 pub(crate) fn loop_rng(seed: u64) -> SmallRng {
-    SmallRng::seed_from_u64(seed ^ 0x00c0_ffee)
+    loop_rng_at(seed, 0)
+}
+
+/// The loop's RNG for a run seeded `seed` that starts at `frames` (a resumed run: the generator's
+/// state at the checkpoint is not saved, so it is reseeded, reproducibly, from where it resumes).
+fn loop_rng_at(seed: u64, frames: u64) -> SmallRng {
+    SmallRng::seed_from_u64(seed ^ 0x00c0_ffee ^ frames.rotate_left(32))
 }
 
 /// Train serially with DQN (or play method `random`) as `resolved` says, writing the run
-/// directory. `observer` is told the progress after every episode and evaluation.
-pub fn run(resolved: &Resolved, observer: &mut dyn FnMut(&Progress)) -> Result<RunSummary> {
-    let mut state = SerialDqn::start(resolved)?;
+/// directory where `placement` says; a resumed run continues from its latest checkpoint (see the
+/// module doc of `serial`). `observer` is told the progress after every episode and evaluation.
+pub fn run(resolved: &Resolved, placement: &Placement, observer: &mut dyn FnMut(&Progress)) -> Result<RunSummary> {
+    let mut state = SerialDqn::start(resolved, placement)?;
     while state.frames < resolved.config.train.frames {
         state.episode(observer)?;
     }
@@ -125,10 +132,10 @@ struct SerialDqn<'a> {
 }
 
 impl<'a> SerialDqn<'a> {
-    fn start(resolved: &'a Resolved) -> Result<Self> {
+    fn start(resolved: &'a Resolved, placement: &Placement) -> Result<Self> {
         let cfg = &resolved.config;
         let extractor = load_extractor(resolved)?;
-        let recorder = Recorder::open(resolved, extractor.as_ref())?;
+        let recorder = Recorder::open(resolved, extractor.as_ref(), placement)?;
         let spec = recorder.start().spec;
         let train = resolved
             .train
@@ -143,13 +150,21 @@ impl<'a> SerialDqn<'a> {
             })
             .collect::<Result<Vec<_>>>()?;
         let learn = cfg.method.kind != Method::Random;
+        let mut dqn = Dqn::new(spec, cfg.dqn.clone(), cfg.run.seed)?;
+        let (mut frames, mut episodes, mut eps) = (0, 0, cfg.dqn.eps_start);
+        if let Some(r) = recorder.resumed() {
+            dqn.restore(&r.checkpoint, &r.meta)?;
+            (frames, episodes, eps) = (r.meta.frames, r.meta.episodes, r.meta.epsilon);
+            tracing::info!(checkpoint = %r.checkpoint.display(), frames, episodes, updates = dqn.updates(), "resumed");
+        }
+        let schedule = UpdateSchedule::new(&cfg.dqn, learn).resumed(frames, dqn.updates());
         Ok(Self {
             resolved,
             recorder,
             agent: Agent {
-                dqn: Dqn::new(spec, cfg.dqn.clone(), cfg.run.seed)?,
-                rng: loop_rng(cfg.run.seed),
-                eps: cfg.dqn.eps_start,
+                dqn,
+                rng: loop_rng_at(cfg.run.seed, frames),
+                eps,
                 learn,
                 num_actions: spec.num_actions,
                 last_stats: None,
@@ -157,9 +172,9 @@ impl<'a> SerialDqn<'a> {
             replays: InstanceReplays::new(train.len(), cfg.dqn.buffer_size),
             train,
             ready: Vec::new(),
-            schedule: UpdateSchedule::new(&cfg.dqn, learn),
-            frames: 0,
-            episodes: 0,
+            schedule,
+            frames,
+            episodes,
         })
     }
 

@@ -21,7 +21,7 @@ use rand::rngs::SmallRng;
 use crate::config::{Method, Resolved};
 use crate::error::{LearnerError, Result};
 use crate::harness::recorder::{Recorder, Trained};
-use crate::harness::{Evaluator, Progress, RunSummary};
+use crate::harness::{Evaluator, Placement, Progress, RunSummary};
 use crate::ppo::{gae, GaeStep, Ppo, Sample, UpdateStats};
 use crate::records::{CheckpointMeta, EvalRecord, MetricsLine};
 use crate::setup::{episode_seed, instance, load_extractor};
@@ -31,7 +31,7 @@ use super::dqn::loop_rng;
 
 /// Train PPO serially as `resolved` says (`method.algo = "ppo"`), writing the run directory.
 /// `observer` is told the progress after every episode and evaluation.
-pub fn run(resolved: &Resolved, observer: &mut dyn FnMut(&Progress)) -> Result<RunSummary> {
+pub fn run(resolved: &Resolved, placement: &Placement, observer: &mut dyn FnMut(&Progress)) -> Result<RunSummary> {
     match resolved.config.method.kind {
         Method::Random => {
             return Err(LearnerError::Unsupported(
@@ -40,7 +40,13 @@ pub fn run(resolved: &Resolved, observer: &mut dyn FnMut(&Progress)) -> Result<R
         }
         Method::Ggat | Method::Orla | Method::Cnn => {}
     }
-    let mut state = SerialPpo::start(resolved)?;
+    if let Placement::Resume(dir) = placement {
+        return Err(LearnerError::Unsupported(format!(
+            "{}: only serial DQN runs can be resumed so far, not PPO ones; start the run again",
+            dir.display()
+        )));
+    }
+    let mut state = SerialPpo::start(resolved, placement)?;
     let total = resolved.config.train.frames;
     while state.frames < total {
         let left = total - state.frames;
@@ -124,10 +130,10 @@ struct SerialPpo<'a> {
 }
 
 impl<'a> SerialPpo<'a> {
-    fn start(resolved: &'a Resolved) -> Result<Self> {
+    fn start(resolved: &'a Resolved, placement: &Placement) -> Result<Self> {
         let cfg = &resolved.config;
         let extractor = load_extractor(resolved)?;
-        let recorder = Recorder::open(resolved, extractor.as_ref())?;
+        let recorder = Recorder::open(resolved, extractor.as_ref(), placement)?;
         let spec = recorder.start().spec;
         let train = resolved
             .train
@@ -322,7 +328,7 @@ epochs = 2
     fn a_tiny_run_writes_metrics_eval_and_a_checkpoint_that_loads() {
         let out = scratch("run");
         let mut seen = 0;
-        let summary = run(&tiny(&out, "r", 600), &mut |_| seen += 1).unwrap();
+        let summary = run(&tiny(&out, "r", 600), &Placement::Fresh, &mut |_| seen += 1).unwrap();
         assert_eq!(summary.frames, 600);
         assert!(seen > 0);
         let read = |f: &str| std::fs::read_to_string(summary.dir.join(f)).unwrap();
@@ -366,8 +372,8 @@ epochs = 2
     fn tiny_runs_are_deterministic_and_end_on_the_frame_budget() {
         let out = scratch("det");
         // 260 frames on 2 instances, rollout 64: iterations of 128, 128, then 2 + 2 frames.
-        let a = run(&tiny(&out, "a", 260), &mut |_| {}).unwrap();
-        let b = run(&tiny(&out, "b", 260), &mut |_| {}).unwrap();
+        let a = run(&tiny(&out, "a", 260), &Placement::Fresh, &mut |_| {}).unwrap();
+        let b = run(&tiny(&out, "b", 260), &Placement::Fresh, &mut |_| {}).unwrap();
         assert_eq!(a.frames, 260);
         let read = |d: &std::path::Path, f: &str| std::fs::read(d.join(f)).unwrap();
         assert_eq!(read(&a.dir, "eval.jsonl"), read(&b.dir, "eval.jsonl"));
@@ -380,7 +386,7 @@ epochs = 2
     fn a_budget_below_one_rollout_is_shared_between_the_instances_and_learns() {
         // 50 frames, 2 instances of rollout 64: one iteration of 25 + 25 steps, then the end.
         let out = scratch("short");
-        let s = run(&tiny(&out, "s", 50), &mut |_| {}).unwrap();
+        let s = run(&tiny(&out, "s", 50), &Placement::Fresh, &mut |_| {}).unwrap();
         assert_eq!(s.frames, 50);
         let meta = crate::rundir::read_meta(&s.dir.join("checkpoints/frames-50")).unwrap();
         assert_eq!(meta.updates, 2 * 2, "2 epochs of 2 minibatches of 32 + 18");
@@ -392,13 +398,25 @@ epochs = 2
         let out = scratch("cnn");
         let mut r = tiny(&out, "c", 130);
         r.config.method.kind = Method::Cnn;
-        let summary = run(&r, &mut |_| {}).unwrap();
+        let summary = run(&r, &Placement::Fresh, &mut |_| {}).unwrap();
         assert_eq!(summary.frames, 130);
         let ckpt = summary.dir.join("checkpoints/frames-130");
         let meta = crate::rundir::read_meta(&ckpt).unwrap();
         assert!(meta.updates > 0, "the CNN policy was updated");
         let meta = the_checkpoint_plays_as_its_policy(&summary.dir, &ckpt, 5);
         assert_eq!(meta.method, Method::Cnn);
+        std::fs::remove_dir_all(out).ok();
+    }
+
+    #[test]
+    fn a_resume_of_a_ppo_run_is_refused_and_leaves_the_run_as_it_was() {
+        let out = scratch("resume");
+        let r = tiny(&out, "p", 50);
+        let summary = run(&r, &Placement::Fresh, &mut |_| {}).unwrap();
+        let metrics = std::fs::read(summary.dir.join("metrics.jsonl")).unwrap();
+        let err = run(&r, &Placement::Resume(summary.dir.clone()), &mut |_| {}).unwrap_err();
+        assert!(err.to_string().contains("only serial DQN runs can be resumed"), "{err}");
+        assert_eq!(std::fs::read(summary.dir.join("metrics.jsonl")).unwrap(), metrics);
         std::fs::remove_dir_all(out).ok();
     }
 }
