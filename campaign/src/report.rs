@@ -478,8 +478,8 @@ fn curve_band(cell: &CellResults, instances: &[String], options: ReportOptions) 
     }
 }
 
-/// The jobs whose training was stopped and resumed from a checkpoint (their replay buffers
-/// refilled at each resume), if any: a reader should know which seeds were not trained in one go.
+/// The jobs whose training was stopped and resumed from a checkpoint, if any: a reader should
+/// know which seeds were not trained in one go.
 fn resumed_note(page: &mut String, cells: &BTreeMap<String, CellResults>) {
     let resumed: Vec<String> = cells
         .values()
@@ -493,8 +493,9 @@ fn resumed_note(page: &mut String, cells: &BTreeMap<String, CellResults>) {
     if !resumed.is_empty() {
         let _ = writeln!(
             page,
-            "Resumed from a checkpoint after a stop (networks, optimiser and counters restored; the replay \
-             buffers refilled, for `dqn.learning_starts` frames, before updating again): {}.\n",
+            "Resumed from a checkpoint after a stop (networks, optimiser and counters restored; DQN's \
+             replay buffers refilled for `dqn.learning_starts` frames before updating again, PPO started a \
+             new iteration): {}.\n",
             resumed.join("; ")
         );
     }

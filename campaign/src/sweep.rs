@@ -10,8 +10,8 @@
 //! policy read — are written to `<results>/<cell>/seed<k>.tmp/` and renamed into place, so a job's
 //! results folder is complete or absent. A job whose results exist is skipped; a job stopped
 //! half-way (its run directory without results) continues from its run's latest checkpoint
-//! (`orla train --resume`) when it can — a DQN job, serial or distributed, whose run directory
-//! holds a complete checkpoint and the same configuration the job would write — and otherwise
+//! (`orla train --resume`) when it can — a job whose run directory holds a complete checkpoint
+//! and the same configuration the job would write — and otherwise
 //! starts again from scratch, so a sweep survives being stopped and restarted and a long job
 //! loses at most its checkpoint interval. Each resume's frames are kept (`RESUMES`, then the
 //! job record's `resumed_from`), so the records say which seeds were continued. With `commit`, each finished job's records are committed with git
@@ -268,14 +268,14 @@ fn run_job(campaign: &Campaign, job: &Job, options: &SweepOptions, threads: usiz
 /// its training from, one a line.
 pub const RESUMES: &str = "sweep-resumes.txt";
 
-/// The checkpoint frames `job` can continue from in `run_dir`, if it can: a DQN job (the serial
-/// PPO loop does not resume), a complete checkpoint, and a `config.toml` equal to what the job's
-/// config with `set` resolves to (a cell whose settings changed since starts again).
+/// The checkpoint frames `job` can continue from in `run_dir`, if it can: a complete checkpoint
+/// and a `config.toml` equal to what the job's config with `set` resolves to (a cell whose
+/// settings changed since starts again).
 fn resume_point(job: &Job, set: &[String], run_dir: &Path) -> Option<u64> {
-    use orla_learner::config::{Algo, TrainConfig};
+    use orla_learner::config::TrainConfig;
     let written = TrainConfig::load(&run_dir.join("config.toml"), &[]).ok()?;
     let wanted = TrainConfig::load(&job.config, set).ok()?;
-    if written.config != wanted.config || wanted.config.method.algo != Algo::Dqn {
+    if written.config != wanted.config {
         return None;
     }
     let checkpoint = orla_learner::rundir::find_checkpoint(run_dir).ok()?;

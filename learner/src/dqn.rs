@@ -19,11 +19,11 @@ use orla_models::optim::{Adam, AdamConfig};
 use rand::Rng;
 
 use crate::config::DqnConfig;
-use crate::error::{LearnerError, Result};
+use crate::error::Result;
 use crate::net::{batch, NetSpec, QNetwork};
 use crate::records::{CheckpointMeta, UpdateFields};
 use crate::replay::Transition;
-use crate::rundir::{read_file, write_checkpoint, CheckpointFiles};
+use crate::rundir::{restore_checkpoint, write_checkpoint, CheckpointFiles, NetworkFile};
 use crate::state::Obs;
 
 /// What one update measured.
@@ -138,29 +138,12 @@ impl Dqn {
     /// Restore the networks, the optimiser and the update counter from the checkpoint folder `dir`
     /// (written by [`Dqn::write_checkpoint`] for the same network spec).
     pub fn restore(&mut self, dir: &std::path::Path, meta: &CheckpointMeta) -> Result<()> {
-        if meta.net != *self.online.spec() {
-            return Err(LearnerError::Checkpoint {
-                path: dir.to_path_buf(),
-                reason: format!(
-                    "network {:?} differs from the configuration's {:?}",
-                    meta.net,
-                    self.online.spec()
-                ),
-            });
-        }
-        let bad = |e: LearnerError| LearnerError::Checkpoint {
-            path: dir.to_path_buf(),
-            reason: e.to_string(),
-        };
-        self.online
-            .load_bytes(&read_file(dir, "model.safetensors")?)
-            .map_err(bad)?;
-        self.target
-            .load_bytes(&read_file(dir, "target.safetensors")?)
-            .map_err(bad)?;
-        self.adam
-            .load_state_safetensors(&read_file(dir, "optimizer.safetensors")?)
-            .map_err(|e| bad(e.into()))?;
+        let (online, target) = (&self.online, &self.target);
+        let networks: [NetworkFile; 2] = [
+            ("model.safetensors", &|b| online.load_bytes(b)),
+            ("target.safetensors", &|b| target.load_bytes(b)),
+        ];
+        restore_checkpoint(dir, meta, online.spec(), &networks, &mut self.adam)?;
         self.updates = meta.updates;
         Ok(())
     }

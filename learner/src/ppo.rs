@@ -25,7 +25,7 @@ use crate::config::PpoConfig;
 use crate::error::{LearnerError, Result};
 use crate::net::{batch, NetSpec, PolicyNetwork};
 use crate::records::{CheckpointMeta, UpdateFields};
-use crate::rundir::{write_checkpoint, CheckpointFiles};
+use crate::rundir::{restore_checkpoint, write_checkpoint, CheckpointFiles, NetworkFile};
 use crate::state::Obs;
 
 /// One step of one instance's rollout, as GAE reads it.
@@ -176,6 +176,16 @@ impl Ppo {
     /// Restore the update counter (from a checkpoint).
     pub fn set_updates(&mut self, n: u64) {
         self.updates = n;
+    }
+
+    /// Restore the policy, the optimiser and the update counter from the checkpoint folder `dir`
+    /// (written by [`Ppo::write_checkpoint`] for the same network spec).
+    pub fn restore(&mut self, dir: &std::path::Path, meta: &CheckpointMeta) -> Result<()> {
+        let policy = &self.policy;
+        let networks: [NetworkFile; 1] = [("model.safetensors", &|b| policy.load_bytes(b))];
+        restore_checkpoint(dir, meta, policy.spec(), &networks, &mut self.adam)?;
+        self.updates = meta.updates;
+        Ok(())
     }
 
     /// Write a checkpoint of the policy and the optimiser (no target network) into run directory

@@ -41,7 +41,7 @@ use std::io::Write;
 use std::path::{Path, PathBuf};
 
 use crate::error::{io_err, LearnerError, Result};
-use crate::net::{is_policy_weights, PolicyNetwork, QNetwork};
+use crate::net::{is_policy_weights, NetSpec, PolicyNetwork, QNetwork};
 use crate::records::{to_json_line, Baselines, CheckpointMeta, EvalRecord, MetricsLine};
 use crate::tensorboard::EventWriter;
 
@@ -420,6 +420,36 @@ pub fn read_meta(dir: &Path) -> Result<CheckpointMeta> {
         path: p,
         reason: format!("bad checkpoint.json: {e}"),
     })
+}
+
+/// A checkpoint file and what loads its bytes into a network (`restore_checkpoint`).
+pub type NetworkFile<'a> = (&'a str, &'a dyn Fn(&[u8]) -> Result<()>);
+
+/// Restore a checkpoint folder `dir` (its `meta` read): each `(file, load)` of `networks` gets
+/// the bytes of its file, `adam` the optimiser's state. Refused, naming the checkpoint, when the
+/// checkpoint's network is not `spec` or a file does not load.
+pub fn restore_checkpoint(
+    dir: &Path,
+    meta: &CheckpointMeta,
+    spec: &NetSpec,
+    networks: &[NetworkFile],
+    adam: &mut orla_models::optim::Adam,
+) -> Result<()> {
+    let refused = |reason: String| LearnerError::Checkpoint {
+        path: dir.to_path_buf(),
+        reason,
+    };
+    if meta.net != *spec {
+        return Err(refused(format!(
+            "network {:?} differs from the configuration's {spec:?}",
+            meta.net
+        )));
+    }
+    for (file, load) in networks {
+        load(&read_file(dir, file)?).map_err(|e| refused(e.to_string()))?;
+    }
+    adam.load_state_safetensors(&read_file(dir, "optimizer.safetensors")?)
+        .map_err(|e| refused(e.to_string()))
 }
 
 /// Read one file of a checkpoint.

@@ -29,7 +29,7 @@ pub struct TrainArgs {
     #[command(flatten)]
     run: super::flags::RunFlags,
     /// Continue the run in this directory from its latest checkpoint (its config.toml, with any
-    /// `--set` on top). With `--serial`, DQN runs only: the replay buffers refill.
+    /// `--set` on top). With `--serial`, DQN's replay buffers refill and PPO starts a new iteration.
     #[arg(long, value_name = "RUN_DIR", conflicts_with = "config")]
     resume: Option<PathBuf>,
     /// No progress bar (also off when stderr is not a terminal).

@@ -36,7 +36,7 @@ pub(crate) fn loop_rng(seed: u64) -> SmallRng {
 
 /// The loop's RNG for a run seeded `seed` that starts at `frames` (a resumed run: the generator's
 /// state at the checkpoint is not saved, so it is reseeded, reproducibly, from where it resumes).
-fn loop_rng_at(seed: u64, frames: u64) -> SmallRng {
+pub(crate) fn loop_rng_at(seed: u64, frames: u64) -> SmallRng {
     SmallRng::seed_from_u64(seed ^ 0x00c0_ffee ^ frames.rotate_left(32))
 }
 

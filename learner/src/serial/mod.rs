@@ -4,10 +4,11 @@
 //! - [`dqn`]: the DQN loop (and method `random`, which plays through it without learning).
 //! - [`ppo`]: the PPO loop.
 //!
-//! A DQN run stopped part-way continues from its latest checkpoint ([`Placement::Resume`]): the
-//! networks, optimiser, counters and ε come back, the replay buffers refill (they are not
-//! checkpointed) and the loop's RNG is reseeded from the seed and the checkpoint's frames, so the
-//! continuation is reproducible but not the trajectory an uninterrupted run would have taken.
+//! A run stopped part-way continues from its latest checkpoint ([`Placement::Resume`]): the
+//! networks, optimiser, counters (and DQN's ε) come back; what checkpoints do not hold starts
+//! afresh — DQN's replay buffers refill, PPO starts a new iteration and new episodes — and the
+//! loop's RNG is reseeded from the seed and the checkpoint's frames, so the continuation is
+//! reproducible but not the trajectory an uninterrupted run would have taken.
 
 pub mod dqn;
 pub mod ppo;

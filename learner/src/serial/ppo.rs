@@ -27,7 +27,7 @@ use crate::records::{CheckpointMeta, EvalRecord, MetricsLine};
 use crate::setup::{episode_seed, instance, load_extractor};
 use crate::state::{Obs, StateSource};
 
-use super::dqn::loop_rng;
+use super::dqn::loop_rng_at;
 
 /// Train PPO serially as `resolved` says (`method.algo = "ppo"`), writing the run directory.
 /// `observer` is told the progress after every episode and evaluation.
@@ -39,12 +39,6 @@ pub fn run(resolved: &Resolved, placement: &Placement, observer: &mut dyn FnMut(
             ))
         }
         Method::Ggat | Method::Orla | Method::Cnn => {}
-    }
-    if let Placement::Resume(dir) = placement {
-        return Err(LearnerError::Unsupported(format!(
-            "{}: only serial DQN runs can be resumed so far, not PPO ones; start the run again",
-            dir.display()
-        )));
     }
     let mut state = SerialPpo::start(resolved, placement)?;
     let total = resolved.config.train.frames;
@@ -148,19 +142,29 @@ impl<'a> SerialPpo<'a> {
                 })
             })
             .collect::<Result<Vec<_>>>()?;
+        let mut ppo = Ppo::new(spec, cfg.ppo.clone(), cfg.run.seed)?;
+        let (mut frames, mut episodes) = (0, 0);
+        if let Some(r) = recorder.resumed() {
+            // The checkpoint may fall inside an iteration: its rollouts are not saved, so the
+            // resumed run starts a new iteration and new episodes from the checkpoint's policy.
+            ppo.restore(&r.checkpoint, &r.meta)?;
+            (frames, episodes) = (r.meta.frames, r.meta.episodes);
+            tracing::info!(checkpoint = %r.checkpoint.display(), frames, episodes, updates = ppo.updates(), "resumed");
+        }
         Ok(Self {
             resolved,
             recorder,
             agent: Agent {
-                ppo: Ppo::new(spec, cfg.ppo.clone(), cfg.run.seed)?,
-                rng: loop_rng(cfg.run.seed),
+                ppo,
+                rng: loop_rng_at(cfg.run.seed, frames),
+                // Iterations are not checkpointed; a resumed run counts its own.
                 iterations: 0,
                 last_stats: None,
             },
             train,
-            frames: 0,
-            episodes: 0,
-            episodes_started: 0,
+            frames,
+            episodes,
+            episodes_started: episodes,
         })
     }
 
@@ -409,14 +413,39 @@ epochs = 2
     }
 
     #[test]
-    fn a_resume_of_a_ppo_run_is_refused_and_leaves_the_run_as_it_was() {
+    fn a_ppo_run_resumed_from_a_checkpoint_goes_on_from_its_policy_and_counters() {
         let out = scratch("resume");
-        let r = tiny(&out, "p", 50);
+        let mut r = tiny(&out, "p", 600);
+        r.config.train.checkpoint_every = 300;
         let summary = run(&r, &Placement::Fresh, &mut |_| {}).unwrap();
-        let metrics = std::fs::read(summary.dir.join("metrics.jsonl")).unwrap();
-        let err = run(&r, &Placement::Resume(summary.dir.clone()), &mut |_| {}).unwrap_err();
-        assert!(err.to_string().contains("only serial DQN runs can be resumed"), "{err}");
-        assert_eq!(std::fs::read(summary.dir.join("metrics.jsonl")).unwrap(), metrics);
+        // As if stopped between 300 and 600 frames: only the first checkpoint is left.
+        let checkpoints = summary.dir.join("checkpoints");
+        let at_300 = crate::rundir::read_meta(&checkpoints.join("frames-300")).unwrap();
+        std::fs::remove_dir_all(checkpoints.join("frames-600")).unwrap();
+        std::fs::write(checkpoints.join("latest"), "frames-300").unwrap();
+
+        let resumed = run(&r, &Placement::Resume(summary.dir.clone()), &mut |_| {}).unwrap();
+        assert_eq!((resumed.frames, resumed.resumed_from), (600, 300));
+        let end = crate::rundir::read_meta(&checkpoints.join("frames-600")).unwrap();
+        assert!(end.updates > at_300.updates, "{} then {}", at_300.updates, end.updates);
+        assert!(end.episodes >= at_300.episodes);
+        let frames: Vec<u64> = crate::records::read_jsonl::<MetricsLine>(&summary.dir.join("metrics.jsonl"))
+            .unwrap()
+            .iter()
+            .map(|m| m.frames)
+            .collect();
+        assert!(
+            frames.windows(2).all(|w| w[0] < w[1]) && frames.last() == Some(&600),
+            "{frames:?}"
+        );
+
+        // A checkpoint of another network is refused, naming it.
+        let mut other = r.clone();
+        other.config.model.hidden += 8;
+        std::fs::remove_dir_all(checkpoints.join("frames-600")).unwrap();
+        std::fs::write(checkpoints.join("latest"), "frames-300").unwrap();
+        let err = run(&other, &Placement::Resume(summary.dir.clone()), &mut |_| {}).unwrap_err();
+        assert!(err.to_string().contains("differs from the configuration"), "{err}");
         std::fs::remove_dir_all(out).ok();
     }
 }
