@@ -460,7 +460,9 @@ seeds = [0]
     assert_ne!(w(0), w(1));
 
     // Again: nothing left to run. A job whose results go missing (stopped half-way) runs again,
-    // from its run's latest checkpoint: here the one at 300 frames, as if stopped before 600.
+    // from its run's latest checkpoint: for seed 1 the one at 300 frames, as if stopped before
+    // 600; seed 0 as if stopped after its last checkpoint, in its final evaluation.
+    std::fs::remove_dir_all(out.join("results/column-balls/ggat-dqn/seed0")).unwrap();
     std::fs::remove_dir_all(out.join("results/column-balls/ggat-dqn/seed1")).unwrap();
     let checkpoints = out.join("runs/column-balls/ggat-dqn/seed1/checkpoints");
     std::fs::remove_dir_all(checkpoints.join("frames-600")).unwrap();
@@ -476,9 +478,13 @@ seeds = [0]
     let err = stderr(&o);
     assert_eq!(
         (err.matches("skipped ").count(), err.matches("finished ").count()),
-        (2, 1),
+        (1, 2),
         "{err}"
     );
+    let dir = out.join("results/column-balls/ggat-dqn/seed0");
+    let job: serde_json::Value = serde_json::from_str(&std::fs::read_to_string(dir.join("job.json")).unwrap()).unwrap();
+    assert!(job.get("resumed_from").is_none(), "not trained again: {job}");
+    assert!(job["train_s"].as_f64() < Some(1.0), "{job}");
     let dir = out.join("results/column-balls/ggat-dqn/seed1");
     let job: serde_json::Value = serde_json::from_str(&std::fs::read_to_string(dir.join("job.json")).unwrap()).unwrap();
     assert_eq!(job["resumed_from"], serde_json::json!([300]), "{job}");

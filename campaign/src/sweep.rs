@@ -10,12 +10,13 @@
 //! policy read — are written to `<results>/<cell>/seed<k>.tmp/` and renamed into place, so a job's
 //! results folder is complete or absent. A job whose results exist is skipped; a job stopped
 //! half-way (its run directory without results) continues from its run's latest checkpoint
-//! (`orla train --resume`) when it can — a job whose run directory holds a complete checkpoint
-//! and the same configuration the job would write — and otherwise
-//! starts again from scratch, so a sweep survives being stopped and restarted and a long job
-//! loses at most its checkpoint interval. Each resume's frames are kept (`RESUMES`, then the
-//! job record's `resumed_from`), so the records say which seeds were continued. With `commit`, each finished job's records are committed with git
-//! at once, so no finished job is ever lost.
+//! (`orla train --resume`) when its run directory holds a complete checkpoint and the same
+//! configuration the job would write, and otherwise starts again from scratch; so a sweep
+//! survives being stopped and restarted, and a long job loses at most its checkpoint interval.
+//! Each resume's frames are kept ([`RESUMES`], then the job record's `resumed_from`), so the
+//! records say which seeds were continued; a job stopped after its last checkpoint goes straight
+//! to its final evaluation. With `commit`, each finished job's records are committed with git at
+//! once, so no finished job is ever lost.
 
 use std::path::{Path, PathBuf};
 use std::process::Command;
@@ -178,7 +179,8 @@ fn run_job(campaign: &Campaign, job: &Job, options: &SweepOptions, threads: usiz
     }
     std::fs::create_dir_all(&runs).map_err(|e| fail(format!("{}: {e}", runs.display())))?;
     let log = runs.join(format!("{name}.log"));
-    if let Some(frames) = resume {
+    let trained = resume.is_some_and(|r| r.frames >= r.budget);
+    if let Some(ResumePoint { frames, .. }) = resume.filter(|_| !trained) {
         tracing::info!(job = %job.slug().display(), frames, "resuming from the run's latest checkpoint");
         let mut f = std::fs::OpenOptions::new()
             .create(true)
@@ -204,7 +206,9 @@ fn run_job(campaign: &Campaign, job: &Job, options: &SweepOptions, threads: usiz
             train.extend(["--set".into(), s.clone()]);
         }
     }
-    run_child(&options.program, &train, threads, &log, None).map_err(|e| fail(format!("training: {e}")))?;
+    if !trained {
+        run_child(&options.program, &train, threads, &log, None).map_err(|e| fail(format!("training: {e}")))?;
+    }
     let train_s = t0.elapsed().as_secs_f64();
 
     let t1 = Instant::now();
@@ -268,10 +272,19 @@ fn run_job(campaign: &Campaign, job: &Job, options: &SweepOptions, threads: usiz
 /// its training from, one a line.
 pub const RESUMES: &str = "sweep-resumes.txt";
 
-/// The checkpoint frames `job` can continue from in `run_dir`, if it can: a complete checkpoint
-/// and a `config.toml` equal to what the job's config with `set` resolves to (a cell whose
-/// settings changed since starts again).
-fn resume_point(job: &Job, set: &[String], run_dir: &Path) -> Option<u64> {
+/// Where a stopped job's run can continue from.
+#[derive(Debug, Clone, Copy)]
+struct ResumePoint {
+    /// Frames of its latest complete checkpoint.
+    frames: u64,
+    /// Frames it trains for (`train.frames`).
+    budget: u64,
+}
+
+/// Where `job` can continue in `run_dir`, if it can: a complete checkpoint and a `config.toml`
+/// equal to what the job's config with `set` resolves to (a cell whose settings changed since
+/// starts again).
+fn resume_point(job: &Job, set: &[String], run_dir: &Path) -> Option<ResumePoint> {
     use orla_learner::config::TrainConfig;
     let written = TrainConfig::load(&run_dir.join("config.toml"), &[]).ok()?;
     let wanted = TrainConfig::load(&job.config, set).ok()?;
@@ -279,7 +292,10 @@ fn resume_point(job: &Job, set: &[String], run_dir: &Path) -> Option<u64> {
         return None;
     }
     let checkpoint = orla_learner::rundir::find_checkpoint(run_dir).ok()?;
-    Some(orla_learner::rundir::read_meta(&checkpoint).ok()?.frames)
+    Some(ResumePoint {
+        frames: orla_learner::rundir::read_meta(&checkpoint).ok()?.frames,
+        budget: wanted.config.train.frames,
+    })
 }
 
 /// The frames of each resume of the job in `run_dir` ([`RESUMES`]; none if the file is absent).
