@@ -81,6 +81,36 @@ fn the_pipeline_runs_every_stage_then_skips_them_and_an_orla_policy_trains_on_it
         "4",
     ]));
     assert!(std::fs::metadata(&png).unwrap().len() > 100);
+    // `--slots` sets an expert's masks (K) instead of the most objects gold lists (2 on
+    // balls=1); out of range it is refused, naming the field.
+    let expert = |slots: &str| {
+        orla(&[
+            "extractor",
+            "train-expert",
+            "--domain",
+            "column-balls",
+            "--root",
+            r,
+            "--instance",
+            "0",
+            "--steps",
+            "1",
+            "--channels",
+            "4,8,8,8",
+            "--slots",
+            slots,
+        ])
+    };
+    ok(&expert("4"));
+    let saved: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(root.join("experts/i0/expert.json")).unwrap()).unwrap();
+    assert_eq!(saved["config"]["objects"], 4, "{}", saved["config"]);
+    let refused = expert("0");
+    assert!(
+        !refused.status.success() && stderr(&refused).contains("objects"),
+        "{}",
+        stderr(&refused)
+    );
 
     // Method `orla`: a tiny serial DQN run whose graphs come from the extractor.
     let runs = root.join("runs");

@@ -144,6 +144,10 @@ pub struct TrainExpertArgs {
     /// Seed of the weights and batches.
     #[arg(long, default_value_t = 4)]
     seed: u64,
+    /// Masks of the expert (K, 1 to 64). Default: the most objects the instance's gold lists in a
+    /// frame; more leave masks for what is drawn but not listed, such as an Atari score.
+    #[arg(long)]
+    slots: Option<usize>,
 }
 
 /// `orla extractor label`.
@@ -224,6 +228,10 @@ pub struct PipelineArgs {
     /// Seed of every stage.
     #[arg(long, default_value_t = 4)]
     seed: u64,
+    /// Masks of every expert (K, 1 to 64). Default: each instance's most listed objects in a
+    /// frame; more leave masks for what is drawn but not listed, such as an Atari score.
+    #[arg(long)]
+    slots: Option<usize>,
 }
 
 /// `orla extractor evaluate`.
@@ -314,6 +322,7 @@ impl TrainExpertArgs {
             batch: self.batch,
             channels: self.channels,
             seed: self.seed,
+            slots: self.slots,
         }
     }
 }
@@ -332,6 +341,7 @@ impl PipelineArgs {
             channels: self.channels,
             agent_steps: self.agent_steps,
             seed: self.seed,
+            slots: self.slots,
         }
     }
 }

@@ -30,6 +30,9 @@ pub struct ExpertStage {
     pub channels: [usize; 4],
     /// Seed of the weights and batches.
     pub seed: u64,
+    /// Masks (K) of each expert; `None`: the most objects the instance's gold lists in a frame.
+    /// More masks than objects leave room for what is drawn but not listed (an Atari score).
+    pub slots: Option<usize>,
 }
 
 impl Default for ExpertStage {
@@ -41,6 +44,7 @@ impl Default for ExpertStage {
             batch: 8,
             channels: [32, 64, 128, 256],
             seed: 4,
+            slots: None,
         }
     }
 }
@@ -95,7 +99,8 @@ pub fn train_expert(
     let train = FrameSet::load(&dir, "train")?;
     let val = FrameSet::load(&dir, "val")?;
     let background = estimate_background(&train)?;
-    let base = ExpertConfig::new(meta.width, meta.height, instance.max_objects.max(1));
+    let slots = stage.slots.unwrap_or(instance.max_objects.max(1));
+    let base = ExpertConfig::new(meta.width, meta.height, slots);
     let frames = (0..train.len()).map(|i| train.frame(i));
     let object_radius_px = typical_object_radius(frames, train.size, &background, base.fg_threshold).unwrap_or(0.0);
     let cfg = ExpertConfig {

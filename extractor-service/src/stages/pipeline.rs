@@ -29,6 +29,8 @@ pub struct PipelineStage {
     pub agent_steps: usize,
     /// Seed of every stage.
     pub seed: u64,
+    /// Masks (K) of every expert; `None`: each instance's most listed objects in a frame.
+    pub slots: Option<usize>,
 }
 
 impl Default for PipelineStage {
@@ -43,6 +45,7 @@ impl Default for PipelineStage {
             channels: expert.channels,
             agent_steps: AgentStage::default().steps,
             seed: 4,
+            slots: None,
         }
     }
 }
@@ -74,6 +77,7 @@ pub fn pipeline(
         steps: stage.expert_steps,
         channels: stage.channels,
         seed,
+        slots: stage.slots,
         ..Default::default()
     };
     for instance in &meta.instances {
