@@ -2,7 +2,7 @@
 //! ([`RunFlags`]), the Zenoh flags of every distributed role ([`ZenohFlags`]), and the learner
 //! settings they resolve to.
 
-use std::path::PathBuf;
+use std::path::{Path, PathBuf};
 
 use anyhow::{bail, Context, Result};
 use clap::Args;
@@ -119,6 +119,17 @@ impl RunFlags {
     }
 }
 
+/// The configuration a run trains with: with `resume`, that run directory's `config.toml` with
+/// `--set` on top; otherwise the flags' config (or `default`).
+pub fn resolve_run(run: &RunFlags, resume: Option<&Path>, default: Option<(&str, &str)>) -> Result<Resolved> {
+    match resume {
+        Some(dir) => {
+            TrainConfig::load(&dir.join("config.toml"), &run.set).with_context(|| format!("--resume {}", dir.display()))
+        }
+        None => run.resolve(default),
+    }
+}
+
 /// The resolved config and learner settings of `--resume DIR` or a fresh run.
 pub fn learner_settings(
     run: &RunFlags,
@@ -126,13 +137,7 @@ pub fn learner_settings(
     resume: Option<PathBuf>,
     default: Option<(&str, &str)>,
 ) -> Result<LearnerSettings> {
-    let resolved = match &resume {
-        Some(dir) => {
-            let path = dir.join("config.toml");
-            TrainConfig::load(&path, &run.set).with_context(|| format!("--resume {}", dir.display()))?
-        }
-        None => run.resolve(default)?,
-    };
+    let resolved = resolve_run(run, resume.as_deref(), default)?;
     let run_id = run.run_id(&resolved)?;
     Ok(LearnerSettings {
         resolved,

@@ -11,7 +11,7 @@ use orla_learner::harness::{Placement, Progress};
 use orla_learner::inspect;
 use orla_learner::serial;
 
-use super::flags::learner_settings;
+use super::flags::{learner_settings, resolve_run};
 use super::images;
 use super::print::{print_records, report};
 use super::signals::stop_on_signals;
@@ -78,7 +78,7 @@ pub fn train(a: TrainArgs) -> Result<()> {
     };
     let resolved = match &local {
         Some(l) => l.learner.resolved.clone(),
-        None => learner_settings(&a.run, None, a.resume.clone(), Some(default))?.resolved,
+        None => resolve_run(&a.run, a.resume.as_deref(), Some(default))?,
     };
     let placement = match &a.resume {
         Some(dir) => Placement::Resume(dir.clone()),
