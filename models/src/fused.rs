@@ -134,6 +134,93 @@ fn host(t: &Tensor) -> Result<Vec<f32>> {
 }
 
 // ---------------------------------------------------------------------------------------------
+// Which rows of a node matrix hold each graph's real nodes.
+
+/// The real nodes of a batch of graphs as rows of a node matrix of `total` rows: graph `b`'s
+/// nodes are the rows `rows[starts[b]..starts[b + 1]]`, in node order. A padded `(B, N, ·)` batch
+/// lists the rows its mask marks real ([`NodeRows::from_mask`]); a packed one holds the real
+/// nodes only, graph after graph ([`NodeRows::packed`]). The kernels below read and write only
+/// the listed rows, so a packed batch costs its real nodes and nothing for padding.
+#[derive(Clone, Debug, PartialEq, Eq)]
+pub(crate) struct NodeRows {
+    rows: Vec<usize>,
+    starts: Vec<usize>,
+    total: usize,
+}
+
+impl NodeRows {
+    /// The rows `b·n + i` with `mask[b·n + i] > 0` of a `(B, N)` mask.
+    pub(crate) fn from_mask(mask: &[f32], b: usize, n: usize) -> Result<Self> {
+        if mask.len() != b * n {
+            bail!("node mask has {} values for (B, N) = ({b}, {n})", mask.len());
+        }
+        let mut rows = Vec::with_capacity(b * n);
+        let mut starts = Vec::with_capacity(b + 1);
+        for g in 0..b {
+            starts.push(rows.len());
+            rows.extend((g * n..(g + 1) * n).filter(|&r| mask[r] > 0.0));
+        }
+        starts.push(rows.len());
+        Ok(Self {
+            rows,
+            starts,
+            total: b * n,
+        })
+    }
+
+    /// The same graphs with their real nodes packed: graph after graph, no padding rows.
+    pub(crate) fn packed(&self) -> Self {
+        let t = self.rows.len();
+        Self {
+            rows: (0..t).collect(),
+            starts: self.starts.clone(),
+            total: t,
+        }
+    }
+
+    /// Number of graphs.
+    pub(crate) fn graphs(&self) -> usize {
+        self.starts.len() - 1
+    }
+
+    /// Rows of the node matrix.
+    pub(crate) fn total(&self) -> usize {
+        self.total
+    }
+
+    /// Every listed row, graph after graph.
+    pub(crate) fn rows(&self) -> &[usize] {
+        &self.rows
+    }
+
+    /// Whether every row is listed, in order (a batch without padding).
+    pub(crate) fn is_dense(&self) -> bool {
+        self.rows.len() == self.total
+    }
+
+    /// The rows of graph `b`.
+    #[inline(always)]
+    fn graph(&self, b: usize) -> &[usize] {
+        &self.rows[self.starts[b]..self.starts[b + 1]]
+    }
+
+    /// The largest graph's node count.
+    fn max_nodes(&self) -> usize {
+        self.starts.windows(2).map(|w| w[1] - w[0]).max().unwrap_or(0)
+    }
+}
+
+/// The real nodes of a padded batch `x (B, N, ·)` with `mask (B, N)` where the fused kernels run
+/// (the CPU), else `None`.
+pub(crate) fn real_nodes(x: &Tensor, mask: &Tensor) -> Result<Option<NodeRows>> {
+    if !fused_on(x) {
+        return Ok(None);
+    }
+    let (b, n, _) = x.dims3()?;
+    NodeRows::from_mask(&host(mask)?, b, n).map(Some)
+}
+
+// ---------------------------------------------------------------------------------------------
 // Bias + activation.
 
 /// `exp(x)` for `x ≤ 0` (larger inputs are clamped to 0), Cephes' `expf` polynomial: relative
@@ -384,35 +471,32 @@ pub(crate) fn dueling(v: &Tensor, a: &Tensor) -> Result<Tensor> {
 // ---------------------------------------------------------------------------------------------
 // Masked max-pool over the nodes.
 
-/// `h (B, N, C)`, host mask `(B, N)` → `(B, C)`: max over the real nodes, 0 for a graph with none.
+/// `h (R, C)` → `(B, C)`: per graph, the max over its listed rows of `h`, 0 for a graph with none.
 struct MaskedMaxPool {
-    mask: Vec<f32>,
-    b: usize,
-    n: usize,
+    nodes: NodeRows,
     c: usize,
 }
 
 impl MaskedMaxPool {
-    /// For each `(b, c)`, the index of the first real node holding the maximum, or `None`.
+    /// For each `(b, c)`, the row of the first node holding the maximum, or `None`.
     #[inline(always)]
     fn argmax(&self, h: &[f32]) -> Vec<Option<usize>> {
-        let (n, c) = (self.n, self.c);
-        let mut out = Vec::with_capacity(self.b * c);
+        let c = self.c;
+        let mut out = Vec::with_capacity(self.nodes.graphs() * c);
         let (mut best, mut arg) = (vec![0f32; c], vec![0u32; c]);
-        for b in 0..self.b {
-            let mut real = (0..n).filter(|&i| self.mask[b * n + i] > 0.0);
-            let Some(first) = real.next() else {
+        for b in 0..self.nodes.graphs() {
+            let Some((&first, rest)) = self.nodes.graph(b).split_first() else {
                 out.extend(std::iter::repeat_n(None, c));
                 continue;
             };
-            best.copy_from_slice(&h[(b * n + first) * c..(b * n + first + 1) * c]);
+            best.copy_from_slice(&h[first * c..(first + 1) * c]);
             arg.iter_mut().for_each(|a| *a = first as u32);
-            for i in real {
-                let row = &h[(b * n + i) * c..(b * n + i + 1) * c];
+            for &r in rest {
+                let row = &h[r * c..(r + 1) * c];
                 for ((a, m), &v) in arg.iter_mut().zip(best.iter_mut()).zip(row) {
                     let better = v > *m;
                     *m = if better { v } else { *m };
-                    *a = if better { i as u32 } else { *a };
+                    *a = if better { r as u32 } else { *a };
                 }
             }
             out.extend(arg.iter().map(|&a| Some(a as usize)));
@@ -447,18 +531,18 @@ impl CustomOp1 for MaskedMaxPool {
         let y = vectorized(ArgMax { pool: self, h })
             .iter()
             .enumerate()
-            .map(|(bk, i)| i.map_or(0.0, |i| h[((bk / c) * self.n + i) * c + bk % c]))
+            .map(|(bk, r)| r.map_or(0.0, |r| h[r * c + bk % c]))
             .collect();
-        Ok((CpuStorage::F32(y), Shape::from((self.b, c))))
+        Ok((CpuStorage::F32(y), Shape::from((self.nodes.graphs(), c))))
     }
 
     fn bwd(&self, arg: &Tensor, _res: &Tensor, grad: &Tensor) -> Result<Option<Tensor>> {
         let (h, g) = (host(arg)?, host(grad)?);
         let c = self.c;
         let mut dh = vec![0f32; h.len()];
-        for (bk, i) in vectorized(ArgMax { pool: self, h: &h }).into_iter().enumerate() {
-            if let Some(i) = i {
-                dh[((bk / c) * self.n + i) * c + bk % c] = g[bk];
+        for (bk, r) in vectorized(ArgMax { pool: self, h: &h }).into_iter().enumerate() {
+            if let Some(r) = r {
+                dh[r * c + bk % c] = g[bk];
             }
         }
         Ok(Some(Tensor::from_vec(dh, arg.shape(), arg.device())?))
@@ -470,61 +554,67 @@ impl CustomOp1 for MaskedMaxPool {
 pub(crate) fn masked_max_pool(h: &Tensor, mask: &Tensor) -> Result<Tensor> {
     let (b, n, c) = h.dims3()?;
     if fused_on(h) {
-        let mask = host(mask)?;
-        if mask.len() != b * n {
-            bail!(
-                "masked_max_pool: mask has {} values for (B, N) = ({b}, {n})",
-                mask.len()
-            );
-        }
-        h.contiguous()?.apply_op1(MaskedMaxPool { mask, b, n, c })
-    } else {
-        let pad = mask.affine(-PAD_NEG, PAD_NEG)?.reshape((b, n, 1))?; // (B, N, 1)
-        let pooled = h.broadcast_add(&pad)?.max(1)?; // (B, C)
-        pooled.broadcast_mul(&mask.max_keepdim(1)?) // rows without real nodes: 0
+        let nodes = NodeRows::from_mask(&host(mask)?, b, n)?;
+        return max_pool_rows(&h.reshape((b * n, c))?, &nodes);
     }
+    let pad = mask.affine(-PAD_NEG, PAD_NEG)?.reshape((b, n, 1))?; // (B, N, 1)
+    let pooled = h.broadcast_add(&pad)?.max(1)?; // (B, C)
+    pooled.broadcast_mul(&mask.max_keepdim(1)?) // rows without real nodes: 0
+}
+
+/// `h (R, C)` → `(B, C)`: per graph of `nodes`, the feature-wise max over its rows (zeros for a
+/// graph without nodes), on the CPU. The gradient goes to the first maximal node.
+pub(crate) fn max_pool_rows(h: &Tensor, nodes: &NodeRows) -> Result<Tensor> {
+    let (r, c) = h.dims2()?;
+    if r != nodes.total() {
+        bail!("max_pool_rows: {r} node rows, the batch lists {}", nodes.total());
+    }
+    h.contiguous()?.apply_op1(MaskedMaxPool {
+        nodes: nodes.clone(),
+        c,
+    })
 }
 
 // ---------------------------------------------------------------------------------------------
 // GAT attention and aggregation.
 
-/// Dense multi-head GAT attention for `wh (B, N, H, O)`, `att_src`, `att_dst` `(H, O)`.
+/// Multi-head GAT attention for `wh (R, H, O)` (one row per node slot), `att_src`, `att_dst`
+/// `(H, O)`, over the graphs of `nodes`: each listed row attends to the rows of its own graph.
 struct GatAttention {
-    /// Host copy of the node mask `(B, N)`.
-    mask: Vec<f32>,
-    dims: [usize; 4],
+    nodes: NodeRows,
+    heads: usize,
+    head_dim: usize,
     concat: bool,
     slope: f32,
 }
 
-/// Per `(graph, head)`: the attention weights `alpha (N, N)` and the pre-activation scores
-/// `z (N, N)`, from the rows `wh[b, :, h, :]`.
+/// Per `(graph, head)`, for the graph's `n` nodes: the attention weights `alpha (n, n)` and the
+/// pre-activation scores `z (n, n)`.
 struct HeadAttention {
     alpha: Vec<f32>,
     z: Vec<f32>,
 }
 
 impl GatAttention {
-    /// Index of `wh[b, i, h, 0]`.
+    /// Index of `wh[row, h, 0]`.
     #[inline(always)]
-    fn at(&self, b: usize, i: usize, h: usize) -> usize {
-        let [_, n, hh, o] = self.dims;
-        ((b * n + i) * hh + h) * o
+    fn at(&self, row: usize, h: usize) -> usize {
+        (row * self.heads + h) * self.head_dim
     }
 
+    /// The attention of head `h` among the nodes `rows` of one graph.
     #[inline(always)]
-    fn head(&self, wh: &[f32], a_src: &[f32], a_dst: &[f32], b: usize, h: usize) -> HeadAttention {
-        let [_, n, _, o] = self.dims;
+    fn head(&self, wh: &[f32], a_src: &[f32], a_dst: &[f32], rows: &[usize], h: usize) -> HeadAttention {
+        let (n, o) = (rows.len(), self.head_dim);
         // Plain loops, not an iterator closure: a closure would be compiled apart, without the
         // kernel's SIMD target (see `simd.rs`).
         let (mut s_src, mut s_dst) = (Vec::with_capacity(n), Vec::with_capacity(n));
         let (a_src, a_dst) = (&a_src[h * o..(h + 1) * o], &a_dst[h * o..(h + 1) * o]);
-        for i in 0..n {
-            let row = &wh[self.at(b, i, h)..self.at(b, i, h) + o];
+        for &r in rows {
+            let row = &wh[self.at(r, h)..self.at(r, h) + o];
             s_src.push(dot(row, a_src));
             s_dst.push(dot(row, a_dst));
         }
-        let real = &self.mask[b * n..(b + 1) * n];
         let mut alpha = vec![0f32; n * n];
         let mut z = vec![0f32; n * n];
         for i in 0..n {
@@ -532,26 +622,18 @@ impl GatAttention {
             for j in 0..n {
                 let zij = s_dst[i] + s_src[j];
                 z[i * n + j] = zij;
-                if real[j] > 0.0 {
-                    let e = if zij > 0.0 { zij } else { zij * self.slope };
-                    alpha[i * n + j] = e;
-                    max = max.max(e);
-                }
-            }
-            if max == f32::NEG_INFINITY {
-                continue; // no real neighbour: all weights stay 0
+                let e = if zij > 0.0 { zij } else { zij * self.slope };
+                alpha[i * n + j] = e;
+                max = max.max(e);
             }
             // The exponentials in one branch-free loop (it vectorises), then their sum in j order.
             let row = &mut alpha[i * n..(i + 1) * n];
-            for (w, &r) in row.iter_mut().zip(real) {
-                let e = exp_neg(*w - max);
-                *w = if r > 0.0 { e } else { 0.0 };
+            for w in row.iter_mut() {
+                *w = exp_neg(*w - max);
             }
             let mut sum = 0f32;
-            for (&w, &r) in row.iter().zip(real) {
-                if r > 0.0 {
-                    sum += w;
-                }
+            for &w in row.iter() {
+                sum += w;
             }
             for w in row.iter_mut() {
                 *w /= sum;
@@ -560,25 +642,27 @@ impl GatAttention {
         HeadAttention { alpha, z }
     }
 
-    /// The forward output `(B, N, out_dim)`: each node's attention-weighted sum of its
-    /// neighbours' `wh`, times `scale` (1, or 1/H when heads are averaged).
+    /// The forward output `(R, out_dim)`: each listed node's attention-weighted sum of its
+    /// graph's `wh`, times `scale` (1, or 1/H when heads are averaged); unlisted rows are 0.
     #[inline(always)]
     fn aggregate(&self, wh: &[f32], a_src: &[f32], a_dst: &[f32], scale: f32) -> Vec<f32> {
-        let [bb, n, hh, o] = self.dims;
+        let o = self.head_dim;
         let od = self.out_dim();
-        let mut out = vec![0f32; bb * n * od];
-        let mut terms = Vec::with_capacity(n);
-        for b in 0..bb {
-            for h in 0..hh {
-                let att = self.head(wh, a_src, a_dst, b, h);
+        let mut out = vec![0f32; self.nodes.total() * od];
+        let mut terms = Vec::with_capacity(self.nodes.max_nodes());
+        for b in 0..self.nodes.graphs() {
+            let rows = self.nodes.graph(b);
+            let n = rows.len();
+            for h in 0..self.heads {
+                let att = self.head(wh, a_src, a_dst, rows, h);
                 let col = if self.concat { h * o } else { 0 };
-                for i in 0..n {
-                    let dst = &mut out[(b * n + i) * od + col..(b * n + i) * od + col + o];
+                for (i, &ri) in rows.iter().enumerate() {
+                    let dst = &mut out[ri * od + col..ri * od + col + o];
                     terms.clear();
-                    for (j, &a) in att.alpha[i * n..(i + 1) * n].iter().enumerate() {
+                    for (&a, &rj) in att.alpha[i * n..(i + 1) * n].iter().zip(rows) {
                         let w = a * scale;
                         if w != 0.0 {
-                            terms.push((w, self.at(b, j, h)));
+                            terms.push((w, self.at(rj, h)));
                         }
                     }
                     add_weighted_rows(dst, wh, &terms);
@@ -589,11 +673,10 @@ impl GatAttention {
     }
 
     fn out_dim(&self) -> usize {
-        let [_, _, h, o] = self.dims;
         if self.concat {
-            h * o
+            self.heads * self.head_dim
         } else {
-            o
+            self.head_dim
         }
     }
 }
@@ -627,22 +710,25 @@ impl Kernel for AttentionBackward<'_> {
             da_src,
             da_dst,
         } = self;
-        let [bb, n, hh, o] = op.dims;
+        let (hh, o) = (op.heads, op.head_dim);
         let od = op.out_dim();
         let scale = if op.concat { 1.0 } else { 1.0 / hh as f32 };
-        let mut dalpha = vec![0f32; n * n];
-        let (mut ds_src, mut ds_dst) = (vec![0f32; n], vec![0f32; n]);
-        let mut terms = Vec::with_capacity(n);
-        for b in 0..bb {
+        let most = op.nodes.max_nodes();
+        let mut dalpha = vec![0f32; most * most];
+        let (mut ds_src, mut ds_dst) = (vec![0f32; most], vec![0f32; most]);
+        let mut terms = Vec::with_capacity(most);
+        for b in 0..op.nodes.graphs() {
+            let rows = op.nodes.graph(b);
+            let n = rows.len();
             for h in 0..hh {
-                let att = op.head(wh, a_src, a_dst, b, h);
+                let att = op.head(wh, a_src, a_dst, rows, h);
                 let col = if op.concat { h * o } else { 0 };
                 // out_i = scale · Σ_j α_ij Wh_j  ⇒  dα_ij = scale · G_i·Wh_j,  dWh_j += scale · α_ij G_i.
-                let g_row = |i: usize| (b * n + i) * od + col;
+                let g_row = |i: usize| rows[i] * od + col;
                 for i in 0..n {
                     let gi = &g[g_row(i)..g_row(i) + o];
-                    for j in 0..n {
-                        let jo = op.at(b, j, h);
+                    for (j, &rj) in rows.iter().enumerate() {
+                        let jo = op.at(rj, h);
                         dalpha[i * n + j] = if att.alpha[i * n + j] == 0.0 {
                             0.0
                         } else {
@@ -651,7 +737,7 @@ impl Kernel for AttentionBackward<'_> {
                     }
                 }
                 // dWh_j = Σ_i scale·α_ij G_i, in i order (this head's rows of dwh are zero here).
-                for j in 0..n {
+                for (j, &rj) in rows.iter().enumerate() {
                     terms.clear();
                     for i in 0..n {
                         let w = att.alpha[i * n + j];
@@ -659,12 +745,12 @@ impl Kernel for AttentionBackward<'_> {
                             terms.push((scale * w, g_row(i)));
                         }
                     }
-                    let jo = op.at(b, j, h);
+                    let jo = op.at(rj, h);
                     add_weighted_rows(&mut dwh[jo..jo + o], g, &terms);
                 }
                 // Softmax and LeakyReLU backward, then the two score sums.
-                ds_src.iter_mut().for_each(|v| *v = 0.0);
-                ds_dst.iter_mut().for_each(|v| *v = 0.0);
+                ds_src[..n].iter_mut().for_each(|v| *v = 0.0);
+                ds_dst[..n].iter_mut().for_each(|v| *v = 0.0);
                 for i in 0..n {
                     let row = i * n..(i + 1) * n;
                     let s: f32 = att.alpha[row.clone()]
@@ -685,8 +771,8 @@ impl Kernel for AttentionBackward<'_> {
                 }
                 // s_src_j = a_src·Wh_j, s_dst_i = a_dst·Wh_i.
                 let (asrc, adst) = (&a_src[h * o..(h + 1) * o], &a_dst[h * o..(h + 1) * o]);
-                for k in 0..n {
-                    let ko = op.at(b, k, h);
+                for (k, &rk) in rows.iter().enumerate() {
+                    let ko = op.at(rk, h);
                     let (gs, gd) = (ds_src[k], ds_dst[k]);
                     if gs == 0.0 && gd == 0.0 {
                         continue;
@@ -740,9 +826,7 @@ impl CustomOp3 for GatAttention {
             f32s(s2, l2, self.name())?,
             f32s(s3, l3, self.name())?,
         );
-        let [bb, n, hh, _] = self.dims;
-        let od = self.out_dim();
-        let scale = if self.concat { 1.0 } else { 1.0 / hh as f32 };
+        let scale = if self.concat { 1.0 } else { 1.0 / self.heads as f32 };
         let out = vectorized(Aggregate {
             op: self,
             wh,
@@ -750,7 +834,7 @@ impl CustomOp3 for GatAttention {
             a_dst,
             scale,
         });
-        Ok((CpuStorage::F32(out), Shape::from((bb, n, od))))
+        Ok((CpuStorage::F32(out), Shape::from((self.nodes.total(), self.out_dim()))))
     }
 
     fn bwd(
@@ -788,8 +872,9 @@ impl CustomOp3 for GatAttention {
 /// `att_dst` `(H, O)`, `mask (B, N)` → `(B, N, H·O)` (concat) or `(B, N, O)` (mean over heads).
 ///
 /// `e_ij = LeakyReLU_slope(att_dst·wh_i + att_src·wh_j)`, softmax over the real j (i itself
-/// included), `out_i = Σ_j α_ij wh_j`. A node of a graph without real nodes gets 0 (plain path:
-/// uniform weights over the pads; either way it is never pooled).
+/// included), `out_i = Σ_j α_ij wh_j`. A padded node gets 0 (plain path: it attends to the real
+/// nodes, or uniformly over the pads in a graph without real nodes; either way it is never a
+/// neighbour nor pooled).
 pub(crate) fn gat_attention(
     wh: &Tensor,
     att_src: &Tensor,
@@ -800,24 +885,10 @@ pub(crate) fn gat_attention(
 ) -> Result<Tensor> {
     let (b, n, h, o) = wh.dims4()?;
     if fused_on(wh) {
-        let mask = host(mask)?;
-        if mask.len() != b * n || att_src.dims() != [h, o] || att_dst.dims() != [h, o] {
-            bail!(
-                "gat_attention: wh {:?}, att {:?}, mask of {} values",
-                wh.dims(),
-                att_src.dims(),
-                mask.len()
-            );
-        }
-        let op = GatAttention {
-            mask,
-            dims: [b, n, h, o],
-            concat,
-            slope: slope as f32,
-        };
-        return wh
-            .contiguous()?
-            .apply_op3(&att_src.contiguous()?, &att_dst.contiguous()?, op);
+        let nodes = NodeRows::from_mask(&host(mask)?, b, n)?;
+        let out = gat_attention_rows(&wh.reshape((b * n, h, o))?, att_src, att_dst, &nodes, concat, slope)?;
+        let od = out.dim(1)?;
+        return out.reshape((b, n, od));
     }
     let s_src = wh.broadcast_mul(att_src)?.sum(D::Minus1)?; // (B, N, H)
     let s_dst = wh.broadcast_mul(att_dst)?.sum(D::Minus1)?; // (B, N, H)
@@ -834,6 +905,36 @@ pub(crate) fn gat_attention(
     } else {
         out.mean(1) // (B, N, O)
     }
+}
+
+/// [`gat_attention`] on node rows, on the CPU: `wh (R, H, O)` with the graphs of `nodes` →
+/// `(R, H·O)` or `(R, O)`, each listed row attending to its own graph's rows, unlisted rows 0.
+pub(crate) fn gat_attention_rows(
+    wh: &Tensor,
+    att_src: &Tensor,
+    att_dst: &Tensor,
+    nodes: &NodeRows,
+    concat: bool,
+    slope: f64,
+) -> Result<Tensor> {
+    let (r, h, o) = wh.dims3()?;
+    if r != nodes.total() || att_src.dims() != [h, o] || att_dst.dims() != [h, o] {
+        bail!(
+            "gat_attention: wh {:?}, att {:?}, {} node rows listed",
+            wh.dims(),
+            att_src.dims(),
+            nodes.total()
+        );
+    }
+    let op = GatAttention {
+        nodes: nodes.clone(),
+        heads: h,
+        head_dim: o,
+        concat,
+        slope: slope as f32,
+    };
+    wh.contiguous()?
+        .apply_op3(&att_src.contiguous()?, &att_dst.contiguous()?, op)
 }
 
 #[cfg(test)]

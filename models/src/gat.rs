@@ -4,13 +4,15 @@
 //! attention network over the fully connected graph of the objects and max-pools the node
 //! embeddings into one 128-d global embedding `ge`, which the RL heads decode.
 //!
-//! Batches are dense: `x` is `(B, N, F)` with every graph padded to `N` nodes and `mask` `(B, N)`
-//! holding 1.0 for real nodes and 0.0 for padding. A layer is one matmul for all heads and then,
-//! on CPU, one fused kernel (`crate::fused::gat_attention`: scores, LeakyReLU, masked softmax and
-//! aggregation for the whole `(B, H, N, N)` batch) and one for bias + ELU; candle's CPU backend
-//! costs per op, not per flop, at these sizes. Off-CPU the same layer runs as plain candle ops
-//! (`(B, H, N, N)` score tensors, pads at −1e9 before the softmax); tests hold both paths to the
-//! same values and gradients, and the plain one to PyTorch Geometric.
+//! Batches come dense: `x` is `(B, N, F)` with every graph padded to `N` nodes and `mask` `(B, N)`
+//! holding 1.0 for real nodes and 0.0 for padding. On the CPU the encoder first packs the real
+//! nodes into a `(T, F)` matrix (`crate::fused::NodeRows`), so a batch of unequal graphs costs its
+//! real nodes, not `B·N`; a layer is then one matmul for all heads, one fused kernel
+//! (`crate::fused::gat_attention_rows`: scores, LeakyReLU, softmax and aggregation within each
+//! graph) and one for bias + ELU; candle's CPU backend costs per op, not per flop, at these sizes.
+//! Off-CPU the padded batch runs as plain candle ops (`(B, H, N, N)` score tensors, pads at −1e9
+//! before the softmax); tests hold both paths to the same values and gradients, the packed one to
+//! the padded one, and the plain one to PyTorch Geometric.
 //!
 //! Semantics follow PyTorch Geometric's `GATConv` on the complete graph with self loops
 //! (`add_self_loops=True`, dropout 0), which is also the dense form of the PyTorch peer benchmark
@@ -37,7 +39,7 @@ use candle_core::{Result, Tensor};
 use candle_nn::VarBuilder;
 
 use crate::error::ModelError;
-use crate::fused::{self, Act};
+use crate::fused::{self, Act, NodeRows};
 
 pub use crate::fused::PAD_NEG;
 
@@ -164,6 +166,15 @@ impl GatLayer {
         let out = fused::gat_attention(&wh, &self.att_src, &self.att_dst, mask, self.concat, ATTENTION_SLOPE)?; // (B, N, out_dim)
         fused::bias_act(&out, &self.bias, act)
     }
+
+    /// The layer and `act` on packed node rows (CPU): `x (T, F_in)`, the graphs of `nodes` →
+    /// `(T, out_dim)`. The matmul and the attention cost the real nodes only.
+    fn forward_rows(&self, x: &Tensor, nodes: &NodeRows, act: Act) -> Result<Tensor> {
+        let t = x.dim(0)?;
+        let wh = x.matmul(&self.lin.t()?)?.reshape((t, self.heads, self.head_dim))?; // (T, H, O)
+        let out = fused::gat_attention_rows(&wh, &self.att_src, &self.att_dst, nodes, self.concat, ATTENTION_SLOPE)?;
+        fused::bias_act(&out, &self.bias, act)
+    }
 }
 
 /// The GAT encoder: `layers` GAT layers with ELU, then a max-pool over the real nodes.
@@ -204,9 +215,26 @@ impl GatEncoder {
     }
 
     /// The global embedding `ge`: `x` `(B, N, F)` f32, `mask` `(B, N)` (1.0 real, 0.0 pad) → `(B, hidden)`.
+    ///
+    /// On the CPU the real nodes are packed first (`fused::NodeRows`), so a padded batch costs
+    /// its real nodes only; elsewhere the padded batch runs as plain candle ops.
     pub fn forward(&self, x: &Tensor, mask: &Tensor) -> Result<Tensor> {
-        let h = self.node_embeddings(x, mask)?; // (B, N, hidden)
-        fused::masked_max_pool(&h, mask) // (B, hidden)
+        let Some(nodes) = fused::real_nodes(x, mask)? else {
+            let h = self.node_embeddings(x, mask)?; // (B, N, hidden)
+            return fused::masked_max_pool(&h, mask); // (B, hidden)
+        };
+        let (b, n, f) = x.dims3()?;
+        let mut h = x.reshape((b * n, f))?;
+        if !nodes.is_dense() {
+            let rows: Vec<u32> = nodes.rows().iter().map(|&r| r as u32).collect();
+            let rows = Tensor::from_vec(rows, nodes.rows().len(), x.device())?;
+            h = h.index_select(&rows, 0)?; // (T, F): the real nodes, graph after graph
+        }
+        let packed = nodes.packed();
+        for layer in &self.layers {
+            h = layer.forward_rows(&h, &packed, Act::Elu)?;
+        }
+        fused::max_pool_rows(&h, &packed) // (B, hidden)
     }
 }
 

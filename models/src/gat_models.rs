@@ -260,6 +260,43 @@ mod tests {
         }
     }
 
+    /// The encoder's packed forward (real nodes only) gives the padded layers' global embedding
+    /// and the same gradient to every variable (bit for bit without padding, where the ops are the
+    /// same; to rounding with it, the matmuls running on fewer rows): padding costs nothing and
+    /// changes nothing. Graphs of 3, 6, 1, 4 and 0 nodes padded to 6 with garbage, a mask with a hole
+    /// (real nodes need not come first), and a batch without any padding.
+    #[test]
+    fn packed_encoder_equals_the_padded_layers_in_values_and_every_gradient() {
+        let (x, m, _) = batch(&[3, 6, 1, 4, 0], 6, 31);
+        let holed = Tensor::from_slice(&[1f32, 0., 1., 0., 0., 1.], (1, 6), &Device::Cpu).unwrap();
+        let x_holed = x.narrow(0, 1, 1).unwrap();
+        let (x_full, m_full, _) = batch(&[4; 3], 4, 32);
+        for (heads, concat) in [(1, true), (2, true), (2, false)] {
+            let (vm, net) = dqn(&GatConfig { heads, concat, ..cfg() }, 33);
+            for (x, m) in [(&x, &m), (&x_holed, &holed), (&x_full, &m_full)] {
+                let w = Tensor::rand(-1f32, 1., (m.dim(0).unwrap(), 16), &Device::Cpu).unwrap();
+                let run = |ge: Tensor| {
+                    let loss = ge.broadcast_mul(&w).unwrap().sum_all().unwrap();
+                    values_and_grads(&vm, &ge, &loss)
+                };
+                let packed = run(net.encoder.forward(x, m).unwrap());
+                let padded =
+                    run(crate::fused::masked_max_pool(&net.encoder.node_embeddings(x, m).unwrap(), m).unwrap());
+                assert_eq!(packed.len(), padded.len());
+                assert!(packed.len() > 1, "the encoder's variables get gradients");
+                if std::ptr::eq(m, &m_full) {
+                    assert_eq!(
+                        packed, padded,
+                        "heads {heads}, concat {concat}: no padding, the same ops"
+                    );
+                } else {
+                    // The matmuls run on fewer rows, which can round the last bit differently.
+                    assert_close(&packed, &padded);
+                }
+            }
+        }
+    }
+
     /// The fused CPU kernels against the plain candle composition, values and every gradient.
     ///
     /// Through the encoder's node embeddings (real rows, random weighting) and, separately, through
