@@ -5,7 +5,7 @@
 //! `candle_nn::AdamW` (weight decay 0).
 //!
 //! ```text
-//! RAYON_NUM_THREADS=1 cargo run --release -p orla-models --example gat_dqn_bench [features]
+//! RAYON_NUM_THREADS=1 cargo run --release -p orla-models --example gat_dqn_bench [features [heads]]
 //! cargo run --release -p orla-models --example gat_dqn_bench -- dump weights.safetensors
 //! ```
 //!
@@ -44,8 +44,11 @@ fn main() -> Res<()> {
     let args: Vec<String> = std::env::args().skip(1).collect();
     let dev = Device::Cpu;
     let features = args.first().and_then(|a| a.parse().ok()).unwrap_or(9);
+    // 1 head as in the peer; orla's shipped configs use 4 (`model.heads`).
+    let heads = args.get(1).and_then(|a| a.parse().ok()).unwrap_or(1);
     let cfg = GatConfig {
         in_dim: features,
+        heads,
         ..Default::default()
     };
     let (b, n, acts) = (32usize, 6usize, 3usize);
@@ -116,7 +119,7 @@ fn main() -> Res<()> {
     let n_params: usize = vars.iter().map(|(_, v)| v.elem_count()).sum();
 
     let threads = std::env::var("RAYON_NUM_THREADS").unwrap_or_else(|_| "default".into());
-    println!("candle {features} features, {n_params} parameters, RAYON_NUM_THREADS={threads}");
+    println!("candle {features} features, {heads} heads, {n_params} parameters, RAYON_NUM_THREADS={threads}");
     println!("gat_dqn_update_per_s {updates:.1}  ({:.2} ms/update)", 1e3 / updates);
     println!("gat_act_per_s {act:.1}");
     println!(

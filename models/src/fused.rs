@@ -626,11 +626,17 @@ impl GatAttention {
                 alpha[i * n + j] = e;
                 max = max.max(e);
             }
-            // The exponentials in one branch-free loop (it vectorises), then their sum in j order.
-            let row = &mut alpha[i * n..(i + 1) * n];
-            for w in row.iter_mut() {
-                *w = exp_neg(*w - max);
+            for w in &mut alpha[i * n..(i + 1) * n] {
+                *w -= max;
             }
+        }
+        // The exponentials of the whole (n, n) block in one branch-free loop, which vectorises
+        // even when a row is shorter than the SIMD width (a few nodes a graph); then each row's
+        // sum in j order.
+        for w in alpha.iter_mut() {
+            *w = exp_neg(*w);
+        }
+        for row in alpha.chunks_exact_mut(n.max(1)) {
             let mut sum = 0f32;
             for &w in row.iter() {
                 sum += w;
