@@ -895,6 +895,16 @@ impl Expert {
 
     /// The K centres `[x, y]` of each frame of `set`, in pixels.
     pub fn centres(&self, set: &FrameSet) -> Result<Vec<Vec<[f32; 2]>>, ExtractorError> {
+        self.centres_reporting(set, &mut |_| {})
+    }
+
+    /// [`Expert::centres`], calling `done` with the frames finished so far after each batch (a
+    /// large Atari set takes the better part of an hour on one core).
+    pub fn centres_reporting(
+        &self,
+        set: &FrameSet,
+        done: &mut dyn FnMut(usize),
+    ) -> Result<Vec<Vec<[f32; 2]>>, ExtractorError> {
         let mut out = Vec::with_capacity(set.len());
         let chunk = 64;
         for start in (0..set.len()).step_by(chunk) {
@@ -906,6 +916,7 @@ impl Expert {
             for frame in mu.to_vec3::<f32>()? {
                 out.push(frame.into_iter().map(|c| [c[0], c[1]]).collect());
             }
+            done(out.len());
         }
         Ok(out)
     }

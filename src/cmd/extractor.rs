@@ -428,6 +428,8 @@ struct Printer {
     json: bool,
     /// The extractor directory being evaluated.
     model: String,
+    /// Frames labelled at the last labelling line printed (logs, not terminals).
+    labelled_line: usize,
 }
 
 impl Printer {
@@ -472,14 +474,18 @@ impl Printer {
                     r.validation_against_gold
                 );
             }
-            StageProgress::Labelled(r) => println!(
+            StageProgress::Labelling { slug, done, total } => self.labelling(slug, done, total),
+            StageProgress::Labelled(r) => {
+                self.finish_bar();
+                println!(
                 "{} ({}): {} frames labelled into {}; vs gold: {}",
                 r.slug,
                 r.spec,
                 r.frames,
                 r.path.display(),
                 r.against_gold
-            ),
+                )
+            }
             StageProgress::DetectorStep { progress, fraction } => {
                 let bar = self.bar();
                 bar.set_position((fraction * 1000.0) as u64);
@@ -531,6 +537,18 @@ impl Printer {
                 println!("{v}");
             }
             StageProgress::Evaluated(r) => println!("{:<40} {}", r.env, r.report),
+        }
+    }
+
+    /// Labelling progress: the bar on a terminal, else a line about every 1,000 frames.
+    fn labelling(&mut self, slug: &str, done: usize, total: usize) {
+        let due = done < self.labelled_line || done >= self.labelled_line + 1000 || done == total;
+        let bar = self.bar();
+        bar.set_position((done * 1000 / total.max(1)) as u64);
+        bar.set_message(format!("labelling {slug}: {done} of {total} frames"));
+        if bar.is_hidden() && due {
+            eprintln!("label: {slug}, {done} of {total} frames");
+            self.labelled_line = done;
         }
     }
 

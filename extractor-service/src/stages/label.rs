@@ -47,7 +47,8 @@ pub struct LabelReport {
     pub against_gold: Report,
 }
 
-/// Label the first frames of every instance's training split with its expert, reporting one
+/// Label the first frames of every instance's training split with its expert, reporting
+/// [`StageProgress::Labelling`] as the expert's batches finish and one
 /// [`StageProgress::Labelled`] per instance.
 pub fn label(
     layout: &Layout,
@@ -69,7 +70,14 @@ pub fn label(
         })?;
         let train = FrameSet::load(&DatasetMeta::instance_dir(&data, &instance.slug), "train")?;
         let train = train.slice(0..train.len().min(stage.max_frames));
-        let centres = expert.centres(&train)?;
+        let total = train.len();
+        let centres = expert.centres_reporting(&train, &mut |done| {
+            on(StageProgress::Labelling {
+                slug: &instance.slug,
+                done,
+                total,
+            })
+        })?;
         let (threshold, radius) = (expert.config().fg_threshold, expert.config().object_radius_px);
         let labels: Vec<Vec<Detection>> = centres
             .iter()
@@ -89,4 +97,57 @@ pub fn label(
         reports.push(report);
     }
     Ok(reports)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::expert::{estimate_background, ExpertConfig};
+    use crate::stages::collect;
+    use crate::stages::collect::tests::{scratch, tiny};
+    use crate::suite::Suite;
+
+    /// Labelling reports its progress as the expert's batches finish (a count that rises to the
+    /// instance's total), then the instance's labels, for every instance in turn.
+    #[test]
+    fn labelling_reports_each_batch_then_the_instance() {
+        let layout = scratch("label");
+        let meta = collect(
+            &Suite::of_domain(orla_envs::Domain::ColumnBalls),
+            &layout,
+            &tiny(150, 2),
+            &mut |_| {},
+        )
+        .unwrap();
+        for i in &meta.instances {
+            let set = FrameSet::load(&DatasetMeta::instance_dir(&layout.data(), &i.slug), "train").unwrap();
+            let cfg = ExpertConfig {
+                channels: [4, 8, 8, 8],
+                ..ExpertConfig::new(48, 48, 3)
+            };
+            let expert = Expert::new(cfg, estimate_background(&set).unwrap(), 1).unwrap();
+            expert.save(&layout.expert(&i.slug)).unwrap();
+        }
+        let mut events: Vec<(String, usize, usize, bool)> = Vec::new();
+        let reports = label(&layout, &LabelStage { max_frames: 100 }, &mut |p| match p {
+            StageProgress::Labelling { slug, done, total } => events.push((slug.to_string(), done, total, false)),
+            StageProgress::Labelled(r) => events.push((r.slug.clone(), r.frames, r.frames, true)),
+            other => panic!("unexpected {other:?}"),
+        })
+        .unwrap();
+        assert_eq!(reports.len(), meta.instances.len());
+        for (i, r) in meta.instances.iter().zip(&reports) {
+            let total = i.train_frames.min(100);
+            let mine: Vec<_> = events.iter().filter(|e| e.0 == i.slug).collect();
+            let (last, progress) = mine.split_last().unwrap();
+            assert_eq!((last.1, last.3, r.frames), (total, true, total), "{mine:?}");
+            assert!(
+                !progress.is_empty() && progress.iter().all(|e| !e.3 && e.2 == total),
+                "{mine:?}"
+            );
+            assert!(progress.windows(2).all(|w| w[0].1 < w[1].1), "{mine:?}");
+            assert_eq!(progress.last().unwrap().1, total, "{mine:?}");
+        }
+        let _ = std::fs::remove_dir_all(layout.root());
+    }
 }

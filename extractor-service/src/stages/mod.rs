@@ -55,6 +55,15 @@ pub enum StageProgress<'a> {
     ExpertStep(&'a exp::Progress),
     /// An expert is trained, saved and measured against gold.
     ExpertTrained(&'a ExpertReport),
+    /// Frames of one instance labelled so far (after each batch of the expert's forward).
+    Labelling {
+        /// The instance's slug.
+        slug: &'a str,
+        /// Frames labelled.
+        done: usize,
+        /// Frames to label.
+        total: usize,
+    },
     /// One instance's training frames are labelled.
     Labelled(&'a LabelReport),
     /// One detector training step, with the fraction of the budget used (0..=1).
