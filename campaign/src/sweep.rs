@@ -172,12 +172,14 @@ fn run_job(campaign: &Campaign, job: &Job, options: &SweepOptions, threads: usiz
     set.push(format!("run.seed={}", job.seed));
     set.push(format!("run.name={name}"));
     set.push(format!("run.out_dir={}", runs.display()));
+    std::fs::create_dir_all(&runs).map_err(|e| fail(format!("{}: {e}", runs.display())))?;
+    // Held until the job's records are written.
+    let _lock = lock_job(&runs, &name).map_err(fail)?;
     let resume = resume_point(job, &set, &run_dir);
     if resume.is_none() && run_dir.exists() {
         // A job stopped before its results were written that cannot continue starts again.
         std::fs::remove_dir_all(&run_dir).map_err(|e| fail(format!("removing {}: {e}", run_dir.display())))?;
     }
-    std::fs::create_dir_all(&runs).map_err(|e| fail(format!("{}: {e}", runs.display())))?;
     let log = runs.join(format!("{name}.log"));
     let trained = resume.is_some_and(|r| r.frames >= r.budget);
     if let Some(ResumePoint { frames, .. }) = resume.filter(|_| !trained) {
@@ -266,6 +268,29 @@ fn run_job(campaign: &Campaign, job: &Job, options: &SweepOptions, threads: usiz
     };
     write_results(&results_of(campaign, job), &run_dir, &record).map_err(|e| fail(e.to_string()))?;
     Ok(record)
+}
+
+/// An exclusive lock on the job `name` under `runs` (the file `<name>.lock` beside its run
+/// directory), held while a sweep runs it. A second sweep of the same campaign (another
+/// terminal, or one restarted while the first still runs) would otherwise train into the same
+/// run directory and mix two runs' files; it now fails that job with a message and goes on. The
+/// operating system releases the lock when its process ends, however it ends.
+fn lock_job(runs: &Path, name: &str) -> Result<std::fs::File, String> {
+    let path = runs.join(format!("{name}.lock"));
+    let file = std::fs::OpenOptions::new()
+        .create(true)
+        .truncate(false)
+        .write(true)
+        .open(&path)
+        .map_err(|e| format!("{}: {e}", path.display()))?;
+    match file.try_lock() {
+        Ok(()) => Ok(file),
+        Err(std::fs::TryLockError::WouldBlock) => Err(format!(
+            "another sweep is running this job (it holds {}); left to it",
+            path.display()
+        )),
+        Err(std::fs::TryLockError::Error(e)) => Err(format!("locking {}: {e}", path.display())),
+    }
 }
 
 /// The file in a job's run directory that lists the frames of each checkpoint the sweep resumed
@@ -447,4 +472,25 @@ fn commit(campaign: &Campaign, job: &Job) -> Result<(), CampaignError> {
         campaign.campaign.name, job.cell, job.seed
     );
     git(&["commit", "--quiet", "-m", &msg, "--", &path])
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn a_job_locked_by_one_sweep_is_refused_to_another_until_released() {
+        let runs = std::env::temp_dir().join(format!("orla-sweep-lock-{}", std::process::id()));
+        std::fs::create_dir_all(&runs).unwrap();
+        let held = lock_job(&runs, "seed0").unwrap();
+        let refused = lock_job(&runs, "seed0").unwrap_err();
+        assert!(
+            refused.contains("another sweep") && refused.contains("seed0.lock"),
+            "{refused}"
+        );
+        assert!(lock_job(&runs, "seed1").is_ok(), "another job's lock is its own");
+        drop(held);
+        assert!(lock_job(&runs, "seed0").is_ok(), "released when its holder lets go");
+        std::fs::remove_dir_all(&runs).ok();
+    }
 }
