@@ -13,11 +13,16 @@
 //! - [`masked_max_pool`]: the global embedding;
 //! - [`dueling`]: `V + A − mean(A)`.
 //!
+//! The attention and the pool work on node rows ([`NodeRows`]: which rows of a node matrix hold
+//! each graph's real nodes), so one kernel serves a padded `(B, N, ·)` batch (rows listed from
+//! its mask) and the packed `(T, ·)` matrix the encoder runs on ([`gat_attention_rows`],
+//! [`max_pool_rows`]), where padding costs nothing.
+//!
 //! Every function falls back to the equivalent composition of plain candle ops on a non-CPU
 //! device. Tests check that the two paths agree in values and in every gradient, and run the
 //! PyTorch Geometric reference tests (`gat.rs`, `gat_models.rs`) on both. Two deliberate
-//! differences, neither visible in a real node's output: a node of a graph without any real
-//! node gets weight 0 from every neighbour here (uniform weights over pads in the plain path),
+//! differences, neither visible in a real node's output: a padded node gets 0 here (in the plain
+//! path it attends to the real nodes, or uniformly over the pads in a graph without any),
 //! and on exact ties the max-pool's gradient goes to the first maximal node, as in PyTorch,
 //! where candle's `max` backward hands the full gradient to every tied node. (Ties are common:
 //! on a complete graph, whenever all scores are positive every node attends alike, so nodes
