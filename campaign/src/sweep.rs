@@ -276,7 +276,7 @@ fn run_job(campaign: &Campaign, job: &Job, options: &SweepOptions, threads: usiz
 /// run directory and mix two runs' files; it now fails that job with a message and goes on. The
 /// operating system releases the lock when its process ends, however it ends.
 fn lock_job(runs: &Path, name: &str) -> Result<std::fs::File, String> {
-    let path = runs.join(format!("{name}.lock"));
+    let path = lock_path(runs, name);
     let file = std::fs::OpenOptions::new()
         .create(true)
         .truncate(false)
@@ -291,6 +291,24 @@ fn lock_job(runs: &Path, name: &str) -> Result<std::fs::File, String> {
         )),
         Err(std::fs::TryLockError::Error(e)) => Err(format!("locking {}: {e}", path.display())),
     }
+}
+
+/// The lock file of the job `name` under `runs`.
+fn lock_path(runs: &Path, name: &str) -> PathBuf {
+    runs.join(format!("{name}.lock"))
+}
+
+/// Whether a sweep holds the lock file `path` now (a missing or unreadable file: no).
+fn is_locked(path: &Path) -> bool {
+    std::fs::File::open(path).is_ok_and(|f| matches!(f.try_lock(), Err(std::fs::TryLockError::WouldBlock)))
+}
+
+/// Whether a sweep is running `job` now (it holds the job's lock; see `orla sweep --list`).
+pub fn is_running(campaign: &Campaign, job: &Job) -> bool {
+    is_locked(&lock_path(
+        &campaign.runs_dir().join(&job.cell),
+        &format!("seed{}", job.seed),
+    ))
 }
 
 /// The file in a job's run directory that lists the frames of each checkpoint the sweep resumed
@@ -482,7 +500,9 @@ mod tests {
     fn a_job_locked_by_one_sweep_is_refused_to_another_until_released() {
         let runs = std::env::temp_dir().join(format!("orla-sweep-lock-{}", std::process::id()));
         std::fs::create_dir_all(&runs).unwrap();
+        assert!(!is_locked(&lock_path(&runs, "seed0")), "no lock file yet");
         let held = lock_job(&runs, "seed0").unwrap();
+        assert!(is_locked(&lock_path(&runs, "seed0")));
         let refused = lock_job(&runs, "seed0").unwrap_err();
         assert!(
             refused.contains("another sweep") && refused.contains("seed0.lock"),
@@ -490,7 +510,11 @@ mod tests {
         );
         assert!(lock_job(&runs, "seed1").is_ok(), "another job's lock is its own");
         drop(held);
-        assert!(lock_job(&runs, "seed0").is_ok(), "released when its holder lets go");
+        assert!(
+            !is_locked(&lock_path(&runs, "seed0")),
+            "released when its holder lets go"
+        );
+        assert!(lock_job(&runs, "seed0").is_ok());
         std::fs::remove_dir_all(&runs).ok();
     }
 }

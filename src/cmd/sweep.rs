@@ -41,6 +41,8 @@ pub fn run(a: SweepArgs) -> Result<()> {
         for job in campaign.jobs() {
             let state = if orla_campaign::sweep::is_done(&campaign, &job) {
                 "done"
+            } else if orla_campaign::sweep::is_running(&campaign, &job) {
+                "running (another sweep holds its lock)"
             } else {
                 "to run"
             };
