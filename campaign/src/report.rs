@@ -637,6 +637,7 @@ mod tests {
             type_accuracy: None,
             type_mapping: vec![],
             count_accuracy: 0.9,
+            by_type: vec![],
         };
         let evaluation = orla_extractor::stages::Evaluation {
             model: "runs/extractor/d/model".into(),

@@ -37,5 +37,5 @@ pub mod types;
 pub use detector::{Detector, DetectorConfig};
 pub use error::ExtractorError;
 pub use kmeans::{appearance, KMeans};
-pub use metrics::{evaluate, Report};
+pub use metrics::{evaluate, Report, TypeRecall};
 pub use types::{dominant_color, Detection};

@@ -50,6 +50,32 @@ pub struct Report {
     pub type_mapping: Vec<(u8, u8)>,
     /// Fraction of frames with as many predictions as gold objects.
     pub count_accuracy: f64,
+    /// Recall per gold type, sorted by type: which objects a detector finds and which it misses
+    /// (absent from reports written before it).
+    #[serde(default)]
+    pub by_type: Vec<TypeRecall>,
+}
+
+/// One gold type's objects and how many of them were matched.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+pub struct TypeRecall {
+    /// The gold type.
+    pub gold_type: u8,
+    /// Its objects in all frames.
+    pub gold: usize,
+    /// Of them, matched.
+    pub matched: usize,
+}
+
+impl TypeRecall {
+    /// `matched / gold` (1 without objects).
+    pub fn recall(&self) -> f64 {
+        if self.gold == 0 {
+            1.0
+        } else {
+            self.matched as f64 / self.gold as f64
+        }
+    }
 }
 
 impl std::fmt::Display for Report {
@@ -68,7 +94,12 @@ impl std::fmt::Display for Report {
             self.predicted,
             self.gold,
             self.matched
-        )
+        )?;
+        for (k, t) in self.by_type.iter().enumerate() {
+            let sep = if k == 0 { " | recall by type" } else { "," };
+            write!(f, "{sep} {} {:.3}", t.gold_type, t.recall())?;
+        }
+        Ok(())
     }
 }
 
@@ -186,14 +217,28 @@ pub fn evaluate(pred: &[Vec<Detection>], gold: &[Vec<GoldObject>], tol_px: f32) 
     let (mut predicted, mut n_gold, mut matched, mut count_ok) = (0, 0, 0, 0);
     let mut err_sum = 0f64;
     let mut pairs_typed: Vec<(Option<u8>, u8)> = Vec::new();
+    let mut per_type: BTreeMap<u8, TypeRecall> = BTreeMap::new();
     for (p, g) in pred.iter().zip(gold) {
         predicted += p.len();
         n_gold += g.len();
+        for o in g {
+            per_type
+                .entry(o.type_id)
+                .or_insert(TypeRecall {
+                    gold_type: o.type_id,
+                    gold: 0,
+                    matched: 0,
+                })
+                .gold += 1;
+        }
         count_ok += (p.len() == g.len()) as usize;
         for (i, j, d) in match_frame(p, g, tol_px) {
             matched += 1;
             err_sum += d as f64;
             pairs_typed.push((p[i].type_id, g[j].type_id));
+            if let Some(t) = per_type.get_mut(&g[j].type_id) {
+                t.matched += 1;
+            }
         }
     }
     let mut counts: BTreeMap<(u8, u8), usize> = BTreeMap::new();
@@ -224,6 +269,7 @@ pub fn evaluate(pred: &[Vec<Detection>], gold: &[Vec<GoldObject>], tol_px: f32) 
         mean_center_error_px: (matched > 0).then(|| err_sum / matched as f64),
         type_accuracy,
         type_mapping,
+        by_type: per_type.into_values().collect(),
         count_accuracy: ratio(count_ok, pred.len()),
     })
 }
@@ -278,11 +324,19 @@ mod tests {
         assert_eq!(r.type_accuracy, Some(1.0));
         assert_eq!(r.type_mapping, vec![(5, 0), (7, 1)]);
         assert!((r.count_accuracy - 2.0 / 3.0).abs() < 1e-12);
+        // Type 0: 3 objects, the one in frame 0 matched; type 1: both matched.
+        let recall = |gold_type, gold, matched| TypeRecall {
+            gold_type,
+            gold,
+            matched,
+        };
+        assert_eq!(r.by_type, vec![recall(0, 3, 1), recall(1, 2, 2)]);
         let line = r.to_string();
         assert!(
             line.contains("precision 0.750") && line.contains("recall 0.600"),
             "{line}"
         );
+        assert!(line.ends_with("| recall by type 0 0.333, 1 1.000"), "{line}");
         let json = serde_json::to_value(&r).unwrap();
         assert_eq!(json["matched"], 3);
     }

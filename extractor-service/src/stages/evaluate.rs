@@ -138,6 +138,11 @@ mod tests {
             type_accuracy: None,
             type_mapping: vec![(0, 1), (1, 0)],
             count_accuracy: 0.5,
+            by_type: vec![crate::metrics::TypeRecall {
+                gold_type: 0,
+                gold: 4,
+                matched: 3,
+            }],
         };
         let instance = |env: &str| EnvReport {
             env: env.into(),
