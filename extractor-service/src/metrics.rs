@@ -3,7 +3,8 @@
 //! Why this module exists: the extractor learns without labels, so the only way to know whether a
 //! detector or a typing is any good is to hold it against the gold objects every `orla_envs` frame
 //! lists (used here to *measure*, never to train). One [`Report`] carries the paper's extractor
-//! figures: precision, recall, centre error, type accuracy and count accuracy.
+//! figures: precision, recall, centre error, type accuracy and count accuracy, and recall per gold
+//! type (which objects a detector misses).
 //!
 //! Matching, per frame: all (prediction, gold) pairs whose centres are within `tol_px` are sorted by
 //! distance (ties by index) and taken greedily, each prediction and each gold object at most once.
