@@ -81,6 +81,7 @@ use rand::{Rng, SeedableRng};
 use serde::{Deserialize, Serialize};
 
 use crate::dataset::FrameSet;
+use crate::label::LabelRules;
 use crate::ExtractorError;
 
 /// Version of `expert.json`.
@@ -653,6 +654,19 @@ impl Expert {
     /// The background the decoder composes on.
     pub fn background(&self) -> &[u8] {
         &self.background
+    }
+
+    /// How this expert's centres on `frames` become labels: its background, threshold and object
+    /// radius, with the recurring shapes of `frames`.
+    pub fn label_rules(&self, frames: &FrameSet) -> LabelRules<'_> {
+        let shown = (0..frames.len()).map(|i| frames.frame(i));
+        LabelRules::new(
+            &self.background,
+            self.config().fg_threshold,
+            self.config().object_radius_px,
+            shown,
+            frames.size,
+        )
     }
 
     /// Number of trainable parameters.

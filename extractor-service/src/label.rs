@@ -15,7 +15,10 @@
 //! labelled at its middle, the point where they touch, they taught the Pizza detector to fire there
 //! (`docs/results/extractor.md`, Pizza). The centres of such a component, less those closer than the
 //! separation to one already kept, each keep their own position and a box of the frame's median
-//! object size.
+//! object size. A component whose shape the instance shows on most frames
+//! ([`recurring_shapes`]) is one object whatever its area: objects keep their shape, two objects
+//! touch now and then. Pong's paddles (2 × 10 px beside 3-px digits) are each one object, labelled
+//! at their middle, where the area rule alone split each into two labels at its ends.
 
 use std::io::{BufRead, BufWriter, Write};
 use std::path::Path;
@@ -57,6 +60,87 @@ pub fn typical_object_radius(
     }
     halves.sort_by(f32::total_cmp);
     Some(halves[halves.len() / 2])
+}
+
+/// A shape is recurring when at least this fraction of the sampled frames shows it.
+pub const RECURRING_FRACTION: f32 = 0.5;
+
+/// The box sizes `[w, h]` (px) that at least [`RECURRING_FRACTION`] of up to 500 frames show as a
+/// foreground component, within 1 px on each side (a resized frame rounds an object's sides either
+/// way). No gold: components come from the frame and the background alone. Measured on the
+/// training frames: Pong's paddles (2 × 9–11 px) are on nearly every frame, two touching Pizza
+/// discs (8 × 16) on 15% (2 pizzas) to 29% (5 pizzas).
+pub fn recurring_shapes(
+    frames: impl Iterator<Item = impl AsRef<[u8]>>,
+    size: FrameSize,
+    background: &[u8],
+    threshold: f32,
+) -> Vec<[f32; 2]> {
+    let per_frame: Vec<Vec<[f32; 2]>> = frames
+        .take(500)
+        .map(|f| {
+            let (_, boxes) = components(&foreground(f.as_ref(), background, threshold), size);
+            let mut shapes: Vec<[f32; 2]> = boxes.iter().map(shape).collect();
+            shapes.sort_by(|a, b| a[0].total_cmp(&b[0]).then(a[1].total_cmp(&b[1])));
+            shapes.dedup();
+            shapes
+        })
+        .collect();
+    let mut candidates: Vec<[f32; 2]> = per_frame.iter().flatten().copied().collect();
+    candidates.sort_by(|a, b| a[0].total_cmp(&b[0]).then(a[1].total_cmp(&b[1])));
+    candidates.dedup();
+    let needed = RECURRING_FRACTION * per_frame.len() as f32;
+    candidates
+        .into_iter()
+        .filter(|c| {
+            let showing = per_frame.iter().filter(|f| f.iter().any(|s| near_shape(s, c))).count();
+            !per_frame.is_empty() && showing as f32 >= needed
+        })
+        .collect()
+}
+
+/// A box's `[w, h]`.
+fn shape(b: &BBox) -> [f32; 2] {
+    [b.x1 - b.x0, b.y1 - b.y0]
+}
+
+/// Whether two shapes are within 1 px on each side.
+fn near_shape(a: &[f32; 2], b: &[f32; 2]) -> bool {
+    (a[0] - b[0]).abs() <= 1.0 && (a[1] - b[1]).abs() <= 1.0
+}
+
+/// What [`label_frame`] knows of an instance besides a frame and its centres: its background and
+/// the statistics of its objects, all from frames alone.
+#[derive(Debug, Clone, PartialEq)]
+pub struct LabelRules<'a> {
+    /// The instance's background (the expert's).
+    pub background: &'a [u8],
+    /// A pixel is foreground when farther than this from the background (Euclidean RGB in 0..1).
+    pub fg_threshold: f32,
+    /// The typical object radius ([`typical_object_radius`]; 0 when unknown).
+    pub object_radius_px: f32,
+    /// The instance's recurring shapes ([`recurring_shapes`]).
+    pub recurring: Vec<[f32; 2]>,
+}
+
+impl<'a> LabelRules<'a> {
+    /// The rules of an instance: its expert's background, threshold and object radius, and the
+    /// recurring shapes of `frames` (the frames being labelled).
+    pub fn new(
+        background: &'a [u8],
+        fg_threshold: f32,
+        object_radius_px: f32,
+        frames: impl Iterator<Item = impl AsRef<[u8]>>,
+        size: FrameSize,
+    ) -> Self {
+        let recurring = recurring_shapes(frames, size, background, fg_threshold);
+        Self {
+            background,
+            fg_threshold,
+            object_radius_px,
+            recurring,
+        }
+    }
 }
 
 /// Which pixels differ from the background by more than `threshold` (Euclidean RGB in 0..1).
@@ -123,15 +207,9 @@ fn components(fg: &[bool], size: FrameSize) -> (Vec<u32>, Vec<BBox>) {
 }
 
 /// The labels of one frame from an expert's centres (module doc).
-pub fn label_frame(
-    frame: &[u8],
-    size: FrameSize,
-    background: &[u8],
-    centres: &[[f32; 2]],
-    fg_threshold: f32,
-    object_radius_px: f32,
-) -> Vec<Detection> {
-    let fg = foreground(frame, background, fg_threshold);
+pub fn label_frame(frame: &[u8], size: FrameSize, rules: &LabelRules<'_>, centres: &[[f32; 2]]) -> Vec<Detection> {
+    let object_radius_px = rules.object_radius_px;
+    let fg = foreground(frame, rules.background, rules.fg_threshold);
     let (id, boxes) = components(&fg, size);
     let (w, h) = (size.width as i32, size.height as i32);
     // Each centre's component: the nearest foreground pixel within the snap radius.
@@ -173,16 +251,18 @@ pub fn label_frame(
     // One object per component (extra centres on it are masks sharing the object), unless the
     // component is too large for one, or it has the area of two objects and the expert put
     // separated centres on it or its one centre off the middle (it found one of two touching
-    // objects: the middle is where they touch).
+    // objects: the middle is where they touch), and its shape is not a recurring one.
     let mut area = vec![0f32; boxes.len()];
     for &c in id.iter().filter(|&&c| c != u32::MAX) {
         area[c as usize] += 1.0;
     }
     let two_objects_area = 1.3 * (2.0 * object_radius_px).powi(2);
     let off_middle = 0.75 * object_radius_px;
+    let recurring = |i: usize| rules.recurring.iter().any(|r| near_shape(&shape(&boxes[i]), r));
     let touching = |i: usize| {
         let c = boxes[i].center();
         object_radius_px > 0.0
+            && !recurring(i)
             && area[i] >= two_objects_area
             && (kept[i].len() >= 2 || kept[i].iter().any(|k| (k[0] - c[0]).hypot(k[1] - c[1]) > off_middle))
     };
@@ -301,6 +381,16 @@ mod tests {
         (f, bg)
     }
 
+    /// The rules of a frame with no recurring shape.
+    fn rules(bg: &[u8], object_radius_px: f32) -> LabelRules<'_> {
+        LabelRules {
+            background: bg,
+            fg_threshold: 0.1,
+            object_radius_px,
+            recurring: Vec::new(),
+        }
+    }
+
     fn bbox(x0: f32, y0: f32, side: f32) -> BBox {
         BBox {
             x0,
@@ -315,7 +405,7 @@ mod tests {
         let (f, bg) = frame(&[bbox(10.0, 10.0, 4.0), bbox(30.0, 20.0, 4.0)]);
         // Two centres near ball 1 (a duplicate), one 1.5 px off ball 2, one on the background.
         let centres = [[12.3, 11.6], [11.5, 12.5], [33.0, 22.5], [40.0, 40.0]];
-        let labels = label_frame(f.data(), SIZE, &bg, &centres, 0.1, 0.0);
+        let labels = label_frame(f.data(), SIZE, &rules(&bg, 0.0), &centres);
         assert_eq!(labels.len(), 2, "{labels:?}");
         assert_eq!(labels[0].center, [12.0, 12.0]);
         assert_eq!(labels[1].center, [32.0, 22.0]);
@@ -336,7 +426,7 @@ mod tests {
         let row: Vec<BBox> = (0..5).map(|i| bbox(4.0 + 4.0 * i as f32, 30.0, 4.0)).collect();
         let (f, bg) = frame(&row);
         let centres = [[6.0, 32.0], [14.0, 32.0], [14.5, 32.0]];
-        let labels = label_frame(f.data(), SIZE, &bg, &centres, 0.1, 0.0);
+        let labels = label_frame(f.data(), SIZE, &rules(&bg, 0.0), &centres);
         assert_eq!(labels.len(), 2, "{labels:?}");
         assert_eq!(labels[0].center, [6.0, 32.0]);
     }
@@ -349,11 +439,11 @@ mod tests {
         let radius = typical_object_radius(std::iter::once(f.data()), SIZE, &bg, 0.1);
         assert_eq!(radius, Some(8.0), "one 16-px component: half its larger side");
         let centres = [[12.0, 12.0], [20.0, 12.0], [9.5, 12.0]];
-        let labels = label_frame(f.data(), SIZE, &bg, &centres, 0.1, 4.0);
+        let labels = label_frame(f.data(), SIZE, &rules(&bg, 4.0), &centres);
         let found: Vec<[f32; 2]> = labels.iter().map(|d| d.center).collect();
         assert_eq!(found, vec![[12.0, 12.0], [20.0, 12.0]]);
         // One centre on the pair: it keeps its own position rather than the pair's middle.
-        let labels = label_frame(f.data(), SIZE, &bg, &[[20.0, 12.5]], 0.1, 4.0);
+        let labels = label_frame(f.data(), SIZE, &rules(&bg, 4.0), &[[20.0, 12.5]]);
         assert_eq!(labels.iter().map(|d| d.center).collect::<Vec<_>>(), vec![[20.0, 12.5]]);
         // A paddle (8x2) with a mask on each end is one object, labelled at its middle.
         let paddle = BBox {
@@ -370,11 +460,11 @@ mod tests {
                 shape: Shape::Rect,
             },
         );
-        let labels = label_frame(f.data(), SIZE, &bg, &[[21.0, 41.0], [27.0, 41.0]], 0.1, 2.0);
+        let labels = label_frame(f.data(), SIZE, &rules(&bg, 2.0), &[[21.0, 41.0], [27.0, 41.0]]);
         assert_eq!(labels.iter().map(|d| d.center).collect::<Vec<_>>(), vec![[24.0, 41.0]]);
         // With ball-sized objects the same two centres on an isolated disc are one object.
         let (f, bg) = frame(&[bbox(8.0, 8.0, 8.0)]);
-        let labels = label_frame(f.data(), SIZE, &bg, &[[11.5, 12.0], [12.5, 12.0]], 0.1, 1.0);
+        let labels = label_frame(f.data(), SIZE, &rules(&bg, 1.0), &[[11.5, 12.0], [12.5, 12.0]]);
         assert_eq!(labels.len(), 1, "{labels:?}");
         assert_eq!(labels[0].bbox, bbox(8.0, 8.0, 8.0));
         let empty = frame(&[]);
@@ -382,5 +472,51 @@ mod tests {
             typical_object_radius(std::iter::once(empty.0.data()), SIZE, &empty.1, 0.1),
             None
         );
+    }
+
+    /// A paddle 2 × 10 px beside 3-px objects has the area of two of them: the area rule alone
+    /// splits it at the expert's two centres (its ends); shown on most frames, it is one object
+    /// labelled at its middle. A shape on fewer than half the frames is still split.
+    #[test]
+    fn a_shape_shown_on_most_frames_is_one_object() {
+        let paddle = BBox {
+            x0: 40.0,
+            y0: 20.0,
+            x1: 42.0,
+            y1: 30.0,
+        };
+        let draw = |ball_x: f32, with_paddle: bool| {
+            let (mut f, bg) = frame(&[bbox(ball_x, 5.0, 3.0)]);
+            if with_paddle {
+                f.draw(
+                    &paddle,
+                    Sprite {
+                        color: Rgb([250, 250, 250]),
+                        shape: Shape::Rect,
+                    },
+                );
+            }
+            (f, bg)
+        };
+        let ends = [[41.0, 21.5], [41.0, 28.5]];
+        let (f, bg) = draw(5.0, true);
+        let split = label_frame(f.data(), SIZE, &rules(&bg, 1.5), &ends);
+        assert_eq!(split.len(), 2, "the area rule alone: {split:?}");
+
+        // The paddle on 6 of 10 frames (a ball moving on all): recurring; the ball's 3x3 too.
+        let frames: Vec<Frame> = (0..10).map(|i| draw(2.0 + 3.0 * i as f32, i < 6).0).collect();
+        let shapes = recurring_shapes(frames.iter().map(|f| f.data()), SIZE, &bg, 0.1);
+        assert_eq!(shapes, vec![[2.0, 10.0], [3.0, 3.0]]);
+        let rules = LabelRules::new(&bg, 0.1, 1.5, frames.iter().map(|f| f.data()), SIZE);
+        assert_eq!(rules.recurring, shapes);
+        let one = label_frame(f.data(), SIZE, &rules, &ends);
+        assert_eq!(one.iter().map(|d| d.center).collect::<Vec<_>>(), vec![[41.0, 25.0]]);
+        assert_eq!(one[0].bbox, paddle);
+
+        // On 4 of 10 frames it is not recurring, and is split again.
+        let frames: Vec<Frame> = (0..10).map(|i| draw(2.0 + 3.0 * i as f32, i < 4).0).collect();
+        let rules = LabelRules::new(&bg, 0.1, 1.5, frames.iter().map(|f| f.data()), SIZE);
+        assert_eq!(rules.recurring, vec![[3.0, 3.0]]);
+        assert_eq!(label_frame(f.data(), SIZE, &rules, &ends).len(), 2);
     }
 }

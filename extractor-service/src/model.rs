@@ -80,12 +80,12 @@ impl Model {
     pub fn detect(&self, set: &FrameSet) -> Result<Vec<Vec<Detection>>, ExtractorError> {
         match self {
             Model::Expert(expert) => {
-                let (threshold, radius) = (expert.config().fg_threshold, expert.config().object_radius_px);
+                let rules = expert.label_rules(set);
                 let centres = expert.centres(set)?;
                 Ok(centres
                     .iter()
                     .enumerate()
-                    .map(|(i, c)| label_frame(set.frame(i), set.size, expert.background(), c, threshold, radius))
+                    .map(|(i, c)| label_frame(set.frame(i), set.size, &rules, c))
                     .collect())
             }
             Model::Detector { detector, types } => {

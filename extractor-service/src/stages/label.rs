@@ -78,11 +78,11 @@ pub fn label(
                 total,
             })
         })?;
-        let (threshold, radius) = (expert.config().fg_threshold, expert.config().object_radius_px);
+        let rules = expert.label_rules(&train);
         let labels: Vec<Vec<Detection>> = centres
             .iter()
             .enumerate()
-            .map(|(i, c)| label_frame(train.frame(i), train.size, expert.background(), c, threshold, radius))
+            .map(|(i, c)| label_frame(train.frame(i), train.size, &rules, c))
             .collect();
         let path = layout.labels(&instance.slug);
         save_labels(&path, &labels)?;
