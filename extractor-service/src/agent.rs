@@ -3,7 +3,10 @@
 //! From random play — the objects found before and after each step, and the action taken — every
 //! object is matched to the nearest object of its type in the next frame (as the graph builder
 //! matches history), giving one displacement per object and step. For each type, the displacement
-//! is predicted by its mean for the action taken, and the share of its variance that explains
+//! is predicted by its mean for the last two actions taken (the step's and the one before: Atari
+//! games answer an action a frame or more late; on Pong with frame skip 4 and OCAtari's objects,
+//! the action alone explains 0.29 of the player's moves, the one before 0.40, both 0.70), and the
+//! share of its variance that explains
 //! (R²) is compared with the same fit after the actions are shuffled (a control that carries the
 //! fit's own bias from few samples per action). The agent is the type with the largest margin,
 //! provided the margin is clear; when no type's motion follows the actions the fit refuses, naming
@@ -27,6 +30,21 @@ pub struct PlayStep {
     pub after: Vec<Detection>,
     /// The action.
     pub action: usize,
+    /// The action of the step before, when it was in the same episode.
+    pub previous_action: Option<usize>,
+}
+
+impl PlayStep {
+    /// The step's last two actions as one of `num_actions² + num_actions` keys (the second part
+    /// for a step that opens an episode).
+    fn action_key(&self, num_actions: usize) -> usize {
+        let n = num_actions.max(1);
+        let action = self.action.min(n - 1);
+        match self.previous_action {
+            Some(p) => p.min(n - 1) * n + action,
+            None => n * n + action,
+        }
+    }
 }
 
 /// How well the actions explain one type's motion.
@@ -61,16 +79,17 @@ pub struct AgentFit {
 /// Fit the agent's type from `steps` of play with `num_actions` actions; `seed` shuffles the
 /// control's actions.
 pub fn fit_agent(steps: &[PlayStep], num_actions: usize, seed: u64) -> Result<AgentFit, ExtractorError> {
+    let keys = num_actions.max(1) * (num_actions.max(1) + 1);
     let mut by_type: std::collections::BTreeMap<u8, Vec<([f32; 2], usize)>> = Default::default();
     for s in steps {
         for (type_id, d) in displacements(s) {
-            by_type.entry(type_id).or_default().push((d, s.action));
+            by_type.entry(type_id).or_default().push((d, s.action_key(num_actions)));
         }
     }
     let types: Vec<TypeFit> = by_type
         .iter()
         .map(|(&type_id, samples)| {
-            let r2 = explained(samples, num_actions);
+            let r2 = explained(samples, keys);
             let mut shuffled: Vec<usize> = samples.iter().map(|s| s.1).collect();
             shuffle(&mut shuffled, seed ^ u64::from(type_id));
             let control: Vec<([f32; 2], usize)> = samples.iter().zip(shuffled).map(|(s, a)| (s.0, a)).collect();
@@ -78,7 +97,7 @@ pub fn fit_agent(steps: &[PlayStep], num_actions: usize, seed: u64) -> Result<Ag
                 type_id,
                 samples: samples.len(),
                 r2,
-                control_r2: explained(&control, num_actions),
+                control_r2: explained(&control, keys),
             }
         })
         .collect();
@@ -109,19 +128,29 @@ pub fn fit_agent(steps: &[PlayStep], num_actions: usize, seed: u64) -> Result<Ag
     }
 }
 
-/// Each typed object of `before` matched to the nearest object of its type in `after`: `(type,
-/// displacement)`. Untyped objects and types absent after the step are skipped.
+/// Each typed object of `before` matched to the nearest object of its type in `after`, kept when
+/// the match is mutual (`before`'s object is also the nearest of its type to it): `(type,
+/// displacement)`. Untyped objects and types absent after the step are skipped. Without the mutual
+/// check an object the finder missed after the step is matched to another of its type across the
+/// frame (Pong's paddle to its score digit, which k-means types alike), and a few such jumps
+/// swamp the variance the actions explain.
 fn displacements(s: &PlayStep) -> Vec<(u8, [f32; 2])> {
+    let nearest = |to: &Detection, among: &[Detection]| -> Option<usize> {
+        among
+            .iter()
+            .enumerate()
+            .filter(|(_, d)| d.type_id == to.type_id)
+            .min_by(|x, y| dist2(x.1.center, to.center).total_cmp(&dist2(y.1.center, to.center)))
+            .map(|(i, _)| i)
+    };
     s.before
         .iter()
-        .filter_map(|b| {
+        .enumerate()
+        .filter_map(|(i, b)| {
             let t = b.type_id?;
-            let next = s
-                .after
-                .iter()
-                .filter(|a| a.type_id == Some(t))
-                .min_by(|x, y| dist2(x.center, b.center).total_cmp(&dist2(y.center, b.center)))?;
-            Some((t, [next.center[0] - b.center[0], next.center[1] - b.center[1]]))
+            let next = &s.after[nearest(b, &s.after)?];
+            (nearest(next, &s.before) == Some(i))
+                .then(|| (t, [next.center[0] - b.center[0], next.center[1] - b.center[1]]))
         })
         .collect()
 }
@@ -130,17 +159,17 @@ fn dist2(a: [f32; 2], b: [f32; 2]) -> f32 {
     (a[0] - b[0]).powi(2) + (a[1] - b[1]).powi(2)
 }
 
-/// R² of predicting each displacement by the mean displacement of its action (0 when the
-/// displacements do not vary).
-fn explained(samples: &[([f32; 2], usize)], num_actions: usize) -> f64 {
+/// R² of predicting each displacement by the mean displacement of its key, one of `num_keys` (0
+/// when the displacements do not vary).
+fn explained(samples: &[([f32; 2], usize)], num_keys: usize) -> f64 {
     if samples.is_empty() {
         return 0.0;
     }
     let n = samples.len() as f64;
     let mut sum = [0f64; 2];
-    let mut per_action = vec![([0f64; 2], 0usize); num_actions.max(1)];
+    let mut per_key = vec![([0f64; 2], 0usize); num_keys.max(1)];
     for (d, a) in samples {
-        let slot = &mut per_action[(*a).min(num_actions.max(1) - 1)];
+        let slot = &mut per_key[(*a).min(num_keys.max(1) - 1)];
         for k in 0..2 {
             sum[k] += f64::from(d[k]);
             slot.0[k] += f64::from(d[k]);
@@ -150,7 +179,7 @@ fn explained(samples: &[([f32; 2], usize)], num_actions: usize) -> f64 {
     let mean = [sum[0] / n, sum[1] / n];
     let (mut total, mut residual) = (0f64, 0f64);
     for (d, a) in samples {
-        let (s, c) = per_action[(*a).min(num_actions.max(1) - 1)];
+        let (s, c) = per_key[(*a).min(num_keys.max(1) - 1)];
         for k in 0..2 {
             let x = f64::from(d[k]);
             total += (x - mean[k]).powi(2);
@@ -203,6 +232,7 @@ mod tests {
         env.objects(&mut objects);
         let mut before = detections(&objects);
         let mut out = Vec::new();
+        let mut previous = None;
         for k in 0..steps {
             rng = rng.wrapping_mul(6364136223846793005).wrapping_add(1442695040888963407);
             let action = ((rng >> 33) % actions as u64) as usize;
@@ -214,8 +244,11 @@ mod tests {
                 before: std::mem::replace(&mut before, after.clone()),
                 after,
                 action,
+                previous_action: previous,
             });
+            previous = Some(action);
             if step.done() {
+                previous = None;
                 env.reset(2 + k as u64).unwrap();
                 objects.clear();
                 env.objects(&mut objects);
@@ -261,5 +294,57 @@ mod tests {
         assert!((explained(&moves, 3) - 1.0).abs() < 1e-12);
         let still: Vec<([f32; 2], usize)> = (0..30).map(|i| ([0.0, 0.0], i % 3)).collect();
         assert_eq!(explained(&still, 3), 0.0);
+    }
+
+    fn at(type_id: u8, x: f32, y: f32) -> Detection {
+        Detection {
+            center: [x, y],
+            bbox: orla_envs::BBox {
+                x0: x - 1.0,
+                y0: y - 1.0,
+                x1: x + 1.0,
+                y1: y + 1.0,
+            },
+            type_id: Some(type_id),
+            score: 1.0,
+        }
+    }
+
+    /// An agent that answers an action one step late (as Atari games do) moves by the action
+    /// before; a second object of its type sits still across the frame (a score digit), and on
+    /// every fifth step the finder misses the agent. The fit names the agent, and a missed agent
+    /// is not matched to the digit (mutual nearest neighbours only).
+    #[test]
+    fn a_late_answering_agent_is_found_and_a_missed_one_is_not_matched_across_the_frame() {
+        let moves = [0.0f32, -3.0, 3.0];
+        let mut steps = Vec::new();
+        let (mut y, mut previous) = (40.0f32, None::<usize>);
+        for k in 0..600usize {
+            let action = (k * 7 + k / 3) % 3;
+            let dy = previous.map_or(0.0, |p| moves[p]);
+            let next = (y + dy).clamp(10.0, 70.0);
+            let digit = at(0, 5.0, 2.0);
+            let mut after = vec![digit, at(1, 30.0 + (k % 5) as f32, 30.0)];
+            if k % 5 != 4 {
+                after.push(at(0, 44.0, next));
+            }
+            steps.push(PlayStep {
+                before: vec![digit, at(1, 30.0, 30.0), at(0, 44.0, y)],
+                after,
+                action,
+                previous_action: previous,
+            });
+            (y, previous) = (next, Some(action));
+        }
+        let jumps = steps
+            .iter()
+            .flat_map(displacements)
+            .filter(|(t, d)| *t == 0 && d[0].abs() > 10.0)
+            .count();
+        assert_eq!(jumps, 0, "a missed agent was matched to the digit");
+        let fit = fit_agent(&steps, 3, 7).unwrap();
+        assert_eq!(fit.agent_type, 0, "{:?}", fit.types);
+        let agent = fit.types.iter().find(|t| t.type_id == 0).unwrap();
+        assert!(agent.margin() > 0.3, "{agent:?}");
     }
 }

@@ -105,6 +105,7 @@ fn play(model: &Model, spec: &orla_envs::EnvSpec, steps: usize, seed: u64) -> Re
             before: found[i].clone(),
             after: found[i + 1].clone(),
             action: actions[i],
+            previous_action: (i > 0 && continues[i - 1]).then(|| actions[i - 1]),
         })
         .collect())
 }
