@@ -17,15 +17,21 @@ use crate::state::{ExtractorGraphSource, GoldGraphSource, ObjectFinder, PixelSou
 /// The network spec a method needs on a training instance.
 pub fn net_spec(resolved: &Resolved, env: &dyn Env) -> Result<NetSpec> {
     let m = &resolved.config.model;
-    let num_types = env.info().type_names.len();
+    let num_types = match resolved.config.method.kind {
+        Method::Orla => extractor_type_count(resolved)?,
+        _ => env.info().type_names.len(),
+    };
     let agent = match m.agent_relative {
         true => Some(agent_type(resolved, env)?),
         false => None,
     };
     if let Some(t) = agent.filter(|t| *t as usize >= num_types) {
+        let whose = match resolved.config.method.kind {
+            Method::Orla => format!("the extractor {}", extractor_dir(resolved).display()),
+            _ => env.spec().to_string(),
+        };
         return Err(LearnerError::Unsupported(format!(
-            "model.agent_type = {t}: {} has {num_types} object types (ids 0..{num_types})",
-            env.spec()
+            "model.agent_type = {t}: {whose} has {num_types} object types (ids 0..{num_types})"
         )));
     }
     let input = match resolved.config.method.kind {
@@ -64,6 +70,19 @@ pub fn agent_type(resolved: &Resolved, env: &dyn Env) -> Result<u8> {
         }
         Some(AgentType::Auto(_)) | None => Ok(env.info().agent_type),
     }
+}
+
+/// The object types a method-`orla` run's graphs carry: the extractor's k-means clusters (its
+/// `types.json`), which may outnumber the environment's own types (a real game's score digits
+/// are a kind of detection of their own).
+pub fn extractor_type_count(resolved: &Resolved) -> Result<usize> {
+    let dir = extractor_dir(resolved);
+    orla_extractor::kmeans::KMeans::load(&dir).map(|types| types.k()).map_err(|e| {
+        LearnerError::Unsupported(format!(
+            "method orla reads its object types from the extractor's types.json: {e}; run `orla extractor pipeline` (or `fit-types`) for {}",
+            dir.display()
+        ))
+    })
 }
 
 /// The extractor directory of a method-`orla` run: `method.extractor`, or the pipeline's default
@@ -215,7 +234,6 @@ pub fn instance(
 
 /// [`source_for`], except that graphs come from `extractor` when one is given (method `orla`).
 pub fn source_with(spec: &NetSpec, env: &dyn Env, extractor: Option<&ExtractorHandle>) -> Result<Box<dyn StateSource>> {
-    let source = source_for(spec, env)?;
     let (
         Some(extractor),
         NetInput::Graph {
@@ -226,8 +244,10 @@ pub fn source_with(spec: &NetSpec, env: &dyn Env, extractor: Option<&ExtractorHa
         },
     ) = (extractor, spec.input)
     else {
-        return Ok(source);
+        return source_for(spec, env);
     };
+    // The graphs carry the extractor's types, not the environment's: only the actions must agree.
+    check_actions(spec, env)?;
     Ok(Box::new(ExtractorGraphSource::new(
         extractor.finder(env.frame_size())?,
         num_types,
@@ -237,9 +257,8 @@ pub fn source_with(spec: &NetSpec, env: &dyn Env, extractor: Option<&ExtractorHa
     )))
 }
 
-/// The state source a network spec reads, for `env`; refuses instances it cannot read (another
-/// number of object types, another frame size, another action count).
-pub fn source_for(spec: &NetSpec, env: &dyn Env) -> Result<Box<dyn StateSource>> {
+/// Refuse an environment whose action count is not the one the network scores.
+fn check_actions(spec: &NetSpec, env: &dyn Env) -> Result<()> {
     if env.num_actions() != spec.num_actions {
         return Err(LearnerError::Unsupported(format!(
             "{} has {} actions; the network scores {}",
@@ -248,6 +267,13 @@ pub fn source_for(spec: &NetSpec, env: &dyn Env) -> Result<Box<dyn StateSource>>
             spec.num_actions
         )));
     }
+    Ok(())
+}
+
+/// The state source a network spec reads, for `env`; refuses instances it cannot read (another
+/// number of object types, another frame size, another action count).
+pub fn source_for(spec: &NetSpec, env: &dyn Env) -> Result<Box<dyn StateSource>> {
+    check_actions(spec, env)?;
     match spec.input {
         NetInput::Graph {
             num_types,
@@ -345,5 +371,44 @@ mod tests {
         let resolved = TrainConfig::from_toml(GGAT, "t.toml", &sets).unwrap();
         let e = net_spec(&resolved, env.as_ref()).unwrap_err();
         assert!(e.to_string().contains("model.agent_type = 2"), "{e}");
+    }
+
+    /// Method `orla`'s graphs carry the extractor's types, however many k-means made: five on a
+    /// domain that lists two; without `types.json` the error names it.
+    #[test]
+    fn an_orla_spec_takes_the_extractors_type_count() {
+        let env = orla_envs::make_str("column-balls:balls=2").unwrap();
+        let dir = std::env::temp_dir().join(format!("orla-setup-types-{}", std::process::id()));
+        let orla = format!(
+            "[run]\nname = \"t\"\n[env]\ndomain = \"column-balls\"\n[method]\nkind = \"orla\"\nextractor = \"{}\"\n",
+            dir.display()
+        );
+        let resolved = TrainConfig::from_toml(&orla, "t.toml", &[]).unwrap();
+        let e = net_spec(&resolved, env.as_ref()).unwrap_err().to_string();
+        assert!(e.contains("types.json") && e.contains("fit-types"), "{e}");
+        let points: Vec<Vec<f32>> = (0..50).map(|i| vec![(i % 5) as f32, 0.0, 0.0, 0.5, 0.5]).collect();
+        orla_extractor::KMeans::fit(&points, 5, 1, 20)
+            .unwrap()
+            .save(&dir)
+            .unwrap();
+        let spec = net_spec(&resolved, env.as_ref()).unwrap();
+        let NetInput::Graph {
+            num_types, feature_dim, ..
+        } = spec.input
+        else {
+            panic!("a graph spec")
+        };
+        assert_eq!(
+            (num_types, feature_dim),
+            (5, orla_envs::symbolic::feature_dim(5, false))
+        );
+        // Gold graphs of the same domain still have its two types, and are refused by name.
+        let e = source_for(&spec, env.as_ref()).err().unwrap().to_string();
+        assert!(e.contains("2 object types"), "{e}");
+        let sets = ["model.agent_relative=true".to_string(), "model.agent_type=5".into()];
+        let resolved = TrainConfig::from_toml(&orla, "t.toml", &sets).unwrap();
+        let e = net_spec(&resolved, env.as_ref()).unwrap_err().to_string();
+        assert!(e.contains("the extractor") && e.contains("5 object types"), "{e}");
+        let _ = std::fs::remove_dir_all(&dir);
     }
 }

@@ -184,6 +184,10 @@ pub struct FitTypesArgs {
     /// Seed of k-means++.
     #[arg(long, default_value_t = 4)]
     seed: u64,
+    /// Object types to cluster (1 to 32). Default: the domain's number of types; more leave
+    /// clusters for what is found but not listed, such as an Atari score's digits.
+    #[arg(long)]
+    types: Option<usize>,
 }
 
 /// `orla extractor fit-agent`.
@@ -232,6 +236,9 @@ pub struct PipelineArgs {
     /// frame; more leave masks for what is drawn but not listed, such as an Atari score.
     #[arg(long)]
     slots: Option<usize>,
+    /// Object types of the fit-types stage (1 to 32). Default: the domain's number of types.
+    #[arg(long)]
+    types: Option<usize>,
 }
 
 /// `orla extractor evaluate`.
@@ -342,6 +349,7 @@ impl PipelineArgs {
             agent_steps: self.agent_steps,
             seed: self.seed,
             slots: self.slots,
+            types: self.types,
         }
     }
 }
@@ -380,7 +388,11 @@ pub fn run(command: ExtractorCommand) -> Result<()> {
         }
         ExtractorCommand::FitTypes(a) => {
             let (suite, layout) = a.domain.resolve()?;
-            stages::fit_types(&suite, &layout, &stages::TypesStage { seed: a.seed }, on)?;
+            let stage = stages::TypesStage {
+                seed: a.seed,
+                k: a.types,
+            };
+            stages::fit_types(&suite, &layout, &stage, on)?;
         }
         ExtractorCommand::FitAgent(a) => {
             let (suite, layout) = a.domain.resolve()?;
@@ -669,6 +681,9 @@ mod tests {
             (30.0, 90.0),
             "both given: both hold"
         );
+        assert_eq!((s.slots, s.types), (None, None), "the domain's counts by default");
+        let s = stage(&["--slots", "5", "--types", "5"]);
+        assert_eq!((s.slots, s.types), (Some(5), Some(5)));
     }
 
     #[derive(Parser)]

@@ -29,7 +29,7 @@ pub use expert::{train_expert, ExpertReport, ExpertStage, ExpertStart};
 pub use label::{label, LabelReport, LabelStage, LABEL_FRAMES};
 pub use pipeline::{pipeline, PipelineStage};
 pub use show::{show, ShowStage, Shown};
-pub use types::{fit_types, TypesReport, TypesStage, MAX_TYPE_SAMPLES};
+pub use types::{fit_types, TypesReport, TypesStage, MAX_TYPES, MAX_TYPE_SAMPLES};
 
 use crate::dataset::{CollectOptions, DatasetMeta, InstanceMeta};
 use crate::layout::Layout;

@@ -31,6 +31,8 @@ pub struct PipelineStage {
     pub seed: u64,
     /// Masks (K) of every expert; `None`: each instance's most listed objects in a frame.
     pub slots: Option<usize>,
+    /// Object types (k-means clusters); `None`: the suite's number of types.
+    pub types: Option<usize>,
 }
 
 impl Default for PipelineStage {
@@ -46,6 +48,7 @@ impl Default for PipelineStage {
             agent_steps: AgentStage::default().steps,
             seed: 4,
             slots: None,
+            types: None,
         }
     }
 }
@@ -102,7 +105,7 @@ pub fn pipeline(
         train_detector(layout, &detector, on)?;
     }
     if !skip("fit-types", &layout.model().join("types.json"), on) {
-        fit_types(suite, layout, &TypesStage { seed }, on)?;
+        fit_types(suite, layout, &TypesStage { seed, k: stage.types }, on)?;
     }
     if !skip("fit-agent", &layout.model().join(AGENT_FILE), on) {
         let agent = AgentStage {

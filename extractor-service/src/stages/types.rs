@@ -22,12 +22,18 @@ pub const MAX_TYPE_SAMPLES: usize = 20_000;
 pub struct TypesStage {
     /// Seed of the sampling and of k-means++.
     pub seed: u64,
+    /// Clusters (1 to [`MAX_TYPES`]); `None`: the suite's number of types. More leave clusters
+    /// for kinds of detection the environment does not list, such as an Atari score's digits.
+    pub k: Option<usize>,
 }
 
+/// The most clusters `fit-types` makes.
+pub const MAX_TYPES: usize = 32;
+
 impl Default for TypesStage {
-    /// Seed 4.
+    /// Seed 4, the suite's number of types.
     fn default() -> Self {
-        Self { seed: 4 }
+        Self { seed: 4, k: None }
     }
 }
 
@@ -44,7 +50,7 @@ pub struct TypesReport {
     pub path: PathBuf,
 }
 
-/// Fit k-means with k = `suite`'s number of types on the appearance of the objects the experts
+/// Fit k-means with k = `stage.k` or `suite`'s number of types on the appearance of the objects the experts
 /// labelled (at most [`MAX_TYPE_SAMPLES`], sampled evenly at random), save `types.json` in
 /// [`Layout::model`] and report [`StageProgress::TypesFitted`].
 pub fn fit_types(
@@ -53,8 +59,14 @@ pub fn fit_types(
     stage: &TypesStage,
     on: &mut dyn FnMut(StageProgress<'_>),
 ) -> Result<TypesReport, ExtractorError> {
+    let k = stage.k.unwrap_or(suite.types());
+    if !(1..=MAX_TYPES).contains(&k) {
+        return Err(ExtractorError::invalid(
+            "k",
+            format!("{k}: between 1 and {MAX_TYPES} types"),
+        ));
+    }
     let meta = dataset(layout)?;
-    let k = suite.types();
     let (set, size) = labelled_frames(layout, &meta)?;
     let frame_len = size.rgb_len();
     let mut points = Vec::new();
@@ -116,7 +128,7 @@ mod tests {
             save_labels(&layout.labels(&i.slug), &labels).unwrap();
         }
         let mut fitted = None;
-        let report = fit_types(&suite, &layout, &TypesStage { seed: 1 }, &mut |p| {
+        let report = fit_types(&suite, &layout, &TypesStage { seed: 1, k: None }, &mut |p| {
             if let StageProgress::TypesFitted(r) = p {
                 fitted = Some(r.clone());
             }
@@ -126,6 +138,14 @@ mod tests {
         assert_eq!(report.k, domain.info().type_names.len());
         assert_eq!((report.objects, report.sizes.iter().sum::<usize>()), (objects, objects));
         assert!(report.path.is_file(), "{}", report.path.display());
+        // More clusters than the domain's types when asked; none, or too many, refused by name.
+        let five = fit_types(&suite, &layout, &TypesStage { seed: 1, k: Some(5) }, &mut |_| {}).unwrap();
+        assert_eq!((five.k, five.sizes.len()), (5, 5));
+        assert_eq!(crate::KMeans::load(layout.model()).unwrap().k(), 5);
+        for bad in [0, MAX_TYPES + 1] {
+            let e = fit_types(&suite, &layout, &TypesStage { seed: 1, k: Some(bad) }, &mut |_| {}).unwrap_err();
+            assert!(e.to_string().contains(&format!("k: {bad}")), "{e}");
+        }
         let _ = std::fs::remove_dir_all(layout.root());
     }
 }
