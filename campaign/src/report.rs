@@ -19,6 +19,7 @@ use crate::results::{load, CellResults};
 use crate::spec::Cell;
 use crate::stats::{self, Aggregate, Interval};
 use crate::CampaignError;
+use orla_learner::records::Split;
 
 /// How the report computes its intervals.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
@@ -104,7 +105,7 @@ pub fn write_report(
     for (domain, cells) in &by_domain {
         let _ = writeln!(page, "## {domain}\n");
         let figure = figures_dir.join(format!("{domain}.svg"));
-        let instances = section_instances(domain, cells);
+        let instances = section_instances(domain, cells, Split::Test);
         let bands: Vec<Band> = cells.iter().map(|c| curve_band(c, &instances, options)).collect();
         std::fs::write(&figure, bands_svg(domain, &bands)).map_err(|source| CampaignError::Io {
             path: figure.clone(),
@@ -191,12 +192,13 @@ fn claims_table(page: &mut String, claims: &[Claim], cells: &BTreeMap<String, Ce
     let _ = writeln!(page);
 }
 
-/// The test instances a domain's section reports: every instance some cell of it was tested on,
-/// in the order first seen, keeping only the domain's own where it has any (a Diagonal-Balls cell
-/// is also tested on Column-Balls' instances; those belong to Column-Balls' section).
-fn section_instances(domain: &str, cells: &[&CellResults]) -> Vec<String> {
+/// The instances of one split a domain's section reports: every instance some cell of it was
+/// evaluated on, in the order first seen, keeping only the domain's own where it has any (a
+/// Diagonal-Balls cell is also tested on Column-Balls' instances; those belong to Column-Balls'
+/// section).
+fn section_instances(domain: &str, cells: &[&CellResults], split: Split) -> Vec<String> {
     let mut all: Vec<String> = Vec::new();
-    for i in cells.iter().flat_map(|c| c.test_instances()) {
+    for i in cells.iter().flat_map(|c| c.instances(split)) {
         if !all.contains(&i) {
             all.push(i);
         }
@@ -213,6 +215,25 @@ fn section_instances(domain: &str, cells: &[&CellResults]) -> Vec<String> {
     }
 }
 
+/// One row per cell, one column per instance: the final score's mean over seeds with its 95%
+/// interval and the number of seeds ("–" where the cell has no score for the instance).
+fn instance_table(page: &mut String, instances: &[String], cells: &[&CellResults], options: ReportOptions) {
+    let _ = writeln!(page, "| cell | {} |", instances.join(" | "));
+    let _ = writeln!(page, "|---|{}", "---|".repeat(instances.len()));
+    for c in cells {
+        let mut row = format!("| {} |", c.method());
+        for inst in instances {
+            let scores: Vec<f64> = c.jobs.iter().filter_map(|j| j.final_score(inst)).collect();
+            let cell = match stats::interval_estimate(&column(&scores), Aggregate::Mean, options.reps, options.seed) {
+                Ok(i) => format!(" {} ({}) |", fmt_interval(&i), scores.len()),
+                Err(_) => " – |".to_string(),
+            };
+            row.push_str(&cell);
+        }
+        let _ = writeln!(page, "{row}");
+    }
+}
+
 /// The per-instance table, the aggregate table and the probabilities of improvement of one domain.
 /// A cell's aggregate is over the section's instances it was tested on; two cells are compared on
 /// the instances they share.
@@ -222,7 +243,7 @@ fn domain_tables(
     cells: &[&CellResults],
     options: ReportOptions,
 ) -> Result<(), CampaignError> {
-    let instances = section_instances(domain, cells);
+    let instances = section_instances(domain, cells, Split::Test);
     let tested = |c: &CellResults| -> Vec<String> {
         let mine = c.test_instances();
         instances.iter().filter(|i| mine.contains(i)).cloned().collect()
@@ -231,19 +252,14 @@ fn domain_tables(
         page,
         "Final normalised score per test instance: mean over seeds [95% CI] (seeds).\n"
     );
-    let _ = writeln!(page, "| cell | {} |", instances.join(" | "));
-    let _ = writeln!(page, "|---|{}", "---|".repeat(instances.len()));
-    for c in cells {
-        let mut row = format!("| {} |", c.method());
-        for inst in &instances {
-            let scores: Vec<f64> = c.jobs.iter().filter_map(|j| j.final_score(inst)).collect();
-            let cell = match stats::interval_estimate(&column(&scores), Aggregate::Mean, options.reps, options.seed) {
-                Ok(i) => format!(" {} ({}) |", fmt_interval(&i), scores.len()),
-                Err(_) => " – |".to_string(),
-            };
-            row.push_str(&cell);
-        }
-        let _ = writeln!(page, "{row}");
+    instance_table(page, &instances, cells, options);
+    let trained_on = section_instances(domain, cells, Split::Train);
+    if !trained_on.is_empty() {
+        let _ = writeln!(
+            page,
+            "\nThe same on the training instances (the score a policy transfers from).\n"
+        );
+        instance_table(page, &trained_on, cells, options);
     }
     let _ = writeln!(
         page,
@@ -453,7 +469,7 @@ fn curve_band(cell: &CellResults, instances: &[String], options: ReportOptions) 
         for r in job
             .curve
             .iter()
-            .filter(|r| r.split == orla_learner::records::Split::Test && instances.contains(&r.env))
+            .filter(|r| r.split == Split::Test && instances.contains(&r.env))
         {
             if let Some(v) = r.normalised {
                 per_frames.entry(r.frames).or_default().push(v);
@@ -504,7 +520,7 @@ fn resumed_note(page: &mut String, cells: &BTreeMap<String, CellResults>) {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use orla_learner::records::{EvalRecord, Split};
+    use orla_learner::records::EvalRecord;
 
     fn record(frames: u64, env: &str, split: Split, normalised: f64) -> EvalRecord {
         EvalRecord {
@@ -589,12 +605,12 @@ mod tests {
         );
         let other = cell("diagonal-balls/h", &["diagonal-balls:balls=5"]);
         assert_eq!(
-            section_instances("diagonal-balls", &[&db, &other]),
+            section_instances("diagonal-balls", &[&db, &other], Split::Test),
             ["diagonal-balls:balls=4", "diagonal-balls:balls=5"]
         );
         let odd = cell("ablation/x", &["column-balls:balls=4,columns=random"]);
         assert_eq!(
-            section_instances("ablation", &[&odd]),
+            section_instances("ablation", &[&odd], Split::Test),
             ["column-balls:balls=4,columns=random"]
         );
     }
@@ -679,6 +695,14 @@ mod tests {
         let s = write_report(&root, "t", &claims, &planned, ReportOptions { reps: 500, seed: 1 }).unwrap();
         let page = std::fs::read_to_string(&s.page).unwrap();
         assert!(page.contains("| d/strong | 4 / 4 |"), "{page}");
+        let training = page
+            .split("The same on the training instances")
+            .nth(1)
+            .unwrap_or_default();
+        assert!(
+            training.contains("| cell | d:a=1 |") && training.contains("| few | 1.000 [1.000, 1.000] (2) |"),
+            "the training instance's own table: {page}"
+        );
         assert!(
             page.contains("after a stop") && page.contains("`d/strong` seed 1 (from 500 frames)."),
             "the one resumed job is named: {page}"

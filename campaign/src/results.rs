@@ -36,9 +36,14 @@ impl JobResults {
 
     /// The test instances of the final evaluation, in order.
     pub fn test_instances(&self) -> Vec<String> {
+        self.instances(Split::Test)
+    }
+
+    /// The final evaluation's instances of one split, in order.
+    pub fn instances(&self, split: Split) -> Vec<String> {
         self.last
             .iter()
-            .filter(|r| r.split == Split::Test)
+            .filter(|r| r.split == split)
             .map(|r| r.env.clone())
             .collect()
     }
@@ -75,11 +80,17 @@ impl CellResults {
 
     /// The test instances every job of the cell was evaluated on (the first job's order).
     pub fn test_instances(&self) -> Vec<String> {
+        self.instances(Split::Test)
+    }
+
+    /// The instances of one split that every job's final evaluation scored, in the first job's
+    /// order.
+    pub fn instances(&self, split: Split) -> Vec<String> {
         let Some(first) = self.jobs.first() else {
             return Vec::new();
         };
         first
-            .test_instances()
+            .instances(split)
             .into_iter()
             .filter(|i| self.jobs.iter().all(|j| j.final_score(i).is_some()))
             .collect()
