@@ -232,10 +232,27 @@ fn config_errors_name_the_field() {
 }
 
 /// The recorded output of `orla train --serial --set train.frames=20000 --threads 1` (the default
-/// config), from before the learner was restructured. Regenerate only when a change is *meant* to
-/// alter a serial run's numbers: `ORLA_BLESS=1 cargo test --test train golden`, then say why in
-/// the commit.
+/// config), from before the learner was restructured, one folder per matrix kernel
+/// ([`gemm_kernel`]). Regenerate only when a change is *meant* to alter a serial run's numbers:
+/// `ORLA_BLESS=1 cargo test --test train golden` on a machine of each kernel, then say why in the
+/// commit.
 const GOLDEN: &str = "tests/golden/serial-ggat-dqn-20k";
+
+/// The matrix-multiply kernel candle's `gemm` picks at run time: AVX-512 where the CPU has it,
+/// else FMA. The kernels sum in different orders, so the first updates differ in their last bits
+/// and a 20,000-frame run's numbers differ entirely; each kernel is deterministic on its own.
+fn gemm_kernel() -> &'static str {
+    #[cfg(target_arch = "x86_64")]
+    {
+        if std::arch::is_x86_feature_detected!("avx512f") {
+            return "avx512f";
+        }
+        if std::arch::is_x86_feature_detected!("fma") {
+            return "fma";
+        }
+    }
+    "other"
+}
 
 /// Fields that depend on the wall clock, or that runs written before them did not have.
 const NOT_COMPARED: [&str; 4] = ["time", "wall_s", "charts/fps", "charts/updates_per_s"];
@@ -270,7 +287,7 @@ fn golden_serial_run_writes_the_recorded_metrics_evaluations_and_weights() {
     ];
     ok(&orla(&args));
     let run = out.join("column-balls-ggat-dqn");
-    let golden = Path::new(env!("CARGO_MANIFEST_DIR")).join(GOLDEN);
+    let golden = Path::new(env!("CARGO_MANIFEST_DIR")).join(GOLDEN).join(gemm_kernel());
     let files = ["metrics.jsonl", "eval.jsonl", "baselines.json", "model.safetensors"];
     let produced = |f: &str| match f {
         "model.safetensors" => run.join("checkpoints/frames-20000").join(f),
@@ -282,6 +299,12 @@ fn golden_serial_run_writes_the_recorded_metrics_evaluations_and_weights() {
             std::fs::copy(produced(f), golden.join(f)).unwrap();
         }
     }
+    assert!(
+        golden.is_dir(),
+        "no recorded run for the `{}` matrix kernel in {}: record one with ORLA_BLESS=1 on such a machine",
+        gemm_kernel(),
+        golden.display()
+    );
     for f in ["metrics.jsonl", "eval.jsonl"] {
         let (want, got) = (lines(&golden.join(f)), lines(&produced(f)));
         assert_eq!(want.len(), got.len(), "{f}: number of lines");
