@@ -213,14 +213,16 @@ fn not_above_random(cell: &str, cells: &BTreeMap<String, CellResults>, reps: usi
     !matches!(check.verdict, Verdict::Reproduced | Verdict::NotMeasured)
 }
 
-/// A claim's verdict from its relations'.
+/// A claim's verdict from its relations': contradicted if one is, else not measured while one is, else
+/// reproduced when all are, else not distinguishable.
 pub fn claim_verdict(checks: &[RelationCheck]) -> Verdict {
     let all = |v: Verdict| checks.iter().all(|c| c.verdict == v);
     if checks.iter().any(|c| c.verdict == Verdict::Contradicted) {
         Verdict::Contradicted
     } else if !checks.is_empty() && all(Verdict::Reproduced) {
         Verdict::Reproduced
-    } else if all(Verdict::NotMeasured) {
+    } else if checks.iter().any(|c| c.verdict == Verdict::NotMeasured) {
+        // A claim is no more measured than its least measured relation.
         Verdict::NotMeasured
     } else {
         Verdict::NotSettled
@@ -338,7 +340,8 @@ mod tests {
         use Verdict::*;
         assert_eq!(check(&[Reproduced, Reproduced]), Reproduced);
         assert_eq!(check(&[Reproduced, Contradicted, NotMeasured]), Contradicted);
-        assert_eq!(check(&[Reproduced, NotMeasured]), NotSettled);
+        assert_eq!(check(&[Reproduced, NotMeasured]), NotMeasured);
+        assert_eq!(check(&[NotSettled, NotMeasured]), NotMeasured);
         assert_eq!(check(&[NotMeasured, NotMeasured]), NotMeasured);
         assert_eq!(check(&[NotSettled, Reproduced]), NotSettled);
     }

@@ -145,8 +145,9 @@ fn claims_table(page: &mut String, claims: &[Claim], cells: &BTreeMap<String, Ce
          Each claim of the paper as relations between cells, checked on the test instances both \
          cells share: `A > B` holds when the 95% interval of P(A > B) lies above 0.5, `A ≈ B` when \
          it contains 0.5 (`≫` is tested as `>`: the records cannot tell \"much better\" apart). \
-         A claim is reproduced when every relation holds and contradicted when one is; a relation \
-         with fewer than {MIN_SEEDS} finished seeds on either side is \"not measured\". An `A ≈ B` that \
+         A claim is reproduced when every relation holds, contradicted when one is, and not measured \
+         while one of its relations is; a relation with fewer than {MIN_SEEDS} finished seeds on \
+         either side is \"not measured\". An `A ≈ B` that \
          holds while neither cell is better than the domain's random policy is marked \"neither above \
          random\": the two are alike only in failing.\n"
     );
