@@ -80,6 +80,8 @@ pub enum JobOutcome {
     Finished(JobRecord),
     /// It failed (the message names the step and the log).
     Failed(String),
+    /// Another sweep holds its lock and is running it (the message names the lock); left to it.
+    Held(String),
 }
 
 /// What the sweep tells its caller as it goes.
@@ -123,9 +125,33 @@ pub fn sweep(
                 outcomes[i] = Some(JobOutcome::Skipped);
                 continue;
             }
+            let lock = match lock_job(
+                &campaign.runs_dir().join(&jobs[i].cell),
+                &format!("seed{}", jobs[i].seed),
+            ) {
+                Ok(Lock::Taken(file)) => file,
+                Ok(Lock::Held(message)) => {
+                    on(&SweepEvent::Ended(jobs[i].slug(), JobOutcome::Held(message.clone())));
+                    outcomes[i] = Some(JobOutcome::Held(message));
+                    continue;
+                }
+                Err(e) => {
+                    on(&SweepEvent::Ended(jobs[i].slug(), JobOutcome::Failed(e.clone())));
+                    outcomes[i] = Some(JobOutcome::Failed(e));
+                    continue;
+                }
+            };
+            if is_done(campaign, &jobs[i]) {
+                // Another sweep finished it between the first look and the lock.
+                on(&SweepEvent::Ended(jobs[i].slug(), JobOutcome::Skipped));
+                outcomes[i] = Some(JobOutcome::Skipped);
+                continue;
+            }
             on(&SweepEvent::Started(jobs[i].slug()));
             let (campaign, job, options, tx) = (campaign.clone(), jobs[i].clone(), options.clone(), tx.clone());
             std::thread::spawn(move || {
+                // Held until the job's records are written.
+                let _lock = lock;
                 let outcome = match run_job(&campaign, &job, &options, threads) {
                     Ok(r) => JobOutcome::Finished(r),
                     Err(e) => JobOutcome::Failed(e.to_string()),
@@ -173,8 +199,6 @@ fn run_job(campaign: &Campaign, job: &Job, options: &SweepOptions, threads: usiz
     set.push(format!("run.name={name}"));
     set.push(format!("run.out_dir={}", runs.display()));
     std::fs::create_dir_all(&runs).map_err(|e| fail(format!("{}: {e}", runs.display())))?;
-    // Held until the job's records are written.
-    let _lock = lock_job(&runs, &name).map_err(fail)?;
     let resume = resume_point(job, &set, &run_dir);
     if resume.is_none() && run_dir.exists() {
         // A job stopped before its results were written that cannot continue starts again.
@@ -273,9 +297,11 @@ fn run_job(campaign: &Campaign, job: &Job, options: &SweepOptions, threads: usiz
 /// An exclusive lock on the job `name` under `runs` (the file `<name>.lock` beside its run
 /// directory), held while a sweep runs it. A second sweep of the same campaign (another
 /// terminal, or one restarted while the first still runs) would otherwise train into the same
-/// run directory and mix two runs' files; it now fails that job with a message and goes on. The
-/// operating system releases the lock when its process ends, however it ends.
-fn lock_job(runs: &Path, name: &str) -> Result<std::fs::File, String> {
+/// run directory and mix two runs' files; it now leaves that job to the first
+/// ([`JobOutcome::Held`]) and goes on. The operating system releases the lock when its process
+/// ends, however it ends.
+fn lock_job(runs: &Path, name: &str) -> Result<Lock, String> {
+    std::fs::create_dir_all(runs).map_err(|e| format!("{}: {e}", runs.display()))?;
     let path = lock_path(runs, name);
     let file = std::fs::OpenOptions::new()
         .create(true)
@@ -284,13 +310,19 @@ fn lock_job(runs: &Path, name: &str) -> Result<std::fs::File, String> {
         .open(&path)
         .map_err(|e| format!("{}: {e}", path.display()))?;
     match file.try_lock() {
-        Ok(()) => Ok(file),
-        Err(std::fs::TryLockError::WouldBlock) => Err(format!(
+        Ok(()) => Ok(Lock::Taken(file)),
+        Err(std::fs::TryLockError::WouldBlock) => Ok(Lock::Held(format!(
             "another sweep is running this job (it holds {}); left to it",
             path.display()
-        )),
+        ))),
         Err(std::fs::TryLockError::Error(e)) => Err(format!("locking {}: {e}", path.display())),
     }
+}
+
+/// A job's lock: taken by this sweep (held while the file is open), or held by another.
+enum Lock {
+    Taken(std::fs::File),
+    Held(String),
 }
 
 /// The lock file of the job `name` under `runs`.
@@ -501,20 +533,25 @@ mod tests {
         let runs = std::env::temp_dir().join(format!("orla-sweep-lock-{}", std::process::id()));
         std::fs::create_dir_all(&runs).unwrap();
         assert!(!is_locked(&lock_path(&runs, "seed0")), "no lock file yet");
-        let held = lock_job(&runs, "seed0").unwrap();
+        let taken = |name: &str| matches!(lock_job(&runs, name), Ok(Lock::Taken(_)));
+        let Ok(Lock::Taken(held)) = lock_job(&runs, "seed0") else {
+            panic!("the first sweep takes the lock")
+        };
         assert!(is_locked(&lock_path(&runs, "seed0")));
-        let refused = lock_job(&runs, "seed0").unwrap_err();
+        let Ok(Lock::Held(refused)) = lock_job(&runs, "seed0") else {
+            panic!("a second sweep is refused")
+        };
         assert!(
             refused.contains("another sweep") && refused.contains("seed0.lock"),
             "{refused}"
         );
-        assert!(lock_job(&runs, "seed1").is_ok(), "another job's lock is its own");
+        assert!(taken("seed1"), "another job's lock is its own");
         drop(held);
         assert!(
             !is_locked(&lock_path(&runs, "seed0")),
             "released when its holder lets go"
         );
-        assert!(lock_job(&runs, "seed0").is_ok());
+        assert!(taken("seed0"));
         std::fs::remove_dir_all(&runs).ok();
     }
 }

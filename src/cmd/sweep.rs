@@ -74,6 +74,7 @@ pub fn run(a: SweepArgs) -> Result<()> {
             r.eval_s
         ),
         SweepEvent::Ended(job, JobOutcome::Failed(e)) => eprintln!("FAILED   {}: {e}", job.display()),
+        SweepEvent::Ended(job, JobOutcome::Held(e)) => eprintln!("held     {}: {e}", job.display()),
     })?;
     let failed = outcomes
         .iter()
