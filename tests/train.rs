@@ -531,6 +531,21 @@ seeds = [0]
         "the final evaluation is of the 600-frame checkpoint"
     );
 
+    // A job another sweep holds (its lock taken here, as that sweep would) is left to it: not
+    // trained, not a failure.
+    std::fs::remove_dir_all(out.join("results/column-balls/ggat-dqn/seed1")).unwrap();
+    let lock = std::fs::File::create(out.join("runs/column-balls/ggat-dqn/seed1.lock")).unwrap();
+    lock.try_lock().unwrap();
+    let o = orla(&["sweep", c]);
+    ok(&o);
+    let err = stderr(&o);
+    assert!(
+        err.contains("held     column-balls/ggat-dqn/seed1") && err.contains("seed1.lock") && !err.contains("started"),
+        "{err}"
+    );
+    assert!(!out.join("results/column-balls/ggat-dqn/seed1").exists());
+    drop(lock);
+
     // Part of a campaign: `--cell` keeps the named cells; a name it does not have is refused.
     let o = orla(&["sweep", c, "--list", "--cell", "column-balls/ggat-dqn-distributed"]);
     let listed = ok(&o);

@@ -120,31 +120,29 @@ pub fn sweep(
     loop {
         while running < options.jobs.max(1) {
             let Some(i) = pending.pop_front() else { break };
+            let mut end = |outcome: JobOutcome| {
+                on(&SweepEvent::Ended(jobs[i].slug(), outcome.clone()));
+                outcomes[i] = Some(outcome);
+            };
             if is_done(campaign, &jobs[i]) {
-                on(&SweepEvent::Ended(jobs[i].slug(), JobOutcome::Skipped));
-                outcomes[i] = Some(JobOutcome::Skipped);
+                end(JobOutcome::Skipped);
                 continue;
             }
-            let lock = match lock_job(
-                &campaign.runs_dir().join(&jobs[i].cell),
-                &format!("seed{}", jobs[i].seed),
-            ) {
+            let runs = campaign.runs_dir().join(&jobs[i].cell);
+            let lock = match lock_job(&runs, &format!("seed{}", jobs[i].seed)) {
                 Ok(Lock::Taken(file)) => file,
                 Ok(Lock::Held(message)) => {
-                    on(&SweepEvent::Ended(jobs[i].slug(), JobOutcome::Held(message.clone())));
-                    outcomes[i] = Some(JobOutcome::Held(message));
+                    end(JobOutcome::Held(message));
                     continue;
                 }
                 Err(e) => {
-                    on(&SweepEvent::Ended(jobs[i].slug(), JobOutcome::Failed(e.clone())));
-                    outcomes[i] = Some(JobOutcome::Failed(e));
+                    end(JobOutcome::Failed(e));
                     continue;
                 }
             };
             if is_done(campaign, &jobs[i]) {
                 // Another sweep finished it between the first look and the lock.
-                on(&SweepEvent::Ended(jobs[i].slug(), JobOutcome::Skipped));
-                outcomes[i] = Some(JobOutcome::Skipped);
+                end(JobOutcome::Skipped);
                 continue;
             }
             on(&SweepEvent::Started(jobs[i].slug()));
