@@ -382,6 +382,9 @@ fn with_per_actor_keys_an_actor_puts_experience_metrics_and_its_token_only_under
         let sub = learner
             .liveliness()
             .declare_subscriber(key)
+            // With history the router also sends the tokens it already holds, so a token that
+            // reaches the router before this subscriber's interest does is not missed.
+            .history(true)
             .callback(move |s| {
                 let _ = tx.send(s.key_expr().to_string());
             })
