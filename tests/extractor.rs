@@ -48,6 +48,14 @@ fn the_pipeline_runs_every_stage_then_skips_them_and_an_orla_policy_trains_on_it
             "column-balls:balls=5,columns=random"
         ]
     );
+    // The training instances' pooled pairs fit one type map, which scores every instance too.
+    assert!(!kept["train_type_mapping"].as_array().unwrap().is_empty(), "{kept}");
+    for split in ["train", "test"] {
+        for i in kept[split].as_array().unwrap() {
+            let a = &i["report"]["type_accuracy_train_map"];
+            assert!(a.as_f64().is_some_and(|a| (0.0..=1.0).contains(&a)), "{i}");
+        }
+    }
     // A second run finds every artefact and only evaluates.
     let again = orla(&tiny);
     let err = stderr(&again);
@@ -67,6 +75,40 @@ fn the_pipeline_runs_every_stage_then_skips_them_and_an_orla_policy_trains_on_it
     let v: serde_json::Value = serde_json::from_str(json.trim()).unwrap();
     assert_eq!(v["env"], "column-balls:balls=4");
     assert!(v["precision"].is_number() && v["frames"] == 50, "{v}");
+    assert!(v.get("type_accuracy_train_map").is_none(), "no training instances: {v}");
+    let evaluate_with_training = |n: &str| {
+        orla(&[
+            "extractor",
+            "evaluate",
+            "--model",
+            root.join("model").to_str().unwrap(),
+            "--env",
+            "column-balls:balls=2",
+            "--env",
+            "column-balls:balls=4",
+            "--frames",
+            "50",
+            "--train-instances",
+            n,
+            "--json",
+        ])
+    };
+    let lines = ok(&evaluate_with_training("1"));
+    let lines: Vec<serde_json::Value> = lines.lines().map(|l| serde_json::from_str(l).unwrap()).collect();
+    assert_eq!(lines.len(), 2);
+    // On the training instance itself its own map is the training map.
+    assert_eq!(
+        lines[0]["type_accuracy_train_map"], lines[0]["type_accuracy"],
+        "{}",
+        lines[0]
+    );
+    assert!(lines[1]["type_accuracy_train_map"].is_number(), "{}", lines[1]);
+    let refused = evaluate_with_training("3");
+    assert!(
+        !refused.status.success() && stderr(&refused).contains("train_instances"),
+        "{}",
+        stderr(&refused)
+    );
     let png = root.join("show.png");
     ok(&orla(&[
         "extractor",

@@ -352,29 +352,33 @@ fn extractor_section(page: &mut String, cells: &[&CellResults]) {
             page,
             "The extractor `{}`, read by {}: `orla extractor pipeline`'s evaluation against the gold \
              objects (used only to measure) on fresh random-play frames; a detection counts within {} px \
-             of a gold centre.\n",
+             of a gold centre. Type accuracy maps the clusters to gold types on each instance itself; \
+             with the training map, on the training instances (the map a policy trained there reads; \
+             n/a in evaluations recorded before it).\n",
             e.model,
             readers.join(", "),
             e.tolerance
         );
         let _ = writeln!(
             page,
-            "| instance | split | frames | precision | recall | centre error (px) | type accuracy | count accuracy |"
+            "| instance | split | frames | precision | recall | centre error (px) | type accuracy | \
+             type accuracy, training map | count accuracy |"
         );
-        let _ = writeln!(page, "|---|---|---|---|---|---|---|---|");
+        let _ = writeln!(page, "|---|---|---|---|---|---|---|---|---|");
         let opt = |v: Option<f64>, digits: usize| v.map_or("n/a".to_string(), |v| format!("{v:.digits$}"));
         for (split, instances) in [("train", &e.train), ("test", &e.test)] {
             for i in instances {
                 let r = &i.report;
                 let _ = writeln!(
                     page,
-                    "| {} | {split} | {} | {:.3} | {:.3} | {} | {} | {:.3} |",
+                    "| {} | {split} | {} | {:.3} | {:.3} | {} | {} | {} | {:.3} |",
                     i.env,
                     r.frames,
                     r.precision,
                     r.recall,
                     opt(r.mean_center_error_px, 2),
                     opt(r.type_accuracy, 3),
+                    opt(r.type_accuracy_train_map, 3),
                     r.count_accuracy
                 );
             }
@@ -653,6 +657,7 @@ mod tests {
             mean_center_error_px: Some(0.012),
             type_accuracy: None,
             type_mapping: vec![],
+            type_accuracy_train_map: None,
             count_accuracy: 0.9,
             by_type: vec![],
         };
@@ -665,8 +670,12 @@ mod tests {
             }],
             test: vec![orla_extractor::stages::EnvReport {
                 env: "d:a=4".into(),
-                report: report(0.875),
+                report: orla_extractor::metrics::Report {
+                    type_accuracy_train_map: Some(0.5),
+                    ..report(0.875)
+                },
             }],
+            train_type_mapping: vec![],
         };
         for seed in 0..4 {
             let path = root.join(format!("d/strong/seed{seed}")).join(crate::sweep::EXTRACTOR);
@@ -773,8 +782,8 @@ mod tests {
             "{page}"
         );
         assert!(
-            page.contains("| d:a=1 | train | 100 | 0.950 | 0.950 | 0.01 | n/a | 0.900 |")
-                && page.contains("| d:a=4 | test | 100 | 0.950 | 0.875 | 0.01 | n/a | 0.900 |"),
+            page.contains("| d:a=1 | train | 100 | 0.950 | 0.950 | 0.01 | n/a | n/a | 0.900 |")
+                && page.contains("| d:a=4 | test | 100 | 0.950 | 0.875 | 0.01 | n/a | 0.500 | 0.900 |"),
             "{page}"
         );
         let coverage = std::fs::read_to_string(&s.figures[1]).unwrap();

@@ -11,7 +11,10 @@
 //! Cluster ids are arbitrary, so type accuracy first maps clusters to gold types: with at most as
 //! many clusters as types, the one-to-one map maximising agreement over matched pairs (all
 //! injective maps are tried; there are few types); with more clusters than types, each cluster to
-//! its majority type. A matched prediction without a `type_id` never agrees.
+//! its majority type. A matched prediction without a `type_id` never agrees. That map is fit on the
+//! instance itself, so it says how well the clusters separate the gold types there; a policy reads
+//! the clusters through the map of its training instances, so [`TypePairs`] lets an evaluation fit
+//! the map there and score every instance with it (`type_accuracy_train_map`).
 
 use std::collections::BTreeMap;
 
@@ -49,6 +52,11 @@ pub struct Report {
     pub type_accuracy: Option<f64>,
     /// The cluster → gold type map used for `type_accuracy`, sorted by cluster.
     pub type_mapping: Vec<(u8, u8)>,
+    /// Type accuracy under the map fit on the evaluation's training instances instead of this
+    /// instance's own: what a policy trained there reads here. `None` when the evaluation had no
+    /// training instances or no matched prediction carries a type.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub type_accuracy_train_map: Option<f64>,
     /// Fraction of frames with as many predictions as gold objects.
     pub count_accuracy: f64,
     /// Recall per gold type, sorted by type: which objects a detector finds and which it misses
@@ -84,13 +92,15 @@ impl std::fmt::Display for Report {
         let opt = |v: Option<f64>, digits: usize| v.map_or("n/a".to_string(), |v| format!("{v:.digits$}"));
         write!(
             f,
-            "frames {} | precision {:.3} recall {:.3} | centre error {} px | type accuracy {} | count accuracy {:.3} \
+            "frames {} | precision {:.3} recall {:.3} | centre error {} px | type accuracy {}{} | count accuracy {:.3} \
              (predicted {}, gold {}, matched {})",
             self.frames,
             self.precision,
             self.recall,
             opt(self.mean_center_error_px, 2),
             opt(self.type_accuracy, 3),
+            self.type_accuracy_train_map
+                .map_or(String::new(), |a| format!(" (training map {a:.3})")),
             self.count_accuracy,
             self.predicted,
             self.gold,
@@ -200,9 +210,61 @@ fn map_types(counts: &BTreeMap<(u8, u8), usize>) -> Vec<(u8, u8)> {
         .collect()
 }
 
+/// The (cluster, gold type) of an evaluation's matched pairs: what a cluster → type map is fit on
+/// and scored against. Pairs of several instances add up with [`TypePairs::add`].
+#[derive(Debug, Clone, Default, PartialEq)]
+pub struct TypePairs {
+    /// Matched pairs per (cluster, gold type), those whose prediction carries a type.
+    counts: BTreeMap<(u8, u8), usize>,
+    /// Every matched pair, typed or not (an untyped one never agrees).
+    matched: usize,
+}
+
+impl TypePairs {
+    /// Add `other`'s pairs (e.g. another training instance's).
+    pub fn add(&mut self, other: &TypePairs) {
+        for (&k, &n) in &other.counts {
+            *self.counts.entry(k).or_insert(0) += n;
+        }
+        self.matched += other.matched;
+    }
+
+    /// The cluster → gold type map that agrees most with these pairs (the module doc's rule),
+    /// sorted by cluster; empty without typed pairs.
+    pub fn fit_map(&self) -> Vec<(u8, u8)> {
+        if self.counts.is_empty() {
+            Vec::new()
+        } else {
+            map_types(&self.counts)
+        }
+    }
+
+    /// The fraction of pairs whose cluster `map` sends to their gold type (a cluster the map does
+    /// not hold never agrees); `None` without typed pairs.
+    pub fn accuracy(&self, map: &[(u8, u8)]) -> Option<f64> {
+        if self.counts.is_empty() {
+            return None;
+        }
+        let map: BTreeMap<u8, u8> = map.iter().copied().collect();
+        let agree: usize = self
+            .counts
+            .iter()
+            .filter(|((c, t), _)| map.get(c) == Some(t))
+            .map(|(_, n)| n)
+            .sum();
+        Some(agree as f64 / self.matched as f64)
+    }
+}
+
 /// Evaluates `pred` against `gold`, frame by frame (both lists in the same frame order); only
 /// pairs whose centres are within `tol_px` can match. See the module doc.
 pub fn evaluate(pred: &[Vec<Detection>], gold: &[Vec<GoldObject>], tol_px: f32) -> Result<Report> {
+    evaluate_typed(pred, gold, tol_px).map(|(report, _)| report)
+}
+
+/// [`evaluate`], also returning the matched pairs' types, so that a type map fit elsewhere can
+/// score them ([`TypePairs::accuracy`]).
+pub fn evaluate_typed(pred: &[Vec<Detection>], gold: &[Vec<GoldObject>], tol_px: f32) -> Result<(Report, TypePairs)> {
     if pred.len() != gold.len() {
         return Err(ExtractorError::invalid(
             "pred",
@@ -217,7 +279,7 @@ pub fn evaluate(pred: &[Vec<Detection>], gold: &[Vec<GoldObject>], tol_px: f32) 
     }
     let (mut predicted, mut n_gold, mut matched, mut count_ok) = (0, 0, 0, 0);
     let mut err_sum = 0f64;
-    let mut pairs_typed: Vec<(Option<u8>, u8)> = Vec::new();
+    let mut pairs = TypePairs::default();
     let mut per_type: BTreeMap<u8, TypeRecall> = BTreeMap::new();
     for (p, g) in pred.iter().zip(gold) {
         predicted += p.len();
@@ -236,31 +298,19 @@ pub fn evaluate(pred: &[Vec<Detection>], gold: &[Vec<GoldObject>], tol_px: f32) 
         for (i, j, d) in match_frame(p, g, tol_px) {
             matched += 1;
             err_sum += d as f64;
-            pairs_typed.push((p[i].type_id, g[j].type_id));
+            pairs.matched += 1;
+            if let Some(c) = p[i].type_id {
+                *pairs.counts.entry((c, g[j].type_id)).or_insert(0) += 1;
+            }
             if let Some(t) = per_type.get_mut(&g[j].type_id) {
                 t.matched += 1;
             }
         }
     }
-    let mut counts: BTreeMap<(u8, u8), usize> = BTreeMap::new();
-    for &(c, t) in &pairs_typed {
-        if let Some(c) = c {
-            *counts.entry((c, t)).or_insert(0) += 1;
-        }
-    }
-    let (type_accuracy, type_mapping) = if counts.is_empty() {
-        (None, Vec::new())
-    } else {
-        let mapping = map_types(&counts);
-        let map: BTreeMap<u8, u8> = mapping.iter().copied().collect();
-        let agree = pairs_typed
-            .iter()
-            .filter(|(c, t)| c.and_then(|c| map.get(&c)) == Some(t))
-            .count();
-        (Some(agree as f64 / pairs_typed.len() as f64), mapping)
-    };
+    let type_mapping = pairs.fit_map();
+    let type_accuracy = pairs.accuracy(&type_mapping);
     let ratio = |a: usize, b: usize| if b == 0 { 1.0 } else { a as f64 / b as f64 };
-    Ok(Report {
+    let report = Report {
         frames: pred.len(),
         predicted,
         gold: n_gold,
@@ -270,9 +320,11 @@ pub fn evaluate(pred: &[Vec<Detection>], gold: &[Vec<GoldObject>], tol_px: f32) 
         mean_center_error_px: (matched > 0).then(|| err_sum / matched as f64),
         type_accuracy,
         type_mapping,
+        type_accuracy_train_map: None,
         by_type: per_type.into_values().collect(),
         count_accuracy: ratio(count_ok, pred.len()),
-    })
+    };
+    Ok((report, pairs))
 }
 
 #[cfg(test)]
@@ -385,6 +437,37 @@ mod tests {
         let r = evaluate(&pred, &golds, 1.0).unwrap();
         assert_eq!(r.type_mapping, vec![(0, 1), (1, 0), (2, 1)]);
         assert_eq!(r.type_accuracy, Some(0.75)); // the untyped prediction counts as wrong
+    }
+
+    #[test]
+    fn a_map_fit_on_training_pairs_scores_a_test_instance_the_policy_s_way() {
+        let c = |i: f32| [10.0 * i + 5.0, 5.0];
+        // Training instance: cluster 0 is type 0, cluster 1 is type 1.
+        let train_pred = vec![vec![det(c(0.0), Some(0)), det(c(1.0), Some(1)), det(c(2.0), Some(1))]];
+        let train_gold = vec![vec![gold(c(0.0), 0), gold(c(1.0), 1), gold(c(2.0), 1)]];
+        // Test instance (e.g. recoloured): every object falls into cluster 0, and an untyped one.
+        let test_pred = vec![vec![det(c(0.0), Some(0)), det(c(1.0), Some(0)), det(c(2.0), None)]];
+        let test_gold = vec![vec![gold(c(0.0), 1), gold(c(1.0), 1), gold(c(2.0), 1)]];
+        let (_, train) = evaluate_typed(&train_pred, &train_gold, 1.0).unwrap();
+        let map = train.fit_map();
+        assert_eq!(map, vec![(0, 0), (1, 1)]);
+        let (own, test) = evaluate_typed(&test_pred, &test_gold, 1.0).unwrap();
+        // Its own map sends cluster 0 to type 1: 2 of 3 agree; the training map: none.
+        assert_eq!(own.type_mapping, vec![(0, 1)]);
+        assert!((own.type_accuracy.unwrap() - 2.0 / 3.0).abs() < 1e-12);
+        assert_eq!(test.accuracy(&map), Some(0.0));
+        // A cluster the map does not hold never agrees; pooled pairs add up (3 + 0 of 6 agree).
+        assert_eq!(test.accuracy(&[]), Some(0.0));
+        let mut pooled = train.clone();
+        pooled.add(&test);
+        assert_eq!(pooled.accuracy(&map), Some(0.5));
+        assert_eq!(TypePairs::default().accuracy(&map), None);
+        let line = Report {
+            type_accuracy_train_map: test.accuracy(&map),
+            ..own
+        }
+        .to_string();
+        assert!(line.contains("type accuracy 0.667 (training map 0.000)"), "{line}");
     }
 
     #[test]

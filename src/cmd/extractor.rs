@@ -259,6 +259,10 @@ pub struct EvaluateArgs {
     /// A detection counts when its centre is within this many pixels of a gold centre.
     #[arg(long, default_value_t = 2.0)]
     tolerance: f32,
+    /// The first N `--env` are training instances: the cluster → type map fit on them scores
+    /// every instance too (`type_accuracy_train_map`, what a policy trained there reads).
+    #[arg(long, default_value_t = 0)]
+    train_instances: usize,
     /// One JSON object a line.
     #[arg(long)]
     json: bool,
@@ -410,6 +414,7 @@ pub fn run(command: ExtractorCommand) -> Result<()> {
             let stage = stages::EvaluateStage {
                 model: a.model,
                 envs: a.env,
+                train_instances: a.train_instances,
                 episodes: a.episodes,
                 frames: a.frames,
                 tolerance: a.tolerance,

@@ -11,7 +11,7 @@ use orla_envs::EnvSpec;
 
 use super::StageProgress;
 use crate::dataset::{collect_frames, FrameSet};
-use crate::metrics::{self, Report};
+use crate::metrics::{self, Report, TypePairs};
 use crate::model::Model;
 use crate::ExtractorError;
 
@@ -25,6 +25,9 @@ pub struct EvaluateStage {
     pub model: PathBuf,
     /// Instances to measure on, as spec strings.
     pub envs: Vec<String>,
+    /// The first this many of `envs` are training instances: their matched pairs fit one
+    /// cluster → type map that scores every instance (`type_accuracy_train_map`). 0: none.
+    pub train_instances: usize,
     /// Random-policy episodes per instance (seeds unseen by collection).
     pub episodes: u32,
     /// At most this many frames per instance.
@@ -39,6 +42,7 @@ impl Default for EvaluateStage {
         Self {
             model: PathBuf::new(),
             envs: Vec::new(),
+            train_instances: 0,
             episodes: 10,
             frames: 2000,
             tolerance: 2.0,
@@ -70,6 +74,10 @@ pub struct Evaluation {
     pub train: Vec<EnvReport>,
     /// The figures on its test instances.
     pub test: Vec<EnvReport>,
+    /// The cluster → gold type map fit on the training instances' matched pairs, which scores
+    /// `type_accuracy_train_map` (absent from records written before it).
+    #[serde(default)]
+    pub train_type_mapping: Vec<(u8, u8)>,
 }
 
 impl Evaluation {
@@ -95,12 +103,29 @@ pub fn eval_frames(spec: &str, episodes: u32, frames: usize) -> Result<FrameSet,
     collect_frames(&spec, episodes, frames, EVAL_SEED)
 }
 
+/// What [`evaluate`] measured: one report per instance, in `envs` order, and the training map.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Measured {
+    /// One report per instance.
+    pub reports: Vec<EnvReport>,
+    /// The cluster → gold type map fit on the training instances (empty without them).
+    pub train_type_mapping: Vec<(u8, u8)>,
+}
+
 /// Measure the extractor in `stage.model` on each instance, reporting
-/// [`StageProgress::Evaluating`] and then one [`StageProgress::Evaluated`] per instance.
-pub fn evaluate(
-    stage: &EvaluateStage,
-    on: &mut dyn FnMut(StageProgress<'_>),
-) -> Result<Vec<EnvReport>, ExtractorError> {
+/// [`StageProgress::Evaluating`] and then one [`StageProgress::Evaluated`] per instance (the
+/// training instances' once all of them are measured, as their pooled pairs fit the map).
+pub fn evaluate(stage: &EvaluateStage, on: &mut dyn FnMut(StageProgress<'_>)) -> Result<Measured, ExtractorError> {
+    if stage.train_instances > stage.envs.len() {
+        return Err(ExtractorError::invalid(
+            "train_instances",
+            format!(
+                "{} training instances of {} instances",
+                stage.train_instances,
+                stage.envs.len()
+            ),
+        ));
+    }
     let model = Model::load(&stage.model)?;
     on(StageProgress::Evaluating {
         kind: model.kind(),
@@ -108,17 +133,38 @@ pub fn evaluate(
         tolerance: stage.tolerance,
     });
     let mut reports = Vec::new();
-    for spec in &stage.envs {
+    let mut train_pairs = TypePairs::default();
+    let mut train_map = Vec::new();
+    for (i, spec) in stage.envs.iter().enumerate() {
         let set = eval_frames(spec, stage.episodes, stage.frames)?;
         let pred = model.detect(&set)?;
-        let report = EnvReport {
-            env: spec.clone(),
-            report: metrics::evaluate(&pred, &set.gold, stage.tolerance)?,
-        };
-        on(StageProgress::Evaluated(&report));
-        reports.push(report);
+        let (report, pairs) = metrics::evaluate_typed(&pred, &set.gold, stage.tolerance)?;
+        reports.push((
+            EnvReport {
+                env: spec.clone(),
+                report,
+            },
+            pairs,
+        ));
+        if i < stage.train_instances {
+            train_pairs.add(&reports[i].1);
+            if i + 1 < stage.train_instances {
+                continue;
+            }
+            train_map = train_pairs.fit_map();
+        }
+        let first_unsent = if i < stage.train_instances { 0 } else { i };
+        for (report, pairs) in &mut reports[first_unsent..] {
+            if stage.train_instances > 0 {
+                report.report.type_accuracy_train_map = pairs.accuracy(&train_map);
+            }
+            on(StageProgress::Evaluated(report));
+        }
     }
-    Ok(reports)
+    Ok(Measured {
+        reports: reports.into_iter().map(|(r, _)| r).collect(),
+        train_type_mapping: train_map,
+    })
 }
 
 #[cfg(test)]
@@ -137,6 +183,7 @@ mod tests {
             mean_center_error_px: Some(0.5),
             type_accuracy: None,
             type_mapping: vec![(0, 1), (1, 0)],
+            type_accuracy_train_map: Some(0.25),
             count_accuracy: 0.5,
             by_type: vec![crate::metrics::TypeRecall {
                 gold_type: 0,
@@ -153,6 +200,7 @@ mod tests {
             tolerance: 2.0,
             train: vec![instance("d:a=1")],
             test: vec![instance("d:a=4"), instance("d:a=5")],
+            train_type_mapping: vec![(0, 1), (1, 0)],
         };
         let dir = std::env::temp_dir().join(format!("orla-evaluation-{}", std::process::id()));
         std::fs::create_dir_all(&dir).unwrap();

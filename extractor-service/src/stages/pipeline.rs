@@ -126,18 +126,20 @@ pub fn pipeline(
     let evaluate_stage = EvaluateStage {
         model: layout.model(),
         envs,
+        train_instances: suite.train().len(),
         ..Default::default()
     };
-    let reports = evaluate(&evaluate_stage, on)?;
-    let (train, test) = reports.split_at(suite.train().len().min(reports.len()));
+    let measured = evaluate(&evaluate_stage, on)?;
+    let (train, test) = measured.reports.split_at(suite.train().len());
     Evaluation {
         model: layout.model().display().to_string(),
         tolerance: evaluate_stage.tolerance,
         train: train.to_vec(),
         test: test.to_vec(),
+        train_type_mapping: measured.train_type_mapping,
     }
     .write(&layout.model())?;
-    Ok(reports)
+    Ok(measured.reports)
 }
 
 /// Whether `path` exists; if so, report that `stage` is skipped.
