@@ -20,6 +20,8 @@ into what an orla instance is, with the wrappers people know from Stable-Baselin
 Sticky actions are the emulator's own (ALE's ``repeat_action_probability``).
 """
 
+import random
+
 import numpy as np
 
 
@@ -109,6 +111,10 @@ class OcAtariSource:
         )
 
     def reset(self, seed):
+        # HackAtari's modifications draw from Python's global `random` (Tennis' wind, Freeway's
+        # random cars), which nothing else seeds: seeding it from the episode's seed makes a
+        # variant's episode as repeatable as the game's.
+        random.seed(int(seed))
         frame, _ = self.env.reset(seed=int(seed) % (2**31))
         return frame
 

@@ -84,6 +84,20 @@ def test_a_hackatari_modification_changes_the_game():
     assert enemy_ys(plain) != enemy_ys(lazy)
 
 
+def test_a_modification_that_draws_random_numbers_repeats_with_the_seed():
+    # Tennis' wind moves the ball by a coin flip from Python's `random` on every frame.
+    actions = [int(a) for a in np.random.default_rng(0).integers(0, 18, size=300)]
+
+    def frames(spec, seed):
+        env = build(spec)
+        env.reset(seed)
+        return [env.step(a)[0].tobytes() for a in actions]
+
+    windy = frames("hackatari:Tennis,modifs=wind_effect", 5)
+    assert frames("hackatari:Tennis,modifs=wind_effect", 5) == windy
+    assert frames("ocatari:Tennis", 5) != windy, "the wind changes the game"
+
+
 def test_freeway_declares_its_agent():
     env = build("ocatari:Freeway")
     assert env.source.type_names == ["Chicken", "Car"] and env.source.agent_type == 0
