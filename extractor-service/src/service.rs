@@ -586,10 +586,10 @@ mod tests {
         // No replica: the client waits (no empty answer) until a replica comes back.
         let waiter = {
             let (mut client, set) = (client.clone(), set.clone());
-            std::thread::spawn(move || {
-                let t0 = Instant::now();
-                (client.detect_waiting(&set).map(|d| d.len()), t0.elapsed())
-            })
+            // Timed from before the spawn: the replica below starts 2.5 s after this at the
+            // earliest, however late the thread starts, so the wait cannot measure less.
+            let t0 = Instant::now();
+            std::thread::spawn(move || (client.detect_waiting(&set).map(|d| d.len()), t0.elapsed()))
         };
         std::thread::sleep(Duration::from_millis(2500));
         assert!(!waiter.is_finished(), "with no replica the client waits");
