@@ -132,37 +132,37 @@ pub fn evaluate(stage: &EvaluateStage, on: &mut dyn FnMut(StageProgress<'_>)) ->
         model: &stage.model,
         tolerance: stage.tolerance,
     });
-    let mut reports = Vec::new();
-    let mut train_pairs = TypePairs::default();
-    let mut train_map = Vec::new();
-    for (i, spec) in stage.envs.iter().enumerate() {
+    let measure = |spec: &String| -> Result<(EnvReport, TypePairs), ExtractorError> {
         let set = eval_frames(spec, stage.episodes, stage.frames)?;
         let pred = model.detect(&set)?;
         let (report, pairs) = metrics::evaluate_typed(&pred, &set.gold, stage.tolerance)?;
-        reports.push((
+        Ok((
             EnvReport {
                 env: spec.clone(),
                 report,
             },
             pairs,
-        ));
-        if i < stage.train_instances {
-            train_pairs.add(&reports[i].1);
-            if i + 1 < stage.train_instances {
-                continue;
-            }
-            train_map = train_pairs.fit_map();
+        ))
+    };
+    let (train_specs, test_specs) = stage.envs.split_at(stage.train_instances);
+    // The training instances first: their pooled pairs fit the map every instance is scored with.
+    let train = train_specs.iter().map(measure).collect::<Result<Vec<_>, _>>()?;
+    let mut pooled = TypePairs::default();
+    for (_, pairs) in &train {
+        pooled.add(pairs);
+    }
+    let train_map = pooled.fit_map();
+    let mut reports = Vec::new();
+    for measured in train.into_iter().map(Ok).chain(test_specs.iter().map(measure)) {
+        let (mut report, pairs) = measured?;
+        if stage.train_instances > 0 {
+            report.report.type_accuracy_train_map = pairs.accuracy(&train_map);
         }
-        let first_unsent = if i < stage.train_instances { 0 } else { i };
-        for (report, pairs) in &mut reports[first_unsent..] {
-            if stage.train_instances > 0 {
-                report.report.type_accuracy_train_map = pairs.accuracy(&train_map);
-            }
-            on(StageProgress::Evaluated(report));
-        }
+        on(StageProgress::Evaluated(&report));
+        reports.push(report);
     }
     Ok(Measured {
-        reports: reports.into_iter().map(|(r, _)| r).collect(),
+        reports,
         train_type_mapping: train_map,
     })
 }
