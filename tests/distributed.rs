@@ -294,10 +294,23 @@ fn learner_and_three_actor_processes_train_and_evaluate() {
     );
     assert!(versions.last() > versions.first(), "versions increase: {versions:?}");
     let last = m.last().unwrap();
-    for b in ["balls=1", "balls=2", "balls=3"] {
-        let len = last[format!("buffer/len/column-balls:{b}")].as_u64().unwrap();
-        assert!(len > 1000, "instance {b}'s buffer fills: {len}");
-    }
+    // Every actor's experience reaches its own instance's buffer. How the frames split between
+    // the actors depends on how soon each process started (an actor started late on a loaded
+    // machine contributed 574 of 6,000), so each share is bounded loosely and the sum tightly.
+    let lens: Vec<u64> = ["balls=1", "balls=2", "balls=3"]
+        .iter()
+        .map(|b| last[format!("buffer/len/column-balls:{b}")].as_u64().unwrap())
+        .collect();
+    assert!(
+        lens.iter().all(|&len| len >= 100),
+        "every instance's buffer fills: {lens:?}"
+    );
+    let stored: u64 = lens.iter().sum();
+    let counted = last_u64(&m, "frames");
+    assert!(
+        stored <= counted && stored + 3 * 64 >= counted,
+        "the buffers hold the frames counted: {lens:?} vs {counted}"
+    );
     assert_eq!(last["net/garbage"], 0);
     assert_eq!(last["net/rejected"], 0);
     // The replay ratio held: one update per 4 frames after learning starts, whatever the actors did.
