@@ -298,3 +298,58 @@ fn bad_extractor_input_is_named() {
     assert!(!o.status.success() && err.contains("dataset.json"), "{err}");
     let _ = std::fs::remove_dir_all(&dir);
 }
+
+#[test]
+fn bench_pipeline_times_every_stage_of_a_fresh_pipeline_and_refuses_an_existing_root() {
+    let root = scratch("bench-pipeline").join("nav");
+    let r = root.to_str().unwrap();
+    let args = [
+        "bench",
+        "pipeline",
+        "--json",
+        "--domain",
+        "navigation",
+        "--expert-steps",
+        "3",
+        "--detector-steps",
+        "3",
+        "--channels",
+        "4,8,8,8",
+        "--root",
+        r,
+    ];
+    let rows: Vec<serde_json::Value> = ok(&orla(&args))
+        .lines()
+        .map(|l| serde_json::from_str(l).unwrap())
+        .collect();
+    let value = |name: &str| {
+        rows.iter()
+            .find(|row| row["bench"] == format!("pipeline/navigation/{name}"))
+            .and_then(|row| row["value"].as_f64())
+            .unwrap_or_else(|| panic!("no {name} in {rows:?}"))
+    };
+    let stages = ["collect", "experts", "labels", "detector", "types", "agent", "evaluate"];
+    let summed: f64 = stages.iter().map(|s| value(s)).sum();
+    assert!(
+        stages.iter().all(|s| value(s) >= 0.0) && value("experts") > 0.0,
+        "{rows:?}"
+    );
+    let total = value("total");
+    assert!(
+        summed <= total + 1e-6 && summed >= 0.9 * total,
+        "stages {summed} s of {total} s"
+    );
+    // Both test instances of the suite are measured (the numbers depend on 3 steps of training).
+    for env in ["navigation:goal=near", "navigation:goal=any"] {
+        let recall = value(&format!("{env}/recall"));
+        assert!((0.0..=1.0).contains(&recall), "{rows:?}");
+    }
+    assert!(root.join("model/evaluation.json").exists());
+    let again = orla(&args);
+    assert!(!again.status.success());
+    assert!(
+        stderr(&again).contains("exists") && stderr(&again).contains("--root"),
+        "{}",
+        stderr(&again)
+    );
+}

@@ -92,7 +92,8 @@ impl DomainArgs {
     }
 }
 
-fn domain_named(name: &str) -> Result<Domain> {
+/// The built-in domain called `name`, or an error listing the known ones.
+pub(crate) fn domain_named(name: &str) -> Result<Domain> {
     Domain::from_name(name).filter(|d| !d.is_external()).with_context(|| {
         let known: Vec<&str> = Domain::ALL.iter().map(|d| d.name()).collect();
         format!(
@@ -305,7 +306,7 @@ pub struct ShowArgs {
     scale: u32,
 }
 
-fn parse_channels(text: &str) -> Result<[usize; 4], String> {
+pub(crate) fn parse_channels(text: &str) -> Result<[usize; 4], String> {
     let v: Vec<usize> = text
         .split(',')
         .map(|s| s.trim().parse::<usize>().map_err(|e| format!("`{s}`: {e}")))

@@ -12,6 +12,7 @@ use orla_envs::Frame;
 
 mod extractor;
 mod learner;
+mod pipeline;
 mod report;
 mod scale;
 mod training;
@@ -140,6 +141,29 @@ pub enum BenchCommand {
         #[arg(long, default_value_t = 40_000)]
         training_frames: u64,
     },
+    /// One domain's whole extractor pipeline into a fresh directory, each stage's seconds and the
+    /// evaluate figures, at the paper campaign's step budgets. Minutes: quiet the machine first.
+    Pipeline {
+        /// One JSON object a line.
+        #[arg(long)]
+        json: bool,
+        /// The domain (see `orla envs list`).
+        #[arg(long, default_value = "column-balls")]
+        domain: String,
+        /// Steps of each expert. Default: the campaign's budget for the domain (840; Navigation
+        /// 800; Pizza 1,600).
+        #[arg(long)]
+        expert_steps: Option<u64>,
+        /// Steps of the detector.
+        #[arg(long, default_value_t = 4_000)]
+        detector_steps: usize,
+        /// Channels of the experts' four down blocks.
+        #[arg(long, default_value = "32,64,128,256", value_parser = super::extractor::parse_channels)]
+        channels: [usize; 4],
+        /// Where the pipeline writes (must not exist). Default: runs/bench/pipeline/<domain>.
+        #[arg(long)]
+        root: Option<std::path::PathBuf>,
+    },
     /// One thread count of `bench learner`, in its own process (used by `bench learner`).
     #[command(hide = true)]
     LearnerChild {
@@ -217,6 +241,23 @@ pub fn run(cmd: BenchCommand) -> Result<()> {
                     frames: training_frames,
                     config: "configs/column-balls/ggat-dqn.toml",
                 }),
+            },
+        ),
+        BenchCommand::Pipeline {
+            json,
+            domain,
+            expert_steps,
+            detector_steps,
+            channels,
+            root,
+        } => pipeline::run(
+            &Report::new(json),
+            &pipeline::PipelineBench {
+                domain: super::extractor::domain_named(&domain)?,
+                expert_steps,
+                detector_steps,
+                channels,
+                root: root.as_deref(),
             },
         ),
         BenchCommand::LearnerChild { threads, seconds } => learner::measure_here(&Report::new(true), threads, seconds),
