@@ -21,6 +21,13 @@ use crate::ExtractorError;
 /// The smallest R² margin over the shuffled control that names a type the agent.
 pub const MIN_MARGIN: f64 = 0.2;
 
+/// The share of each type's moves, the largest, left out of its fit. A detection the mutual match
+/// still pairs with another object (the agent missed in one frame, a false detection of its type
+/// nearby) jumps, and a few jumps swamp the variance: on Freeway 30 jumps of more than 6 px in
+/// 2,592 chicken-cluster moves (1.2%) took its R² from 0.69 (the moves on the gold chicken; gold
+/// itself 0.70) to 0.04. The fit and its shuffled control leave out the same moves.
+pub const JUMP_SHARE: f64 = 0.02;
+
 /// One step of random play: what the finder saw before and after, and the action between.
 #[derive(Debug, Clone, PartialEq)]
 pub struct PlayStep {
@@ -85,6 +92,9 @@ pub fn fit_agent(steps: &[PlayStep], num_actions: usize, seed: u64) -> Result<Ag
         for (type_id, d) in displacements(s) {
             by_type.entry(type_id).or_default().push((d, s.action_key(num_actions)));
         }
+    }
+    for samples in by_type.values_mut() {
+        drop_largest_moves(samples, JUMP_SHARE);
     }
     let types: Vec<TypeFit> = by_type
         .iter()
@@ -153,6 +163,21 @@ fn displacements(s: &PlayStep) -> Vec<(u8, [f32; 2])> {
                 .then(|| (t, [next.center[0] - b.center[0], next.center[1] - b.center[1]]))
         })
         .collect()
+}
+
+/// Leave out the `share` of `samples` with the largest moves (rounded down, so that a type with
+/// few samples keeps them all; ties go by order), keeping the order of the rest.
+fn drop_largest_moves(samples: &mut Vec<([f32; 2], usize)>, share: f64) {
+    let drop = (samples.len() as f64 * share) as usize;
+    let size = |d: [f32; 2]| d[0] * d[0] + d[1] * d[1];
+    let mut largest_first: Vec<usize> = (0..samples.len()).collect();
+    largest_first.sort_by(|&a, &b| size(samples[b].0).total_cmp(&size(samples[a].0)));
+    let mut keep = vec![true; samples.len()];
+    for &i in &largest_first[..drop] {
+        keep[i] = false;
+    }
+    let mut kept = keep.into_iter();
+    samples.retain(|_| kept.next().unwrap_or(true));
 }
 
 fn dist2(a: [f32; 2], b: [f32; 2]) -> f32 {
@@ -286,6 +311,34 @@ mod tests {
         );
         let e = fit_agent(&[], actions, 7).unwrap_err().to_string();
         assert!(e.contains("no object was matched"), "{e}");
+    }
+
+    #[test]
+    fn a_few_jumps_do_not_hide_an_agent_and_are_the_moves_left_out() {
+        // 1,000 moves of an agent stepping ±1 px by its action, 12 of them (1.2%) replaced by
+        // jumps across the frame, as a missed agent matched to a false detection makes.
+        let mut samples: Vec<([f32; 2], usize)> = (0..1000)
+            .map(|i| {
+                let key = i % 3;
+                ([0.0, key as f32 - 1.0], key)
+            })
+            .collect();
+        for i in 0..12 {
+            samples[i * 80 + 7].0 = [if i % 2 == 0 { 60.0 } else { -55.0 }, 30.0];
+        }
+        assert!(
+            explained(&samples, 3) < 0.05,
+            "jumps swamp the fit: {}",
+            explained(&samples, 3)
+        );
+        let mut kept = samples.clone();
+        drop_largest_moves(&mut kept, JUMP_SHARE);
+        assert_eq!(kept.len(), 980);
+        assert!(kept.iter().all(|(d, _)| d[0] == 0.0), "every jump is left out");
+        assert!(explained(&kept, 3) > 0.99, "{}", explained(&kept, 3));
+        let mut few = samples[..40].to_vec();
+        drop_largest_moves(&mut few, JUMP_SHARE);
+        assert_eq!(few.len(), 40, "under 50 samples none is left out");
     }
 
     #[test]
