@@ -153,6 +153,7 @@ fn bad_values_are_refused_before_any_process_starts() {
         ("ocatari:Pong,episodic_life=yes", "episodic_life"),
         ("hackatari:Pong,modifs=lazy_enemy+", "modifs"),
         ("hackatari:Pong,modifs=a;rm", "modifs"),
+        ("ocatari:Pong,hide=Enemy+", "hide"),
         ("gym:ALE/Pong-v5,width=100", "width"),
     ] {
         let e = ExternalEnv::start_with(&EnvSpec::parse(spec).unwrap(), &launch)

@@ -80,10 +80,11 @@ class OcAtariSource:
 
     A bare game name means its ALE v5 environment (``Pong``: ``ALE/Pong-v5``; OCAtari alone would
     take the older ``Pong-v4``); orla's preprocessing replaces v5's frame skip, and its sticky
-    actions are ``sticky``.
+    actions are ``sticky``. Objects of the categories in ``hidden`` are left out of the gold list
+    (the frames keep them), so that an evaluation can ask which objects a policy reads.
     """
 
-    def __init__(self, game, sticky, modifs=None):
+    def __init__(self, game, sticky, modifs=None, hidden=()):
         from ocatari.ram.extract_ram_info import get_max_objects
 
         if "/" not in game and "-v" not in game:
@@ -109,6 +110,13 @@ class OcAtariSource:
         self.agent_type = next(
             (self.type_names.index(c) for c in AGENT_CATEGORIES if c in self.type_names), None
         )
+        unknown = [c for c in hidden if c not in self.type_names]
+        if unknown:
+            raise ValueError(
+                "hide=%s: %s lists no %s (its categories: %s)"
+                % ("+".join(hidden), self.env.game_name, ", ".join(unknown), ", ".join(self.type_names))
+            )
+        self.hidden = set(hidden)
 
     def reset(self, seed):
         # HackAtari's modifications draw from Python's global `random` (Tennis' wind, Freeway's
@@ -126,7 +134,7 @@ class OcAtariSource:
         """(type, x, y, w, h) of every visible object OCAtari lists, in source pixels."""
         out = []
         for o in self.env.objects:
-            if o.category not in self.type_names or not getattr(o, "visible", True):
+            if o.category not in self.type_names or o.category in self.hidden or not getattr(o, "visible", True):
                 continue
             (x, y), (w, h) = o.xy, o.wh
             if w <= 0 or h <= 0:

@@ -29,6 +29,7 @@ DEFAULTS = {
         "sticky": "0.25",
         "episodic_life": "0",
         "max_steps": "27000",
+        "hide": "",
     },
 }
 DEFAULTS["hackatari"] = dict(DEFAULTS["ocatari"], modifs="")
@@ -60,7 +61,8 @@ def build(text):
         modifs = None
         if family == "hackatari":
             modifs = [m for m in p["modifs"].split("+") if m]
-        source = OcAtariSource(env_id, float(p["sticky"]), modifs)
+        hidden = [c for c in p["hide"].split("+") if c]
+        source = OcAtariSource(env_id, float(p["sticky"]), modifs, hidden)
         extra = dict(
             noop_max=int(p["noop_max"]),
             episodic_life=p["episodic_life"] == "1",

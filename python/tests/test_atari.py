@@ -84,6 +84,25 @@ def test_a_hackatari_modification_changes_the_game():
     assert enemy_ys(plain) != enemy_ys(lazy)
 
 
+def test_a_hidden_category_leaves_the_gold_objects_and_not_the_frames():
+    actions = [int(a) for a in np.random.default_rng(1).integers(0, 6, size=60)]
+    plain, hidden = build("ocatari:Pong,sticky=0"), build("ocatari:Pong,sticky=0,hide=Enemy")
+    enemy = plain.source.type_names.index("Enemy")
+    assert hidden.source.type_names == plain.source.type_names, "the types keep their numbers"
+    plain.reset(3)
+    hidden.reset(3)
+    seen = 0
+    for a in actions:
+        frame, objects, *_ = plain.step(a)
+        frame_h, objects_h, *_ = hidden.step(a)
+        assert frame.tobytes() == frame_h.tobytes()
+        assert objects_h == [o for o in objects if o[0] != enemy]
+        seen += sum(o[0] == enemy for o in objects)
+    assert seen > 0, "the enemy was there to hide"
+    with pytest.raises(ValueError, match="lists no Shark"):
+        build("ocatari:Pong,hide=Shark")
+
+
 def test_a_modification_that_draws_random_numbers_repeats_with_the_seed():
     # Tennis' wind moves the ball by a coin flip from Python's `random` on every frame.
     actions = [int(a) for a in np.random.default_rng(0).integers(0, 18, size=300)]

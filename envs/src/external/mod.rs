@@ -94,6 +94,7 @@ macro_rules! atari_params {
             ParamDoc { key: "sticky", default: "0.25", doc: "probability that the emulator repeats the previous action (ALE v5's default)" },
             ParamDoc { key: "episodic_life", default: "0", doc: "1: a lost life ends the episode (terminated) and the next reset only continues the game" },
             ParamDoc { key: "max_steps", default: "27000", doc: "agent steps before the episode is truncated (108k emulator frames at frameskip 4)" },
+            ParamDoc { key: "hide", default: "", doc: "OCAtari categories left out of the gold objects, joined by `+` (e.g. Enemy); the frames are unchanged, so this asks which objects a gold-graph policy reads" },
             BEST_RETURN,
             $($extra),*
         ]
@@ -337,10 +338,15 @@ fn check_values(spec: &EnvSpec) -> Result<(), SpecError> {
         p.float("sticky", 0.0, 0.0, 1.0)?;
         p.choice("episodic_life", 0, &["0", "1"])?;
     }
+    let name = |m: &str| !m.is_empty() && m.chars().all(|c| c.is_ascii_alphanumeric() || c == '_');
     if let Some(modifs) = p.raw("modifs") {
-        let ok = |m: &str| !m.is_empty() && m.chars().all(|c| c.is_ascii_alphanumeric() || c == '_');
-        if !modifs.split('+').all(ok) {
+        if !modifs.split('+').all(name) {
             return Err(p.reject("modifs", "modification names (letters, digits, `_`) joined by `+`"));
+        }
+    }
+    if let Some(hide) = p.raw("hide").filter(|h| !h.is_empty()) {
+        if !hide.split('+').all(name) {
+            return Err(p.reject("hide", "OCAtari category names (letters, digits, `_`) joined by `+`"));
         }
     }
     Ok(())
