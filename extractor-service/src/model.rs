@@ -76,8 +76,24 @@ impl Model {
         }
     }
 
-    /// The detections of every frame of `set`.
+    /// The detections of every frame of `set`; an error naming both sizes when its frames are not
+    /// the size the model reads.
     pub fn detect(&self, set: &FrameSet) -> Result<Vec<Vec<Detection>>, ExtractorError> {
+        let reads = self.frame_size();
+        if set.size != reads {
+            return Err(ExtractorError::invalid(
+                "frames",
+                format!(
+                    "{}x{} frames for a {} that reads {}x{} ones (the size of the instances it was \
+                     trained on; an Atari instance's size is its `width` and `height`)",
+                    set.size.width,
+                    set.size.height,
+                    self.kind(),
+                    reads.width,
+                    reads.height
+                ),
+            ));
+        }
         match self {
             Model::Expert(expert) => {
                 let rules = expert.label_rules(set);
@@ -98,5 +114,26 @@ impl Model {
                 Ok(out)
             }
         }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::Model;
+    use crate::dataset::FrameSet;
+    use crate::detector::{Detector, DetectorConfig};
+    use orla_envs::{Frame, FrameSize};
+
+    #[test]
+    fn frames_of_another_size_are_refused_with_both_sizes_named() {
+        let model = Model::Detector {
+            detector: Detector::new(DetectorConfig::default(), 4).unwrap(),
+            types: None,
+        };
+        let wrong = FrameSet::single(&Frame::new(FrameSize { width: 96, height: 128 }));
+        let e = model.detect(&wrong).unwrap_err().to_string();
+        assert!(e.contains("96x128 frames") && e.contains("reads 48x48"), "{e}");
+        let right = FrameSet::single(&Frame::new(FrameSize { width: 48, height: 48 }));
+        assert_eq!(model.detect(&right).unwrap().len(), 1);
     }
 }
