@@ -3,15 +3,18 @@
 # default, and what the CI test runs): host A runs a router and the learner, host B, joined to A by
 # a veth pair, a router, the three actors and the eval actor, on the G-GAT config (gold objects).
 # HOSTS=3 adds host C, joined to A by another pair, with a router and two extractor replicas, and
-# runs method `orla` (objects from the extractor service); it passed 1 of 4 runs here, the other three
-# stopped inside Zenoh's links (deploy/README.md). The check cuts B's link for 20 s (actors lose the
+# runs method `orla` (objects from the extractor service); over TLS it fails more often than it
+# passes, inside Zenoh's TLS link, and over plain TCP it passed (deploy/README.md). The check cuts B's link for 20 s (actors lose the
 # learner, and the extractor, pause, and carry on when they are back), then kills host A's router
 # with SIGKILL and restarts it (every role reconnects), with three hosts then kills one replica
 # with SIGKILL (the other answers), and requires the run to finish with its final evaluation. It
 # prints how long each phase took.
 #
-#   [KEEP=1] [HOSTS=2|3] [ROUTER_KILLS=N] [EXTRACTOR=DIR] deploy/netns-check.sh [FRAMES]
+#   [KEEP=1] [HOSTS=2|3] [SECURE=0] [ROUTER_KILLS=N] [EXTRACTOR=DIR] deploy/netns-check.sh [FRAMES]
 #
+# Routers run in a restart loop, as deploy/launch.sh supervises them (Zenoh's TLS link can abort
+# the process holding it); the summary counts the exits the check did not cause. SECURE=0 runs
+# plain TCP without keys, to tell that link apart from the rest.
 # (root; ORLA: the binary, default target/release/orla.) ROUTER_KILLS (default 1) repeats the
 # router phase that many times, a stress of Zenoh's reconnection. EXTRACTOR is a Column-Balls extractor
 # model; without it the check trains a tiny one first (seconds of training, its detection
@@ -24,6 +27,10 @@ set -euo pipefail
 
 frames=${1:-60000}
 hosts=${HOSTS:-2}
+# SECURE=0: plain TCP and no keys instead of the secure profile (to tell Zenoh's TLS link apart
+# from the rest when a run fails).
+secure=${SECURE:-1}
+[[ "$secure" == 0 || "$secure" == 1 ]] || { echo "netns-check: SECURE=$secure: expected 0 or 1" >&2; exit 2; }
 router_kills=${ROUTER_KILLS:-1}
 [[ "$router_kills" =~ ^[1-9][0-9]*$ ]] || { echo "netns-check: ROUTER_KILLS=$router_kills: expected a positive count" >&2; exit 2; }
 [[ "$hosts" == 2 || "$hosts" == 3 ]] || { echo "netns-check: HOSTS=$hosts: expected 2 or 3" >&2; exit 2; }
@@ -42,7 +49,7 @@ ip_ac=10.78.$(( $$ % 250 )).1; ip_c=10.78.$(( $$ % 250 )).2
 work=$(mktemp -d /tmp/orla-netns-XXXXXX)
 pids=()
 cleanup() {
-  for p in "${pids[@]}"; do { kill -KILL "$p" && wait "$p"; } 2>/dev/null || true; done
+  for p in "${pids[@]}"; do pkill -KILL -P "$p" 2>/dev/null || true; { kill -KILL "$p" && wait "$p"; } 2>/dev/null || true; done
   for ns in "$a" "$b" "$c"; do ip netns del "$ns" 2>/dev/null || true; done
 }
 trap cleanup EXIT
@@ -91,36 +98,49 @@ fi
 
 router_hosts=(--router-host "$ip_a" --router-host "$ip_b")
 (( hosts == 3 )) && router_hosts+=(--router-host "$ip_ac" --router-host "$ip_c")
-"$orla" keys init "$work/keys" "${router_hosts[@]}" >/dev/null
+if (( secure )); then
+  "$orla" keys init "$work/keys" "${router_hosts[@]}" >/dev/null
+  proto=tls; sec=(--secure "$work/keys")
+else
+  proto=tcp; sec=()
+fi
 run=netns-$$
-common=("${method[@]}" --run-id "$run" --secure "$work/keys"
+common=("${method[@]}" --run-id "$run" "${sec[@]}"
   --set "train.frames=$frames" --set train.eval_every=20000 --set train.eval_episodes=2
   --set train.baseline_episodes=2 --set train.log_every=1000 --set train.checkpoint_every=10000
   --set distributed.final_eval_timeout_s=120)
 in_ns() { local ns=$1 log=$2; shift 2; ip netns exec "$ns" "$@" >>"$work/$log" 2>&1 & pids+=($!); }
-router_a() {
-  local listen=(--listen "tls/$ip_a:7447"); (( hosts == 3 )) && listen+=(--listen "tls/$ip_ac:7447")
-  in_ns "$a" router-a.log "$orla" router --secure "$work/keys" "${listen[@]}" --run-id "$run"
-  router_a_pid=$!
+# Every router runs in a restart loop, as deploy/launch.sh supervises it: a router holds no state,
+# and Zenoh 1.10's TLS link can abort the process that holds it (eclipse-zenoh/zenoh#2557,
+# deploy/README.md). Each exit is logged; the summary counts those the check did not cause.
+router_in_ns() {
+  local ns=$1 log=$2; shift 2
+  ( while :; do
+      ip netns exec "$ns" "$@" >>"$work/$log" 2>&1 && rc=0 || rc=$?
+      echo "netns-check: the router exited with status $rc: restarting it in 1 s" >>"$work/$log"
+      sleep 1
+    done ) &
+  pids+=($!)
 }
-
-router_a
-in_ns "$b" router-b.log "$orla" router --secure "$work/keys" --listen "tls/$ip_b:7447" --connect "tls/$ip_a:7447" --run-id "$run"
+listen_a=(--listen "$proto/$ip_a:7447"); (( hosts == 3 )) && listen_a+=(--listen "$proto/$ip_ac:7447")
+router_in_ns "$a" router-a.log "$orla" router "${sec[@]}" "${listen_a[@]}" --run-id "$run"
+router_a_loop=$!
+router_in_ns "$b" router-b.log "$orla" router "${sec[@]}" --listen "$proto/$ip_b:7447" --connect "$proto/$ip_a:7447" --run-id "$run"
 replica_pids=()
 if (( hosts == 3 )); then
-  in_ns "$c" router-c.log "$orla" router --secure "$work/keys" --listen "tls/$ip_c:7447" --connect "tls/$ip_ac:7447" --run-id "$run"
+  router_in_ns "$c" router-c.log "$orla" router "${sec[@]}" --listen "$proto/$ip_c:7447" --connect "$proto/$ip_ac:7447" --run-id "$run"
   for id in 0 1; do
     in_ns "$c" "extractor-$id.log" "$orla" extractor serve --model "$model" --id "$id" "${common[@]}" \
-      --connect "tls/$ip_c:7447"
+      --connect "$proto/$ip_c:7447"
     replica_pids+=($!)
   done
 fi
-in_ns "$a" learner.log "$orla" learner "${common[@]}" --run-dir "$work/run" --connect "tls/$ip_a:7447"
+in_ns "$a" learner.log "$orla" learner "${common[@]}" --run-dir "$work/run" --connect "$proto/$ip_a:7447"
 learner_pid=$!
 for i in 0 1 2; do
-  in_ns "$b" "actor-$i.log" "$orla" actor "${common[@]}" --instance "$i" --connect "tls/$ip_b:7447"
+  in_ns "$b" "actor-$i.log" "$orla" actor "${common[@]}" --instance "$i" --connect "$proto/$ip_b:7447"
 done
-in_ns "$b" eval.log "$orla" actor "${common[@]}" --eval --connect "tls/$ip_b:7447"
+in_ns "$b" eval.log "$orla" actor "${common[@]}" --eval --connect "$proto/$ip_b:7447"
 
 frames_now() { tail -n 1 "$work/run/metrics.jsonl" 2>/dev/null | sed -n 's/^{"frames":\([0-9]*\).*/\1/p'; }
 # wait_frames N LIMIT_S: until the run has N frames; the seconds it took.
@@ -138,7 +158,7 @@ wait_frames() {
 t_start=$(wait_frames 5000 120)
 echo "netns-check: training across the hosts: 5,000 frames after ${t_start} s"
 # A watcher on host B sees both routers, each with a link to the other.
-view=$(ip netns exec "$b" "$orla" watch --once --run-id "$run" --secure "$work/keys" --connect "tls/$ip_b:7447" 2>>"$work/watch.log") \
+view=$(ip netns exec "$b" "$orla" watch --once --run-id "$run" "${sec[@]}" --connect "$proto/$ip_b:7447" 2>>"$work/watch.log") \
   || fail "orla watch saw no learner"
 [[ $(grep -c "^  router .*routers [0-9a-f]\{8\}" <<<"$view") -eq "$hosts" ]] || fail "the watcher did not see $hosts linked routers: $view"
 echo "netns-check: the watcher sees the $hosts routers linked: $(grep "^  router" <<<"$view" | tr -s ' ' | paste -sd ';')"
@@ -151,8 +171,9 @@ echo "netns-check: host B's link down 20 s at $at_cut frames; training again (+3
 
 for (( kill = 1; kill <= router_kills; kill++ )); do
   before=$(frames_now)
-  { kill -KILL "$router_a_pid" && wait "$router_a_pid"; } 2>/dev/null || true
-  sleep 1; router_a
+  router_a_pid=$(pgrep -P "$router_a_loop" | head -n 1)
+  [[ -n "$router_a_pid" ]] || fail "host A's router is not running"
+  kill -KILL "$router_a_pid" 2>/dev/null || true  # its loop starts it again 1 s later
   t_router=$(wait_frames $(( before + 3000 )) 120)
   echo "netns-check: host A's router killed at $before frames and restarted; training again (+3,000 frames) ${t_router} s later"
 done
@@ -174,4 +195,6 @@ finals=$(grep -c "\"frames\":$frames\|\"frames\":$(( frames + 1 ))" "$work/run/e
 last=$(tail -n 1 "$work/run/eval.jsonl" | sed -n 's/^{"frames":\([0-9]*\).*/\1/p')
 (( ${last:-0} >= frames )) || fail "no final evaluation (last eval at ${last:-none} frames)"
 echo "netns-check: the run finished ($(frames_now) frames) with its final evaluation, $((SECONDS - t0)) s after the router restart phase"
+exits=$(cat "$work"/router-*.log | grep -c "^netns-check: the router exited" || true)
+echo "netns-check: routers that exited without being killed by the check: $(( exits - router_kills ))"
 if [[ -n "${KEEP:-}" ]]; then echo "netns-check: kept $work"; else rm -rf "$work"; fi

@@ -878,8 +878,8 @@ fn try_check_script(script: &str, arg: &str, vars: &[(&str, &str)]) -> Result<Op
 fn two_hosts_in_network_namespaces_survive_a_cut_link_and_a_killed_router_under_the_secure_profile() {
     let _turn = ONE_AT_A_TIME.lock().unwrap_or_else(|e| e.into_inner());
     // Two hosts, gold objects (HOSTS=2, the script's default): the three-host method-`orla`
-    // variant passed 1 of 4 runs, stopped by Zenoh's links (deploy/README.md), too often to gate
-    // CI on it.
+    // variant fails over TLS more often than it passes (Zenoh's TLS link aborts under the
+    // extractor's traffic; over plain TCP it passed, deploy/README.md), too often to gate CI on it.
     //
     // A second attempt is allowed, once, and the first one's output is printed: Zenoh's TLS link
     // is unsound upstream (eclipse-zenoh/zenoh#2557), and one CI run stalled after the router
