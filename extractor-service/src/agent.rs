@@ -44,7 +44,7 @@ pub struct PlayStep {
 impl PlayStep {
     /// The step's last two actions as one of `num_actions² + num_actions` keys (the second part
     /// for a step that opens an episode).
-    fn action_key(&self, num_actions: usize) -> usize {
+    pub fn action_key(&self, num_actions: usize) -> usize {
         let n = num_actions.max(1);
         let action = self.action.min(n - 1);
         match self.previous_action {
@@ -139,12 +139,12 @@ pub fn fit_agent(steps: &[PlayStep], num_actions: usize, seed: u64) -> Result<Ag
 }
 
 /// Each typed object of `before` matched to the nearest object of its type in `after`, kept when
-/// the match is mutual (`before`'s object is also the nearest of its type to it): `(type,
-/// displacement)`. Untyped objects and types absent after the step are skipped. Without the mutual
-/// check an object the finder missed after the step is matched to another of its type across the
-/// frame (Pong's paddle to its score digit, which k-means types alike), and a few such jumps
-/// swamp the variance the actions explain.
-fn displacements(s: &PlayStep) -> Vec<(u8, [f32; 2])> {
+/// the match is mutual (`before`'s object is also the nearest of its type to it): `(index in
+/// before, index in after)`. Untyped objects and types absent after the step are skipped. Without
+/// the mutual check an object the finder missed after the step is matched to another of its type
+/// across the frame (Pong's paddle to its score digit, which k-means types alike), and a few such
+/// jumps swamp the variance the actions explain.
+pub fn matched_moves(s: &PlayStep) -> Vec<(usize, usize)> {
     let nearest = |to: &Detection, among: &[Detection]| -> Option<usize> {
         among
             .iter()
@@ -156,11 +156,21 @@ fn displacements(s: &PlayStep) -> Vec<(u8, [f32; 2])> {
     s.before
         .iter()
         .enumerate()
+        .filter(|(_, b)| b.type_id.is_some())
         .filter_map(|(i, b)| {
-            let t = b.type_id?;
-            let next = &s.after[nearest(b, &s.after)?];
-            (nearest(next, &s.before) == Some(i))
-                .then(|| (t, [next.center[0] - b.center[0], next.center[1] - b.center[1]]))
+            let j = nearest(b, &s.after)?;
+            (nearest(&s.after[j], &s.before) == Some(i)).then_some((i, j))
+        })
+        .collect()
+}
+
+/// [`matched_moves`] as `(type, displacement)`.
+fn displacements(s: &PlayStep) -> Vec<(u8, [f32; 2])> {
+    matched_moves(s)
+        .into_iter()
+        .filter_map(|(i, j)| {
+            let (b, a) = (&s.before[i], &s.after[j]);
+            Some((b.type_id?, [a.center[0] - b.center[0], a.center[1] - b.center[1]]))
         })
         .collect()
 }
@@ -186,7 +196,7 @@ fn dist2(a: [f32; 2], b: [f32; 2]) -> f32 {
 
 /// R² of predicting each displacement by the mean displacement of its key, one of `num_keys` (0
 /// when the displacements do not vary).
-fn explained(samples: &[([f32; 2], usize)], num_keys: usize) -> f64 {
+pub fn explained(samples: &[([f32; 2], usize)], num_keys: usize) -> f64 {
     if samples.is_empty() {
         return 0.0;
     }
