@@ -9,12 +9,25 @@ ATARI_PY := $(ATARI_VENV)/bin/python
 help:   ## list the targets
 	@grep -E '^[a-z-]+:.*##' $(MAKEFILE_LIST) | sed 's/:.*##/\t/'
 
+# `make test` builds once for clippy and the tests: cargo runs clippy-driver in place of rustc on
+# orla's own crates (the lints `cargo clippy --all-targets` runs, warnings denied) and builds each
+# dependency once, where `cargo clippy` then `cargo test` would build every dependency twice
+# (metadata, then code). Every cargo call under `make test` sees the same two variables, so none
+# rebuilds. orla-python is the one crate `cargo test` does not build: `cargo clippy` checks it.
+CLIPPY_DRIVER := $(shell rustup which clippy-driver 2>/dev/null || command -v clippy-driver)
+test: export RUSTC_WORKSPACE_WRAPPER = $(CLIPPY_DRIVER)
+test: export CLIPPY_ARGS = -Dwarnings
+
 test:   ## the full check CI runs: format, clippy with warnings denied, every test
+	@test -n "$(CLIPPY_DRIVER)" || { echo "no clippy-driver: rustup component add clippy"; exit 1; }
 	cargo fmt --all -- --check
-	cargo clippy --workspace --all-targets --locked -- -D warnings
+	cargo clippy -p orla-python --all-targets --locked -- -D warnings
 	cargo test --workspace --locked
 	$(MAKE) python-test
 	$(MAKE) atari-test
+
+lint:   ## clippy alone, warnings denied (what `make test` lints, without building the tests)
+	cargo clippy --workspace --all-targets --locked -- -D warnings
 
 venv:   ## the Python venv (.venv): maturin, gymnasium, pytest, TensorBoard's readers (requirements-dev.txt)
 	test -x $(PY) || python3 -m venv $(VENV)

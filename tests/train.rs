@@ -9,11 +9,19 @@ use orla_learner::records::MetricsLine;
 use util::{ok, orla, orla_with, scratch, stderr};
 
 fn tiny_run(config: &str, out: &Path, name: &str, frames: u64) -> PathBuf {
-    tiny_run_with(config, out, name, frames, &[])
+    tiny_run_with(config, out, name, frames, &[], &[])
 }
 
-/// [`tiny_run`] with extra environment variables (`ORLA_PYTHON` for external instances).
-fn tiny_run_with(config: &str, out: &Path, name: &str, frames: u64, vars: &[(&str, &str)]) -> PathBuf {
+/// [`tiny_run`] with extra environment variables (`ORLA_PYTHON` for external instances) and
+/// extra `--set` overrides, applied after the tiny budget's own.
+fn tiny_run_with(
+    config: &str,
+    out: &Path,
+    name: &str,
+    frames: u64,
+    vars: &[(&str, &str)],
+    extra_sets: &[String],
+) -> PathBuf {
     let sets = [
         format!("run.out_dir={}", out.display()),
         format!("run.name={name}"),
@@ -27,7 +35,7 @@ fn tiny_run_with(config: &str, out: &Path, name: &str, frames: u64, vars: &[(&st
         "dqn.target_sync=50".into(),
     ];
     let mut args = vec!["train", "--serial", "--quiet", "--config", config];
-    for s in &sets {
+    for s in sets.iter().chain(extra_sets) {
         args.push("--set");
         args.push(s);
     }
@@ -206,7 +214,20 @@ fn every_shipped_config_runs_a_tiny_budget() {
                 }
             };
             let name = format!("c{n}");
-            let run = tiny_run_with(cfg.to_str().unwrap(), &out, &name, 400, &vars);
+            // One evaluation (at the end) of one episode: a real game's episode is thousands of
+            // frames, and the test asks only that every config trains, evaluates and checkpoints.
+            let once = [
+                "train.eval_every=400".to_string(),
+                "train.eval_episodes=1".into(),
+                "train.baseline_episodes=1".into(),
+            ];
+            let run = tiny_run_with(cfg.to_str().unwrap(), &out, &name, 400, &vars, &once);
+            let evals = lines(&run.join("eval.jsonl"));
+            assert!(
+                !evals.is_empty() && evals.iter().all(|e| e["frames"] == 400 && e["episodes"] == 1),
+                "{}: {evals:?}",
+                cfg.display()
+            );
             assert!(run.join("checkpoints/latest").is_file(), "{}", cfg.display());
             n += 1;
         }
