@@ -216,15 +216,16 @@ fn every_shipped_config_runs_a_tiny_budget() {
             let name = format!("c{n}");
             // One evaluation (at the end) of one episode: a real game's episode is thousands of
             // frames, and the test asks only that every config trains, evaluates and checkpoints.
+            let frames = 400;
             let once = [
-                "train.eval_every=400".to_string(),
+                format!("train.eval_every={frames}"),
                 "train.eval_episodes=1".into(),
                 "train.baseline_episodes=1".into(),
             ];
-            let run = tiny_run_with(cfg.to_str().unwrap(), &out, &name, 400, &vars, &once);
+            let run = tiny_run_with(cfg.to_str().unwrap(), &out, &name, frames, &vars, &once);
             let evals = lines(&run.join("eval.jsonl"));
             assert!(
-                !evals.is_empty() && evals.iter().all(|e| e["frames"] == 400 && e["episodes"] == 1),
+                !evals.is_empty() && evals.iter().all(|e| e["frames"] == frames && e["episodes"] == 1),
                 "{}: {evals:?}",
                 cfg.display()
             );
