@@ -6,7 +6,7 @@
 #
 #   deploy/launch.sh CONFIG [--actors-per-instance N] [--connect ENDPOINT] [--port P]
 #                           [--run-dir DIR] [--run-id ID] [--set KEY=VALUE]... [--no-restart-learner]
-#                           [--secure KEYS_DIR]
+#                           [--secure KEYS_DIR [--link tls|quic]]
 #   deploy/launch.sh --resume RUN_DIR [the same options but --run-dir]
 #
 # A role that exits non-zero or is killed is restarted after 1 s, then 2, 4... up to 30 s (back to
@@ -14,8 +14,8 @@
 # --no-restart-learner a dead learner stops the whole run instead (exit status 3). A clean exit is
 # final: the learner's ends the run. Environment: ORLA (the binary; default target/release/orla if
 # built, else `orla` on PATH). --secure KEYS_DIR (from `orla keys init`) runs every role with the
-# secure profile: TLS with its role's certificate, its password, access control on the router. See
-# deploy/README.md for actors on other machines.
+# secure profile: TLS with its role's certificate (over TCP, or QUIC with --link quic), its
+# password, access control on the router. See deploy/README.md for actors on other machines.
 set -euo pipefail
 
 usage() { sed -n '2,18p' "$0" | sed 's/^# \{0,1\}//'; exit "${1:-2}"; }
@@ -31,7 +31,7 @@ else
 fi
 [[ -f "$config" ]] || { echo "launch.sh: config $config: no such file" >&2; exit 2; }
 
-per=""; connect=""; port=""; run_dir=""; run_id=""; sets=(); restart_learner=1; secure=""
+per=""; connect=""; port=""; run_dir=""; run_id=""; sets=(); restart_learner=1; secure=""; link=tls
 while [[ $# -gt 0 ]]; do
   case "$1" in
     --actors-per-instance) per=$2; shift 2 ;;
@@ -42,12 +42,14 @@ while [[ $# -gt 0 ]]; do
     --set) sets+=(--set "$2"); shift 2 ;;
     --no-restart-learner) restart_learner=0; shift ;;
     --secure) secure=$2; shift 2 ;;
+    --link) link=$2; shift 2 ;;
     -h|--help) usage 0 ;;
     *) echo "launch.sh: unknown argument $1" >&2; usage ;;
   esac
 done
 [[ -z "$per" || "$per" =~ ^[1-9][0-9]*$ ]] || { echo "launch.sh: --actors-per-instance $per: expected a positive integer" >&2; exit 2; }
 [[ -z "$port" || "$port" =~ ^[1-9][0-9]*$ ]] || { echo "launch.sh: --port $port: expected a port number" >&2; exit 2; }
+[[ "$link" == tls || "$link" == quic ]] || { echo "launch.sh: --link $link: expected tls or quic" >&2; exit 2; }
 
 here=$(cd "$(dirname "$0")/.." && pwd)
 orla=${ORLA:-}
@@ -56,8 +58,10 @@ if [[ -z "$orla" ]]; then
 fi
 command -v "$orla" >/dev/null || { echo "launch.sh: no orla binary ($orla); build with cargo build --release or set ORLA" >&2; exit 2; }
 
+launcher=launch.sh
+# shellcheck source=deploy/supervise.sh
+source "$here/deploy/supervise.sh"
 # A port nothing listens on yet, from 7447 up (two launches on one machine get two routers).
-port_taken() { (exec 3<>"/dev/tcp/127.0.0.1/$1") 2>/dev/null; }
 if [[ -z "$connect" && -z "$port" ]]; then
   port=7447
   while port_taken "$port"; do port=$((port + 1)); done
@@ -77,7 +81,7 @@ mkdir -p "$run_dir/logs"
 logs="$run_dir/logs"
 if [[ -n "$secure" ]]; then
   [[ -f "$secure/ca.pem" ]] || { echo "launch.sh: --secure $secure: no keys there (make them with: orla keys init $secure)" >&2; exit 2; }
-  endpoint=${connect:-tls/localhost:$port}
+  endpoint=${connect:-$link/localhost:$port}
   security=(--secure "$secure")
 else
   endpoint=${connect:-tcp/127.0.0.1:$port}
@@ -87,9 +91,6 @@ common=(--run-id "$run_id" --connect "$endpoint" "${security[@]}" "${sets[@]}")
 [[ -n "$per" ]] && common+=(--set "distributed.actors_per_instance=$per")
 per=${per:-1}
 
-launcher=launch.sh
-# shellcheck source=deploy/supervise.sh
-source "$here/deploy/supervise.sh"
 trap 'stop; exit 130' INT TERM
 
 # The learner: from the run's checkpoint when it has one (--resume, or a restart after a crash:

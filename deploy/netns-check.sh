@@ -3,18 +3,20 @@
 # default, and what the CI test runs): host A runs a router and the learner, host B, joined to A by
 # a veth pair, a router, the three actors and the eval actor, on the G-GAT config (gold objects).
 # HOSTS=3 adds host C, joined to A by another pair, with a router and two extractor replicas, and
-# runs method `orla` (objects from the extractor service); over TLS it fails more often than it
-# passes, inside Zenoh's TLS link, and over plain TCP it passed (deploy/README.md). The check cuts B's link for 20 s (actors lose the
+# runs method `orla` (objects from the extractor service): it passes with LINK=quic and over plain
+# TCP, and over TLS it fails more often than it passes, inside Zenoh's TLS link, while two hosts
+# pass over TLS and not over QUIC (deploy/README.md). The check cuts B's link for 20 s (actors lose the
 # learner, and the extractor, pause, and carry on when they are back), then kills host A's router
 # with SIGKILL and restarts it (every role reconnects), with three hosts then kills one replica
 # with SIGKILL (the other answers), and requires the run to finish with its final evaluation. It
 # prints how long each phase took.
 #
-#   [KEEP=1] [HOSTS=2|3] [SECURE=0] [ROUTER_KILLS=N] [EXTRACTOR=DIR] deploy/netns-check.sh [FRAMES]
+#   [KEEP=1] [HOSTS=2|3] [SECURE=0] [LINK=quic|tls] [ROUTER_KILLS=N] [EXTRACTOR=DIR] \
+#     deploy/netns-check.sh [FRAMES]
 #
 # Routers run in a restart loop, as deploy/launch.sh supervises them (Zenoh's TLS link can abort
 # the process holding it); the summary counts the exits the check did not cause. SECURE=0 runs
-# plain TCP without keys, to tell that link apart from the rest.
+# plain TCP without keys, LINK=quic the secure profile over QUIC, to tell the links apart.
 # (root; ORLA: the binary, default target/release/orla.) ROUTER_KILLS (default 1) repeats the
 # router phase that many times, a stress of Zenoh's reconnection. EXTRACTOR is a Column-Balls extractor
 # model; without it the check trains a tiny one first (seconds of training, its detection
@@ -31,6 +33,9 @@ hosts=${HOSTS:-2}
 # from the rest when a run fails).
 secure=${SECURE:-1}
 [[ "$secure" == 0 || "$secure" == 1 ]] || { echo "netns-check: SECURE=$secure: expected 0 or 1" >&2; exit 2; }
+# LINK: the secure profile's link, tls (TLS over TCP, the default) or quic (TLS 1.3 over UDP).
+link=${LINK:-tls}
+[[ "$link" == tls || "$link" == quic ]] || { echo "netns-check: LINK=$link: expected tls or quic" >&2; exit 2; }
 router_kills=${ROUTER_KILLS:-1}
 [[ "$router_kills" =~ ^[1-9][0-9]*$ ]] || { echo "netns-check: ROUTER_KILLS=$router_kills: expected a positive count" >&2; exit 2; }
 [[ "$hosts" == 2 || "$hosts" == 3 ]] || { echo "netns-check: HOSTS=$hosts: expected 2 or 3" >&2; exit 2; }
@@ -100,7 +105,7 @@ router_hosts=(--router-host "$ip_a" --router-host "$ip_b")
 (( hosts == 3 )) && router_hosts+=(--router-host "$ip_ac" --router-host "$ip_c")
 if (( secure )); then
   "$orla" keys init "$work/keys" "${router_hosts[@]}" >/dev/null
-  proto=tls; sec=(--secure "$work/keys")
+  proto=$link; sec=(--secure "$work/keys")
 else
   proto=tcp; sec=()
 fi
@@ -197,4 +202,5 @@ last=$(tail -n 1 "$work/run/eval.jsonl" | sed -n 's/^{"frames":\([0-9]*\).*/\1/p
 echo "netns-check: the run finished ($(frames_now) frames) with its final evaluation, $((SECONDS - t0)) s after the router restart phase"
 exits=$(cat "$work"/router-*.log | grep -c "^netns-check: the router exited" || true)
 echo "netns-check: routers that exited without being killed by the check: $(( exits - router_kills ))"
+trap - EXIT; cleanup
 if [[ -n "${KEEP:-}" ]]; then echo "netns-check: kept $work"; else rm -rf "$work"; fi

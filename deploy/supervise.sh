@@ -1,9 +1,16 @@
 # Shell functions the launchers share (deploy/launch.sh, deploy/slurm/): a role under a supervisor
-# that restarts it with backoff, and a bounded stop of every supervised role. Source it after
+# that restarts it with backoff, a bounded stop of every supervised role, and a free-port probe. Source it after
 # setting `logs` (the directory of the run's logs); `pids` collects the supervisors.
 # shellcheck shell=bash
 
 say() { echo "${launcher:-launch.sh}: $*" | tee -a "$logs/launch.log" >&2; }
+
+# port_taken P: whether something on this machine listens on port P: a TCP listener answers a
+# connect; a UDP one (a QUIC router) shows only in `ss`.
+port_taken() {
+  (exec 3<>"/dev/tcp/127.0.0.1/$1") 2>/dev/null && return 0
+  command -v ss >/dev/null && [[ -n $(ss -Hlun "sport = :$1" 2>/dev/null) ]]
+}
 
 # supervise NAME LOG MAX_RESTARTS CMD...: run CMD (appending to LOG) in the background and start
 # it again, with backoff, whenever it exits non-zero, at most MAX_RESTARTS times in a row

@@ -877,9 +877,9 @@ fn try_check_script(script: &str, arg: &str, vars: &[(&str, &str)]) -> Result<Op
 #[test]
 fn two_hosts_in_network_namespaces_survive_a_cut_link_and_a_killed_router_under_the_secure_profile() {
     let _turn = ONE_AT_A_TIME.lock().unwrap_or_else(|e| e.into_inner());
-    // Two hosts, gold objects (HOSTS=2, the script's default): the three-host method-`orla`
-    // variant fails over TLS more often than it passes (Zenoh's TLS link aborts under the
-    // extractor's traffic; over plain TCP it passed, deploy/README.md), too often to gate CI on it.
+    // Two hosts, gold objects (HOSTS=2, the script's default), over TLS (the default link): over
+    // QUIC this variant did not survive the router kill (deploy/README.md); the three-host test
+    // below runs over QUIC, where TLS fails.
     //
     // A second attempt is allowed, once, and the first one's output is printed: Zenoh's TLS link
     // is unsound upstream (eclipse-zenoh/zenoh#2557), and one CI run stalled after the router
@@ -894,6 +894,33 @@ fn two_hosts_in_network_namespaces_survive_a_cut_link_and_a_killed_router_under_
     let outcome = outcome.unwrap_or_else(|logs| panic!("the two-host run did not survive twice:\n{logs}"));
     if let Some(log) = outcome {
         for phase in ["2 routers linked", "link down 20 s", "router killed"] {
+            assert!(log.contains(phase), "no `{phase}` in\n{log}");
+        }
+        assert!(log.contains("finished") && log.contains("final evaluation"), "{log}");
+    }
+}
+
+#[test]
+fn three_hosts_over_quic_with_an_extractor_replica_on_the_third_survive_a_cut_link_and_kills() {
+    let _turn = ONE_AT_A_TIME.lock().unwrap_or_else(|e| e.into_inner());
+    // Method `orla`: the actors on B get their objects from the extractor replicas on C, routed
+    // B -> A -> C; a tiny extractor is trained first. Over QUIC: over TLS this traffic aborts
+    // processes inside Zenoh's TLS link (deploy/README.md). One second attempt, as above.
+    let script = "deploy/netns-check.sh";
+    let attempt = || try_check_script(script, "20000", &[("HOSTS", "3"), ("LINK", "quic")]);
+    let outcome = attempt().or_else(|first| {
+        eprintln!("netns-check: the first attempt failed; trying once more. Its output:\n{first}");
+        attempt().map_err(|second| format!("the first attempt:\n{first}\nthe second:\n{second}"))
+    });
+    let outcome = outcome.unwrap_or_else(|logs| panic!("the three-host run did not survive twice:\n{logs}"));
+    if let Some(log) = outcome {
+        for phase in [
+            "3 routers linked",
+            "(quic/",
+            "link down 20 s",
+            "router killed",
+            "replica 0 on host C killed",
+        ] {
             assert!(log.contains(phase), "no `{phase}` in\n{log}");
         }
         assert!(log.contains("finished") && log.contains("final evaluation"), "{log}");

@@ -16,7 +16,7 @@ use orla_actor::{ActorRole, ActorSettings, ActorSummary};
 use orla_learner::config::Method;
 use orla_learner::distributed::{self, LearnerSettings};
 use orla_learner::harness::{Progress, RunSummary};
-use orla_transport::secure::RoleKind;
+use orla_transport::secure::{RoleKind, SecureLink};
 use orla_transport::{router, Mode, Shutdown, ZenohArgs};
 use zenoh::Wait;
 
@@ -79,7 +79,7 @@ pub fn run_local(
     let port = router::free_local_port().map_err(|e| ClusterError::Router(format!("no free local port: {e}")))?;
     // Under the secure profile the roles reach the router by the name its certificate carries.
     let local = match run.zenoh.secure {
-        Some(_) => format!("tls/localhost:{port}"),
+        Some(_) => SecureLink::default().endpoint("localhost", port),
         None => format!("tcp/127.0.0.1:{port}"),
     };
     let mut router_args = run.zenoh.clone();

@@ -4,7 +4,7 @@
 # worker k mod WORKERS, this worker being SLURM_PROCID), each under the launchers' supervisor and
 # logging to LOGS. SIGTERM (scancel, or the job's end) stops them all.
 #
-#   node.sh --orla BIN --head HOST --port P --scheme tcp|tls --workers W --per N
+#   node.sh --orla BIN --head HOST --port P --scheme tcp|tls|quic --workers W --per N
 #           --instances "I0 I1 ..." --logs DIR -- ROLE_ARGS...
 set -euo pipefail
 

@@ -9,12 +9,13 @@
 # node runs its own router, connected to the first, and a share of the actors (N per training
 # instance, spread round-robin); with one node the actors run beside the learner. Every role runs
 # under the supervisor of deploy/launch.sh (restarted when it dies) and logs to
-# <run dir>/logs/. The secure profile is on: TLS, mutual certificates, passwords and the routers'
-# access control, with keys made in <run dir>/keys (one identity per actor, so that an actor may
-# put experience only under its own id) unless --keys names a directory.
+# <run dir>/logs/. The secure profile is on: TLS over TCP (QUIC with --link quic), mutual
+# certificates, passwords and the routers' access control, with keys made in <run dir>/keys (one
+# identity per actor: an actor may put experience only under its own id) unless --keys names one.
 #
 #   sbatch [--nodes=N] [--time=T] deploy/slurm/orla.sbatch CONFIG [--actors-per-instance N]
 #          [--run-dir DIR] [--run-id ID] [--set KEY=VALUE]... [--keys DIR | --insecure] [--port P]
+#          [--link tls|quic]
 #   sbatch deploy/slurm/orla.sbatch --resume RUN_DIR [the same options but --run-dir]
 #
 # Submit from the repository root (or set ORLA_HOME to it); the run directory must be on a file
@@ -25,7 +26,7 @@
 set -euo pipefail
 
 launcher=orla.sbatch
-usage() { sed -n '7,24p' "${ORLA_HOME:-${SLURM_SUBMIT_DIR:-.}}/deploy/slurm/orla.sbatch" | sed 's/^# \{0,1\}//'; exit "${1:-2}"; }
+usage() { sed -n '7,25p' "${ORLA_HOME:-${SLURM_SUBMIT_DIR:-.}}/deploy/slurm/orla.sbatch" | sed 's/^# \{0,1\}//'; exit "${1:-2}"; }
 home=${ORLA_HOME:-${SLURM_SUBMIT_DIR:-$(pwd)}}
 [[ -f "$home/deploy/supervise.sh" ]] || {
   echo "$launcher: $home is not an orla checkout (no deploy/supervise.sh): submit from the repository root or set ORLA_HOME" >&2
@@ -43,7 +44,7 @@ else
 fi
 [[ -f "$config" ]] || { echo "$launcher: config $config: no such file" >&2; exit 2; }
 
-per=1; run_dir=""; run_id=""; sets=(); keys=""; insecure=0; port=""
+per=1; run_dir=""; run_id=""; sets=(); keys=""; insecure=0; port=""; link=tls
 while [[ $# -gt 0 ]]; do
   case "$1" in
     --actors-per-instance) per=$2; shift 2 ;;
@@ -53,12 +54,14 @@ while [[ $# -gt 0 ]]; do
     --keys) keys=$2; shift 2 ;;
     --insecure) insecure=1; shift ;;
     --port) port=$2; shift 2 ;;
+    --link) link=$2; shift 2 ;;
     -h|--help) usage 0 ;;
     *) echo "$launcher: unknown argument $1" >&2; usage ;;
   esac
 done
 [[ "$per" =~ ^[1-9][0-9]*$ ]] || { echo "$launcher: --actors-per-instance $per: expected a positive integer" >&2; exit 2; }
 [[ -z "$port" || "$port" =~ ^[1-9][0-9]*$ ]] || { echo "$launcher: --port $port: expected a port number" >&2; exit 2; }
+[[ "$link" == tls || "$link" == quic ]] || { echo "$launcher: --link $link: expected tls or quic" >&2; exit 2; }
 [[ -n "$keys" && $insecure -eq 1 ]] && { echo "$launcher: --keys and --insecure exclude each other" >&2; exit 2; }
 
 orla=${ORLA:-}
@@ -85,7 +88,6 @@ logs="$run_dir/logs"
 source "$home/deploy/supervise.sh"
 
 # A port nothing on this node listens on yet, from 7447 up.
-port_taken() { (exec 3<>"/dev/tcp/127.0.0.1/$1") 2>/dev/null; }
 if [[ -z "$port" ]]; then
   port=7447
   while port_taken "$port"; do port=$((port + 1)); done
@@ -104,7 +106,7 @@ else
     fi
   fi
   [[ -f "$keys/ca.pem" ]] || { echo "$launcher: --keys $keys: no keys there (make them with: orla keys init $keys --router-host NODE...)" >&2; exit 2; }
-  scheme=tls; security=(--secure "$keys")
+  scheme=$link; security=(--secure "$keys")
 fi
 local_endpoint=$scheme/localhost:$port
 common=(--run-id "$run_id" --connect "$local_endpoint" "${security[@]}" "${sets[@]}"

@@ -9,7 +9,7 @@ use clap::Args;
 use orla_learner::config::{Resolved, TrainConfig};
 use orla_learner::distributed::LearnerSettings;
 use orla_proto::RunId;
-use orla_transport::secure::{RoleKind, SecureProfile};
+use orla_transport::secure::{RoleKind, SecureLink, SecureProfile};
 use orla_transport::{Mode, ZenohArgs};
 
 /// The Zenoh flags every distributed subcommand takes.
@@ -33,8 +33,8 @@ pub struct ZenohFlags {
     /// Turn multicast scouting on (off by default: explicit endpoints only).
     #[arg(long)]
     multicast_scouting: bool,
-    /// The secure profile: the keys directory of `orla keys init` (TLS with this role's
-    /// certificate, its password, access control on routers; endpoints must be `tls/`).
+    /// The secure profile: the keys directory of `orla keys init` (TLS 1.3 with this role's
+    /// certificate, its password, access control on routers; endpoints must be `tls/` or `quic/`).
     #[arg(long, value_name = "DIR")]
     secure: Option<PathBuf>,
 }
@@ -58,18 +58,19 @@ impl ZenohFlags {
     pub(crate) fn role_args(&self, kind: RoleKind) -> ZenohArgs {
         let mut a = self.args(kind);
         if a.connect.is_empty() && a.config_file.is_none() && a.mode.unwrap_or(Mode::Client) == Mode::Client {
-            a.connect.push(default_router_endpoint(a.secure.is_some()).into());
+            a.connect.push(default_router_endpoint(a.secure.is_some()));
         }
         a
     }
 }
 
-/// Where a role finds the local router when no endpoint is given.
-pub fn default_router_endpoint(secure: bool) -> &'static str {
+/// Where a role finds the local router when no endpoint is given (under the secure profile by
+/// the name its certificate carries, over [`SecureLink`]'s default).
+pub fn default_router_endpoint(secure: bool) -> String {
     if secure {
-        "tls/localhost:7447"
+        SecureLink::default().endpoint("localhost", 7447)
     } else {
-        "tcp/127.0.0.1:7447"
+        "tcp/127.0.0.1:7447".to_string()
     }
 }
 

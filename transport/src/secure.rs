@@ -6,7 +6,7 @@
 //! routers' user dictionary. With `--actors N` the training actors get one identity each instead
 //! of a shared one (`actor-<id>`, common name `orla-actor-<id>`), and the routers let each put
 //! experience, metrics and its liveliness token only under its own id. `--secure DIR` then makes a role's session ([`SecureProfile::apply`])
-//! connect over `tls/` only, prove its kind twice (certificate and password), and, on a router,
+//! connect over `tls/` or `quic/` only ([`SecureLink`]), prove its kind twice (certificate and password), and, on a router,
 //! deny by default and allow each kind only the messages its role sends and receives
 //! ([`access_control`]; deploy/README.md lists the rules beside their JSON5).
 
@@ -356,11 +356,62 @@ impl SecureProfile {
     }
 }
 
-/// Every endpoint of a secure session must be TLS: an error naming the first that is not.
+/// The link a secure session runs over. Both take the profile's certificates
+/// (`transport/link/tls/...`) and identify a participant by its certificate's common name, and
+/// each fails in its own way inside Zenoh 1.10 (deploy/README.md, measured): TLS over TCP, the
+/// default, shares one rustls connection between its reader and writer tasks, unsoundly
+/// (eclipse-zenoh/zenoh#2557), and under the extractor's traffic across three hosts it aborted
+/// the process holding it; QUIC (TLS 1.3 over UDP) keeps send and receive streams apart and
+/// carried those three hosts, but a client whose local router was killed under heavy traffic
+/// never rejoined its restart, where TCP's reset lets TLS rejoin in seconds.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
+pub enum SecureLink {
+    /// `tls/HOST:PORT`.
+    #[default]
+    Tls,
+    /// `quic/HOST:PORT`.
+    Quic,
+}
+
+impl SecureLink {
+    /// Every link, in the order the error messages name them.
+    pub const ALL: [SecureLink; 2] = [SecureLink::Tls, SecureLink::Quic];
+
+    /// The endpoint scheme (`quic`, `tls`).
+    pub fn scheme(self) -> &'static str {
+        match self {
+            SecureLink::Quic => "quic",
+            SecureLink::Tls => "tls",
+        }
+    }
+
+    /// `SCHEME/HOST:PORT`.
+    pub fn endpoint(self, host: &str, port: u16) -> String {
+        format!("{}/{host}:{port}", self.scheme())
+    }
+}
+
+impl std::str::FromStr for SecureLink {
+    type Err = TransportError;
+
+    fn from_str(s: &str) -> Result<Self> {
+        SecureLink::ALL
+            .into_iter()
+            .find(|l| l.scheme() == s)
+            .ok_or_else(|| TransportError::Config(format!("secure link `{s}`: expected tls or quic")))
+    }
+}
+
+/// Every endpoint of a secure session must be TLS or QUIC: an error naming the first that is not.
 pub fn check_endpoints(endpoints: &[String]) -> Result<()> {
-    match endpoints.iter().find(|e| !e.starts_with("tls/")) {
+    let secure = |e: &String| {
+        SecureLink::ALL
+            .iter()
+            .any(|l| e.strip_prefix(l.scheme()).is_some_and(|rest| rest.starts_with('/')))
+    };
+    match endpoints.iter().find(|e| !secure(e)) {
         Some(e) => Err(TransportError::Config(format!(
-            "--secure talks TLS only: endpoint `{e}` must be `tls/HOST:PORT`"
+            "--secure talks TLS only: endpoint `{e}` must be `tls/HOST:PORT` or `quic/HOST:PORT`"
         ))),
         None => Ok(()),
     }
@@ -745,5 +796,22 @@ mod tests {
         let e = init(&dir.join("none"), &[], Some(0)).unwrap_err().to_string();
         assert!(e.contains("--actors 0"), "{e}");
         std::fs::remove_dir_all(&dir).unwrap();
+    }
+
+    #[test]
+    fn secure_endpoints_are_tls_or_quic_and_nothing_else() {
+        let ok = ["quic/10.0.0.1:7447".to_string(), "tls/localhost:7447".to_string()];
+        check_endpoints(&ok).unwrap();
+        for bad in ["tcp/127.0.0.1:7447", "quicx/h:1", "tlsfoo/h:1", "udp/h:1"] {
+            let e = check_endpoints(&[ok[0].clone(), bad.to_string()])
+                .unwrap_err()
+                .to_string();
+            assert!(e.contains(&format!("`{bad}`")), "{e}");
+        }
+        assert_eq!("quic".parse::<SecureLink>().unwrap(), SecureLink::Quic);
+        assert_eq!(SecureLink::Tls.endpoint("localhost", 7447), "tls/localhost:7447");
+        assert_eq!(SecureLink::default(), SecureLink::Tls);
+        let e = "tcp".parse::<SecureLink>().unwrap_err().to_string();
+        assert!(e.contains("`tcp`") && e.contains("tls or quic"), "{e}");
     }
 }

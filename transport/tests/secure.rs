@@ -1,11 +1,12 @@
-//! The secure profile against hostile clients, on a real TLS router: each test has a positive
-//! control (the allowed sender's message arrives), so a refusal is the router's, not a broken link.
+//! The secure profile against hostile clients, on a real TLS (and one QUIC) router: each test has a
+//! positive control (the allowed sender's message arrives), so a refusal is the router's, not a
+//! broken link.
 
 use std::path::{Path, PathBuf};
 use std::sync::mpsc;
 use std::time::Duration;
 
-use orla_transport::secure::{self, RoleKind, SecureProfile};
+use orla_transport::secure::{self, RoleKind, SecureLink, SecureProfile};
 use orla_transport::{open, Mode, ZenohArgs};
 use zenoh::Wait;
 
@@ -23,11 +24,16 @@ impl Secure {
 
     /// A router over keys made with `own_actors` (`orla keys init --actors`).
     fn start_with(name: &str, own_actors: Option<u32>) -> Secure {
+        Self::start_on(name, own_actors, SecureLink::Tls)
+    }
+
+    /// A router listening on `link`.
+    fn start_on(name: &str, own_actors: Option<u32>, link: SecureLink) -> Secure {
         let keys = std::env::temp_dir().join(format!("orla-secure-{name}-{}", std::process::id()));
         let _ = std::fs::remove_dir_all(&keys);
         secure::init(&keys, &[], own_actors).unwrap();
         let port = orla_transport::router::free_local_port().unwrap();
-        let endpoint = format!("tls/localhost:{port}");
+        let endpoint = link.endpoint("localhost", port);
         let router = open(
             &ZenohArgs {
                 mode: Some(Mode::Router),
@@ -188,6 +194,23 @@ fn refused(args: &ZenohArgs, dir: &Path, extra: &str) -> String {
     }
 }
 
+/// A client that trusts the run's CA but presents no certificate is refused by `s`'s router.
+fn refused_without_a_certificate(s: &Secure, scratch: &Path) {
+    let e = refused(
+        &ZenohArgs {
+            mode: Some(Mode::Client),
+            connect: vec![s.endpoint.clone()],
+            ..ZenohArgs::default()
+        },
+        scratch,
+        &format!(
+            "transport: {{ link: {{ tls: {{ root_ca_certificate: '{}' }} }} }}",
+            s.keys.join("ca.pem").display()
+        ),
+    );
+    assert!(e.contains("cannot open"), "{e}");
+}
+
 #[test]
 fn no_certificate_a_wrong_password_or_plain_tcp_cannot_connect() {
     let s = Secure::start("refused");
@@ -214,19 +237,7 @@ fn no_certificate_a_wrong_password_or_plain_tcp_cannot_connect() {
     refused(&s.client_args(RoleKind::Actor, &wrong), &scratch, "");
 
     // No client certificate: TLS that trusts the CA but presents nothing.
-    let e = refused(
-        &ZenohArgs {
-            mode: Some(Mode::Client),
-            connect: vec![s.endpoint.clone()],
-            ..ZenohArgs::default()
-        },
-        &scratch,
-        &format!(
-            "transport: {{ link: {{ tls: {{ root_ca_certificate: '{}' }} }} }}",
-            s.keys.join("ca.pem").display()
-        ),
-    );
-    assert!(e.contains("cannot open"), "{e}");
+    refused_without_a_certificate(&s, &scratch);
 
     // Plain TCP to the TLS port.
     let tcp = s.endpoint.replacen("tls/", "tcp/", 1);
@@ -251,6 +262,24 @@ fn no_certificate_a_wrong_password_or_plain_tcp_cannot_connect() {
     .unwrap_err()
     .to_string();
     assert!(e.contains("TLS only"), "{e}");
+    std::fs::remove_dir_all(&scratch).unwrap();
+}
+
+#[test]
+fn over_quic_the_rules_hold_and_a_client_without_a_certificate_is_refused() {
+    let s = Secure::start_on("quic", None, SecureLink::Quic);
+    assert!(s.endpoint.starts_with("quic/"), "{}", s.endpoint);
+    let actor = s.client(RoleKind::Actor);
+    let (_w, weights) = listen(&actor, "orla/run/weights");
+    let learner = s.client(RoleKind::Learner);
+    assert!(arrives(&learner, "orla/run/weights", b"learner weights", &weights));
+    let hostile = s.client(RoleKind::Actor);
+    assert!(blocked(&hostile, "orla/run/weights", b"forged weights", &weights));
+
+    let scratch = std::env::temp_dir().join(format!("orla-secure-quic-scratch-{}", std::process::id()));
+    let _ = std::fs::remove_dir_all(&scratch);
+    std::fs::create_dir_all(&scratch).unwrap();
+    refused_without_a_certificate(&s, &scratch);
     std::fs::remove_dir_all(&scratch).unwrap();
 }
 

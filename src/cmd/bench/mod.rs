@@ -63,9 +63,13 @@ pub enum BenchCommand {
         /// Seconds to measure each figure.
         #[arg(long, default_value_t = 3.0)]
         seconds: f64,
-        /// Every session with the secure profile (fresh keys; figures named `transport-secure/`).
+        /// Every session with the secure profile (fresh keys; figures named `transport-tls/` or
+        /// `transport-quic/`, after `--link`).
         #[arg(long)]
         secure: bool,
+        /// The secure profile's link: tls (the default) or quic.
+        #[arg(long, value_name = "tls|quic", default_value = "tls", requires = "secure")]
+        link: orla_transport::secure::SecureLink,
     },
     /// Expert training step (batch 16) and detector frames/s (batch 1, 16), beside PyTorch with --peer.
     Extractor {
@@ -185,7 +189,12 @@ pub fn run(cmd: BenchCommand) -> Result<()> {
             repeats,
             envs: specs,
         } => envs(&Report::new(json), seconds, repeats.max(1), &specs),
-        BenchCommand::Transport { json, seconds, secure } => transport::run(&Report::new(json), seconds, secure),
+        BenchCommand::Transport {
+            json,
+            seconds,
+            secure,
+            link,
+        } => transport::run(&Report::new(json), seconds, secure.then_some(link)),
         BenchCommand::Learner {
             json,
             seconds,

@@ -299,7 +299,7 @@ fn gat_at(n: usize, seconds: f64) -> Result<(f64, f64)> {
 /// The broadcast time (ms, median) to each count of actor sessions, decoded and loaded (orla) and
 /// raw: for GAT and for CNN weights, two curves each.
 fn broadcast_curves(report: &Report, counts: &[usize], seconds: f64) -> Result<Vec<(&'static str, Vec<Series>)>> {
-    let net = Loopback::start(false)?;
+    let net = Loopback::start(None)?;
     let learner = net.client(RoleKind::Learner)?;
     let mut actors: Vec<Session> = Vec::new();
     let mut curves: Vec<(&'static str, Vec<Series>)> = Vec::new();

@@ -9,9 +9,10 @@
 //! - **Latest-weights query**: `get` on the learner's queryable until the weights are decoded;
 //!   raw Zenoh: a `get` answered with bytes of the same size, and with 8 bytes.
 //!
-//! With `--secure` every session uses the secure profile (fresh keys in a temporary directory, TLS
-//! to the router, the learner's and actors' credentials, the router's access control), and the
-//! figures are named `transport-secure/...`. Every key is one the access control lets the learner
+//! With `--secure` every session uses the secure profile (fresh keys in a temporary directory,
+//! TLS over TCP or, with `--link quic`, QUIC to the router, the learner's and actors'
+//! credentials, the router's access control), and the figures are named `transport-tls/...` or
+//! `transport-quic/...`. Every key is one the access control lets the learner
 //! and actors use (`orla/<run>/experience/...`, `.../weights`, `.../weights/latest`), so raw and
 //! orla figures cross the same rules.
 
@@ -26,7 +27,7 @@ use orla_learner::net::{NetInput, NetSpec, QNetwork};
 use orla_learner::state::{GoldGraphSource, StateSource};
 use orla_learner::wire::to_proto;
 use orla_proto::{encode, ExperienceChunk, Transition, Weights};
-use orla_transport::secure::{RoleKind, SecureProfile};
+use orla_transport::secure::{RoleKind, SecureLink, SecureProfile};
 use orla_transport::wire::{self, LatestBytes};
 use orla_transport::{router, Counters, Mode, ZenohArgs};
 use rand::{Rng, SeedableRng};
@@ -118,18 +119,18 @@ pub(super) struct Loopback {
 
 impl Loopback {
     /// Start the router.
-    pub(super) fn start(secure: bool) -> Result<Self> {
+    pub(super) fn start(secure: Option<SecureLink>) -> Result<Self> {
         let keys = std::env::temp_dir().join(format!("orla-bench-keys-{}", std::process::id()));
-        if secure {
+        if secure.is_some() {
             let _ = std::fs::remove_dir_all(&keys);
             orla_transport::secure::init(&keys, &[], None)?;
         }
         let port = router::free_local_port()?;
         let endpoint = match secure {
-            true => format!("tls/localhost:{port}"),
-            false => format!("tcp/127.0.0.1:{port}"),
+            Some(link) => link.endpoint("localhost", port),
+            None => format!("tcp/127.0.0.1:{port}"),
         };
-        let keys = secure.then_some(keys);
+        let keys = secure.map(|_| keys);
         let router_args = ZenohArgs {
             mode: Some(Mode::Router),
             listen: vec![endpoint.clone()],
@@ -160,9 +161,13 @@ impl Loopback {
     }
 }
 
-/// Run the transport benches, with the secure profile if `secure`.
-pub fn run(report: &Report, seconds: f64, secure: bool) -> Result<()> {
-    let report = &report.renamed("transport/", if secure { "transport-secure/" } else { "transport/" });
+/// Run the transport benches, with the secure profile over `secure`'s link if given.
+pub fn run(report: &Report, seconds: f64, secure: Option<SecureLink>) -> Result<()> {
+    let prefix = match secure {
+        Some(link) => format!("transport-{}/", link.scheme()),
+        None => "transport/".to_string(),
+    };
+    let report = &report.renamed("transport/", &prefix);
     let net = Loopback::start(secure)?;
     let learner = net.client(RoleKind::Learner)?;
     let actors: Vec<Session> = (0..ACTORS)
