@@ -87,7 +87,9 @@ else
   endpoint=${connect:-tcp/127.0.0.1:$port}
   security=()
 fi
-common=(--run-id "$run_id" --connect "$endpoint" "${security[@]}" "${sets[@]}")
+# A role left without any router for 90 s exits (the learner after a checkpoint) for its
+# supervisor to restart: Zenoh can leave a client refusing its restarted router for good.
+common=(--run-id "$run_id" --connect "$endpoint" "${security[@]}" "${sets[@]}" --exit-alone-after 90)
 [[ -n "$per" ]] && common+=(--set "distributed.actors_per_instance=$per")
 per=${per:-1}
 

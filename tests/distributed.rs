@@ -1223,6 +1223,43 @@ fn a_killed_router_is_replaced_and_every_role_reconnects_and_finishes() {
 }
 
 #[test]
+fn with_exit_alone_after_a_role_left_without_its_router_checkpoints_and_exits_with_an_error() {
+    let _turn = ONE_AT_A_TIME.lock().unwrap_or_else(|e| e.into_inner());
+    let port = free_port();
+    let mut router = router(port);
+    let mut run = Run::new(
+        "alone",
+        &format!("tcp/127.0.0.1:{port}"),
+        &scratch("alone").join("run"),
+        1_000_000,
+    );
+    run.flags.extend(["--exit-alone-after".to_string(), "10".to_string()]);
+    let mut learner = run.learner();
+    let mut actors: Vec<Proc> = (0..3).map(|i| run.actor(i)).collect();
+    wait_until(Duration::from_secs(120), "training", &[&learner], || {
+        last_u64(&metrics(&run.dir), "updates") > 100
+    });
+    // No router comes back: without the flag every role would wait for good.
+    router.child.kill().unwrap();
+    router.wait(Duration::from_secs(10));
+    let frames_at_kill = last_u64(&metrics(&run.dir), "frames");
+    let status = learner.wait(Duration::from_secs(90));
+    assert!(!status.success(), "the learner exited 0:\n{}", learner.log_text());
+    let log = learner.log_text();
+    assert!(log.contains("--exit-alone-after"), "{log}");
+    let checkpoint = latest_checkpoint(&run.dir).expect("a checkpoint before the exit");
+    assert!(checkpoint["frames"].as_u64().unwrap() >= frames_at_kill, "{checkpoint}");
+    for a in &mut actors {
+        assert!(!a.wait(Duration::from_secs(60)).success(), "{}", a.log_text());
+        assert!(
+            a.log_text().contains("stopped so that a supervisor restarts"),
+            "{}",
+            a.log_text()
+        );
+    }
+}
+
+#[test]
 fn a_killed_eval_actor_is_replaced_and_the_run_still_ends_with_its_final_evaluation() {
     let _turn = ONE_AT_A_TIME.lock().unwrap_or_else(|e| e.into_inner());
     let Started {

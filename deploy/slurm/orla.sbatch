@@ -109,7 +109,9 @@ else
   scheme=$link; security=(--secure "$keys")
 fi
 local_endpoint=$scheme/localhost:$port
-common=(--run-id "$run_id" --connect "$local_endpoint" "${security[@]}" "${sets[@]}"
+# A role left without any router for 90 s exits (the learner after a checkpoint) for its
+# supervisor to restart: Zenoh can leave a client refusing its restarted router for good.
+common=(--run-id "$run_id" --connect "$local_endpoint" "${security[@]}" "${sets[@]}" --exit-alone-after 90
   --set "distributed.actors_per_instance=$per")
 
 learner_cmd() {

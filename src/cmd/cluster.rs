@@ -9,10 +9,10 @@ use orla_actor::{ActorRole, ActorSettings};
 use orla_learner::distributed;
 use orla_proto::RunId;
 use orla_transport::secure::RoleKind;
-use orla_transport::{router, Mode, Shutdown};
+use orla_transport::{router, Shutdown};
 use zenoh::Wait;
 
-use super::flags::{learner_settings, RunFlags, ZenohFlags};
+use super::flags::{learner_settings, GiveUpFlags, RunFlags, ZenohFlags};
 use super::print::report;
 use super::signals::stop_on_signals;
 
@@ -53,6 +53,8 @@ pub struct LearnerArgs {
     threads: Option<usize>,
     #[command(flatten)]
     zenoh: ZenohFlags,
+    #[command(flatten)]
+    give_up: GiveUpFlags,
 }
 
 impl LearnerArgs {
@@ -67,9 +69,10 @@ pub fn learner(a: LearnerArgs) -> Result<()> {
     let settings = learner_settings(&a.run, a.run_dir, a.resume, None)?;
     let shutdown = Shutdown::new();
     stop_on_signals(&shutdown);
-    let (session, _watch) = orla_transport::open_watched(&a.zenoh.role_args(RoleKind::Learner), Mode::Client)?;
+    let (session, watch) = a.give_up.open(&a.zenoh.role_args(RoleKind::Learner), &shutdown)?;
     let summary = distributed::run(&settings, &session, &shutdown, &mut |_| {});
     let _ = session.close().wait();
+    a.give_up.check(&watch)?;
     report(&summary?);
     Ok(())
 }
@@ -93,6 +96,8 @@ pub struct ActorArgs {
     id: Option<u32>,
     #[command(flatten)]
     zenoh: ZenohFlags,
+    #[command(flatten)]
+    give_up: GiveUpFlags,
 }
 
 /// Run `orla actor` until the run ends or Ctrl-C.
@@ -117,7 +122,7 @@ pub fn actor(a: ActorArgs) -> Result<()> {
         ActorRole::Eval => RoleKind::Eval,
     };
     let args = orla_cluster::actor_session_args(&a.zenoh.role_args(kind), role, id);
-    let (session, _watch) = orla_transport::open_watched(&args, Mode::Client)?;
+    let (session, watch) = a.give_up.open(&args, &shutdown)?;
     let settings = ActorSettings {
         resolved,
         run_id,
@@ -126,6 +131,7 @@ pub fn actor(a: ActorArgs) -> Result<()> {
     };
     let result = orla_actor::run(&settings, &session, &shutdown);
     let _ = session.close().wait();
+    a.give_up.check(&watch)?;
     let s = result?;
     println!(
         "actor {id} done: {} frames, {} messages, weights versions {}..(+{} applied), {} garbage dropped, {} credit and {} weights refused",

@@ -284,6 +284,8 @@ pub struct ServeArgs {
     id: u32,
     #[command(flatten)]
     zenoh: super::flags::ZenohFlags,
+    #[command(flatten)]
+    give_up: super::flags::GiveUpFlags,
 }
 
 /// `orla extractor show`.
@@ -621,9 +623,10 @@ fn serve(a: &ServeArgs) -> Result<()> {
     let shutdown = orla_transport::Shutdown::new();
     super::signals::stop_on_signals(&shutdown);
     let kind = orla_transport::secure::RoleKind::Extractor;
-    let (session, _watch) = orla_transport::open_watched(&a.zenoh.role_args(kind), orla_transport::Mode::Client)?;
+    let (session, watch) = a.give_up.open(&a.zenoh.role_args(kind), &shutdown)?;
     let result = orla_extractor::service::run(&settings, &session, &shutdown);
     let _ = zenoh::Wait::wait(session.close());
+    a.give_up.check(&watch)?;
     let s = result?;
     println!(
         "extractor service done: {} queries answered, {} frames in {} model calls, {} garbage, {} refused",

@@ -1,16 +1,18 @@
 //! The command-line flags several subcommands share: where a run's configuration comes from
-//! ([`RunFlags`]), the Zenoh flags of every distributed role ([`ZenohFlags`]), and the learner
-//! settings they resolve to.
+//! ([`RunFlags`]), the Zenoh flags of every distributed role ([`ZenohFlags`], [`GiveUpFlags`]),
+//! and the learner settings they resolve to.
 
 use std::path::{Path, PathBuf};
+use std::time::Duration;
 
 use anyhow::{bail, Context, Result};
 use clap::Args;
 use orla_learner::config::{Resolved, TrainConfig};
 use orla_learner::distributed::LearnerSettings;
 use orla_proto::RunId;
+use orla_transport::link_watch::{GiveUp, LinkWatch};
 use orla_transport::secure::{RoleKind, SecureLink, SecureProfile};
-use orla_transport::{Mode, ZenohArgs};
+use orla_transport::{Mode, Shutdown, ZenohArgs};
 
 /// The Zenoh flags every distributed subcommand takes.
 #[derive(Args, Clone, Debug, Default)]
@@ -61,6 +63,38 @@ impl ZenohFlags {
             a.connect.push(default_router_endpoint(a.secure.is_some()));
         }
         a
+    }
+}
+
+/// The give-up flag of the roles that talk through a router (learner, actors, extractor replicas).
+#[derive(Args, Clone, Debug, Default)]
+pub struct GiveUpFlags {
+    /// Stop (the learner after a checkpoint) and exit with an error once this role has had no
+    /// session with any router for SECS seconds, so that its supervisor restarts it: Zenoh 1.10
+    /// can leave a client refusing its restarted router for good (deploy/README.md). Off by
+    /// default; `deploy/launch.sh` and the Slurm job pass 90.
+    #[arg(long, value_name = "SECS", value_parser = clap::value_parser!(u64).range(10..))]
+    exit_alone_after: Option<u64>,
+}
+
+impl GiveUpFlags {
+    /// Open the role's session from `args`, watched, stopping `shutdown` if it gives up.
+    pub fn open(&self, args: &ZenohArgs, shutdown: &Shutdown) -> Result<(zenoh::Session, LinkWatch)> {
+        let give_up = self.exit_alone_after.map(|secs| GiveUp {
+            after: Duration::from_secs(secs),
+            shutdown: shutdown.clone(),
+        });
+        Ok(orla_transport::open_watched(args, Mode::Client, give_up)?)
+    }
+
+    /// The error a role that `watch` gave up on exits with, once it has stopped.
+    pub fn check(&self, watch: &LinkWatch) -> Result<()> {
+        match (watch.gave_up(), self.exit_alone_after) {
+            (true, Some(secs)) => bail!(
+                "no session with any router for {secs} s (--exit-alone-after): stopped so that a supervisor restarts this role"
+            ),
+            _ => Ok(()),
+        }
     }
 }
 

@@ -11,7 +11,8 @@
 //!   (never crashing on) bytes that do not decode, and a typed "latest value" query.
 //! - [`shutdown`]: a flag with a wait, shared by the roles of one process and set by Ctrl-C.
 //! - [`router`]: a Zenoh router from the library, so no other binary is needed.
-//! - [`link_watch`]: a role's warning when it has been without any router for 30 s.
+//! - [`link_watch`]: a role's warning when it has been without any router for 30 s, and its
+//!   optional give-up (stop, so that a supervisor restarts it).
 //! - [`secure`]: the secure profile (`orla keys init`, `--secure DIR`): TLS with role
 //!   certificates, user/password and the routers' access control.
 //!

@@ -2,14 +2,16 @@
 //! a warning when it has had no session with any router for [`WARN_AFTER`], and says when one is
 //! back. Zenoh reconnects by itself, but a session the router closes while it is still being
 //! opened is never retried (see `router`'s module doc); a role left so waits for its learner or
-//! actors with every process up, and this line is what tells the two apart in its log.
+//! actors with every process up, and this line is what tells the two apart in its log. Zenoh
+//! 1.10 can also keep refusing a restarted router for good (deploy/README.md, QUIC); with a
+//! give-up time ([`GiveUp`]) the watch then stops the role, so that its supervisor restarts it.
 
 use std::sync::{Arc, Mutex};
 use std::time::{Duration, Instant};
 
 use zenoh::Wait;
 
-use crate::{open, Mode, Result, ZenohArgs};
+use crate::{open, Mode, Result, Shutdown, ZenohArgs};
 
 /// How long a role may be without a router before it says so.
 pub const WARN_AFTER: Duration = Duration::from_secs(30);
@@ -17,38 +19,74 @@ pub const WARN_AFTER: Duration = Duration::from_secs(30);
 /// How often the watch looks.
 const EVERY: Duration = Duration::from_secs(2);
 
+/// When to give up on a session left without routers: after `after`, trigger `shutdown` (the
+/// role's own flag: it stops as on Ctrl-C, the learner after a checkpoint).
+#[derive(Debug, Clone)]
+pub struct GiveUp {
+    /// How long the session may be alone.
+    pub after: Duration,
+    /// The role's flag.
+    pub shutdown: Shutdown,
+}
+
 /// What the watch has seen; shared with its thread.
+#[derive(Debug, Default)]
+struct Seen {
+    /// Since when the session has been alone (`None` while it has a router).
+    alone_since: Option<Instant>,
+    /// Whether the watch gave up on the session (and triggered the role's shutdown).
+    gave_up: bool,
+}
+
+/// A handle on the watch of one session.
 #[derive(Debug, Clone, Default)]
-pub struct LinkWatch(Arc<Mutex<Option<Instant>>>);
+pub struct LinkWatch(Arc<Mutex<Seen>>);
 
 impl LinkWatch {
+    fn seen(&self) -> std::sync::MutexGuard<'_, Seen> {
+        self.0.lock().unwrap_or_else(|e| e.into_inner())
+    }
+
     /// How long the session has been without any router, as of the watch's last look (`None`
     /// while it has one).
     pub fn alone_for(&self) -> Option<Duration> {
-        self.0
-            .lock()
-            .unwrap_or_else(|e| e.into_inner())
-            .map(|since| since.elapsed())
+        self.seen().alone_since.map(|since| since.elapsed())
+    }
+
+    /// Whether the watch gave up on the session and stopped the role ([`GiveUp`]): the role
+    /// should then exit with an error, so that a supervisor restarts it.
+    pub fn gave_up(&self) -> bool {
+        self.seen().gave_up
     }
 }
 
 /// [`crate::open`], and for a client or peer with `--connect` endpoints, a [`watch`] of the
 /// session (for a router, or without endpoints, a watch that never looks). Keep the watch as long
 /// as the session: once it is dropped, or the session closed, its thread ends.
-pub fn open_watched(args: &ZenohArgs, default_mode: Mode) -> Result<(zenoh::Session, LinkWatch)> {
+pub fn open_watched(
+    args: &ZenohArgs,
+    default_mode: Mode,
+    give_up: Option<GiveUp>,
+) -> Result<(zenoh::Session, LinkWatch)> {
     let session = open(args, default_mode)?;
     let mode = args.mode.unwrap_or(default_mode);
     let watch = if mode == Mode::Router || args.connect.is_empty() {
         LinkWatch::default()
     } else {
-        watch(&session, args.connect.clone(), WARN_AFTER)
+        watch(&session, args.connect.clone(), WARN_AFTER, give_up)
     };
     Ok((session, watch))
 }
 
 /// Watch `session` (opened with `endpoints`) on a thread of its own until the session is closed
-/// or the returned watch dropped, warning once it has been alone for `warn_after`.
-pub fn watch(session: &zenoh::Session, endpoints: Vec<String>, warn_after: Duration) -> LinkWatch {
+/// or the returned watch dropped, warning once it has been alone for `warn_after` and, with
+/// `give_up`, stopping the role once it has been alone for `give_up.after`.
+pub fn watch(
+    session: &zenoh::Session,
+    endpoints: Vec<String>,
+    warn_after: Duration,
+    give_up: Option<GiveUp>,
+) -> LinkWatch {
     let watch = LinkWatch::default();
     let (session, state) = (session.clone(), watch.clone());
     let spawned = std::thread::Builder::new()
@@ -59,19 +97,19 @@ pub fn watch(session: &zenoh::Session, endpoints: Vec<String>, warn_after: Durat
             while !session.is_closed() && Arc::strong_count(&state.0) > 1 {
                 let routers = session.info().routers_zid().wait().count();
                 let alone = {
-                    let mut since = state.0.lock().unwrap_or_else(|e| e.into_inner());
-                    match (*since, routers) {
-                        (None, 0) => *since = Some(Instant::now()),
+                    let mut seen = state.seen();
+                    match (seen.alone_since, routers) {
+                        (None, 0) => seen.alone_since = Some(Instant::now()),
                         (Some(t), n) if n > 0 => {
                             if warned {
                                 tracing::info!(?endpoints, alone_s = t.elapsed().as_secs(), "a router session is back");
                             }
                             warned = false;
-                            *since = None;
+                            seen.alone_since = None;
                         }
                         _ => {}
                     }
-                    since.map(|t| t.elapsed())
+                    seen.alone_since.map(|t| t.elapsed())
                 };
                 if let Some(alone) = alone.filter(|a| *a >= warn_after && !warned) {
                     tracing::warn!(
@@ -80,6 +118,16 @@ pub fn watch(session: &zenoh::Session, endpoints: Vec<String>, warn_after: Durat
                         "no session with any router: Zenoh has not reconnected (restart this role if it stays so; a supervisor does)"
                     );
                     warned = true;
+                }
+                if let Some(g) = give_up.as_ref().filter(|g| alone.is_some_and(|a| a >= g.after)) {
+                    tracing::error!(
+                        ?endpoints,
+                        alone_s = g.after.as_secs(),
+                        "no session with any router: stopping this role so that its supervisor restarts it"
+                    );
+                    state.seen().gave_up = true;
+                    g.shutdown.trigger();
+                    return;
                 }
                 std::thread::sleep(EVERY);
             }
@@ -118,7 +166,7 @@ mod tests {
         };
         let (stop, first) = start_router();
         let client = open(&ZenohArgs::client_of(&endpoint), Mode::Client).unwrap();
-        let w = watch(&client, vec![endpoint.clone()], Duration::from_secs(1));
+        let w = watch(&client, vec![endpoint.clone()], Duration::from_secs(1), None);
         std::thread::sleep(EVERY + Duration::from_millis(500));
         assert_eq!(w.alone_for(), None, "connected");
         stop.trigger();
@@ -129,5 +177,33 @@ mod tests {
         client.close().wait().unwrap();
         stop.trigger();
         second.join().unwrap().unwrap();
+    }
+
+    /// With a give-up time, a client left alone that long triggers its role's shutdown and says
+    /// it gave up; one with its router does not.
+    #[test]
+    fn a_client_alone_past_its_give_up_time_stops_its_role() {
+        let endpoint = format!("tcp/127.0.0.1:{}", router::free_local_port().unwrap());
+        let stop = Shutdown::new();
+        let args = ZenohArgs {
+            listen: vec![endpoint.clone()],
+            ..ZenohArgs::default()
+        };
+        let s = stop.clone();
+        let r = std::thread::spawn(move || router::run(&args, None, &s));
+        let client = open(&ZenohArgs::client_of(&endpoint), Mode::Client).unwrap();
+        let role = Shutdown::new();
+        let give_up = GiveUp {
+            after: Duration::from_secs(1),
+            shutdown: role.clone(),
+        };
+        let w = watch(&client, vec![endpoint.clone()], Duration::from_secs(30), Some(give_up));
+        std::thread::sleep(2 * EVERY + Duration::from_millis(500));
+        assert!(!role.is_triggered() && !w.gave_up(), "gave up with a router");
+        stop.trigger();
+        r.join().unwrap().unwrap();
+        assert!(role.wait_timeout(Duration::from_secs(30)), "the role was not stopped");
+        assert!(w.gave_up());
+        client.close().wait().unwrap();
     }
 }
