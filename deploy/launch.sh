@@ -88,7 +88,7 @@ else
   security=()
 fi
 # A role left without any router for 90 s exits (the learner after a checkpoint) for its
-# supervisor to restart: Zenoh can leave a client refusing its restarted router for good.
+# supervisor to restart: Zenoh never retries a link closed while it was being opened.
 common=(--run-id "$run_id" --connect "$endpoint" "${security[@]}" "${sets[@]}" --exit-alone-after 90)
 [[ -n "$per" ]] && common+=(--set "distributed.actors_per_instance=$per")
 per=${per:-1}

@@ -110,7 +110,7 @@ else
 fi
 local_endpoint=$scheme/localhost:$port
 # A role left without any router for 90 s exits (the learner after a checkpoint) for its
-# supervisor to restart: Zenoh can leave a client refusing its restarted router for good.
+# supervisor to restart: Zenoh never retries a link closed while it was being opened.
 common=(--run-id "$run_id" --connect "$local_endpoint" "${security[@]}" "${sets[@]}" --exit-alone-after 90
   --set "distributed.actors_per_instance=$per")
 

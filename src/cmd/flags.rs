@@ -35,7 +35,7 @@ pub struct ZenohFlags {
     /// Turn multicast scouting on (off by default: explicit endpoints only).
     #[arg(long)]
     multicast_scouting: bool,
-    /// The secure profile: the keys directory of `orla keys init` (TLS 1.3 with this role's
+    /// The secure profile: the keys directory of `orla keys init` (TLS with this role's
     /// certificate, its password, access control on routers; endpoints must be `tls/` or `quic/`).
     #[arg(long, value_name = "DIR")]
     secure: Option<PathBuf>,
@@ -71,8 +71,8 @@ impl ZenohFlags {
 pub struct GiveUpFlags {
     /// Stop (the learner after a checkpoint) and exit with an error once this role has had no
     /// session with any router for SECS seconds, so that its supervisor restarts it: Zenoh 1.10
-    /// can leave a client refusing its restarted router for good (deploy/README.md). Off by
-    /// default; `deploy/launch.sh` and the Slurm job pass 90.
+    /// never retries a link its router closed while it was being opened, which leaves a client
+    /// alone for good (deploy/README.md). Off by default; `deploy/launch.sh` and Slurm pass 90.
     #[arg(long, value_name = "SECS", value_parser = clap::value_parser!(u64).range(10..))]
     exit_alone_after: Option<u64>,
 }

@@ -2,9 +2,9 @@
 //! a warning when it has had no session with any router for [`WARN_AFTER`], and says when one is
 //! back. Zenoh reconnects by itself, but a session the router closes while it is still being
 //! opened is never retried (see `router`'s module doc); a role left so waits for its learner or
-//! actors with every process up, and this line is what tells the two apart in its log. Zenoh
-//! 1.10 can also keep refusing a restarted router for good (deploy/README.md, QUIC); with a
-//! give-up time ([`GiveUp`]) the watch then stops the role, so that its supervisor restarts it.
+//! actors with every process up, and this line is what tells the two apart in its log. With a
+//! give-up time ([`GiveUp`]) the watch then stops the role, so that its supervisor restarts it
+//! with a fresh session.
 
 use std::sync::{Arc, Mutex};
 use std::time::{Duration, Instant};
