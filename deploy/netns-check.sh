@@ -19,7 +19,7 @@
 # plain TCP without keys, LINK=quic the secure profile over QUIC, to tell the links apart.
 # (root; ORLA: the binary, default target/release/orla.) ROUTER_KILLS (default 1) repeats the
 # router phase that many times, a stress of Zenoh's reconnection. EXTRACTOR is a Column-Balls extractor
-# model; without it the check trains a tiny one first (seconds of training, its detection
+# model; without it the check trains a tiny one first (120 expert and 130 detector steps, its detection
 # threshold set to 0 so that every frame has objects: the check is of the network, not of the
 # objects).
 #
@@ -88,8 +88,8 @@ if (( hosts == 3 )) && [[ -z "$model" ]]; then
   t0=$SECONDS
   "$orla" extractor collect --domain column-balls --root "$work/extractor" --train-episodes 1 \
     --val-episodes 1 --max-frames 48 >"$work/extractor.log" 2>&1 || fail "the tiny extractor's frames"
-  "$orla" extractor pipeline --domain column-balls --root "$work/extractor" --expert-seconds 2 \
-    --detector-seconds 2 --channels 4,8,8,8 --agent-steps 200 >>"$work/extractor.log" 2>&1 || fail "the tiny extractor"
+  "$orla" extractor pipeline --domain column-balls --root "$work/extractor" --expert-steps 120 \
+    --detector-steps 130 --channels 4,8,8,8 --agent-steps 200 >>"$work/extractor.log" 2>&1 || fail "the tiny extractor"
   model=$work/extractor/model
   sed -i 's/"score_threshold": *[0-9.]*/"score_threshold": 0.0/' "$model/detector.json"
   echo "netns-check: a tiny extractor trained in $((SECONDS - t0)) s"

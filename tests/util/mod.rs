@@ -87,10 +87,12 @@ pub fn tiny_pipeline_args(root: &str) -> [&str; 14] {
         "column-balls",
         "--root",
         root,
-        "--expert-seconds",
-        "2",
-        "--detector-seconds",
-        "2",
+        // Step budgets, not seconds: a loaded machine (tests run side by side) made 50 expert
+        // steps in 2 s against the ~120 that find objects here, and the detector then found none.
+        "--expert-steps",
+        "120",
+        "--detector-steps",
+        "130",
         "--channels",
         "4,8,8,8",
         "--agent-steps",
