@@ -31,7 +31,7 @@ else
 fi
 [[ -f "$config" ]] || { echo "launch.sh: config $config: no such file" >&2; exit 2; }
 
-per=""; connect=""; port=""; run_dir=""; run_id=""; sets=(); restart_learner=1; secure=""; link=tls
+per=""; connect=""; port=""; run_dir=""; run_id=""; sets=(); restart_learner=1; secure=""; link=tls; link_given=""
 while [[ $# -gt 0 ]]; do
   case "$1" in
     --actors-per-instance) per=$2; shift 2 ;;
@@ -42,7 +42,7 @@ while [[ $# -gt 0 ]]; do
     --set) sets+=(--set "$2"); shift 2 ;;
     --no-restart-learner) restart_learner=0; shift ;;
     --secure) secure=$2; shift 2 ;;
-    --link) link=$2; shift 2 ;;
+    --link) link=$2; link_given=1; shift 2 ;;
     -h|--help) usage 0 ;;
     *) echo "launch.sh: unknown argument $1" >&2; usage ;;
   esac
@@ -50,6 +50,7 @@ done
 [[ -z "$per" || "$per" =~ ^[1-9][0-9]*$ ]] || { echo "launch.sh: --actors-per-instance $per: expected a positive integer" >&2; exit 2; }
 [[ -z "$port" || "$port" =~ ^[1-9][0-9]*$ ]] || { echo "launch.sh: --port $port: expected a port number" >&2; exit 2; }
 [[ "$link" == tls || "$link" == quic ]] || { echo "launch.sh: --link $link: expected tls or quic" >&2; exit 2; }
+[[ -n "$link_given" && -z "$secure" ]] && { echo "launch.sh: --link picks the secure profile's link: it does nothing without --secure" >&2; exit 2; }
 
 here=$(cd "$(dirname "$0")/.." && pwd)
 orla=${ORLA:-}

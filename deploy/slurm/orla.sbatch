@@ -44,7 +44,7 @@ else
 fi
 [[ -f "$config" ]] || { echo "$launcher: config $config: no such file" >&2; exit 2; }
 
-per=1; run_dir=""; run_id=""; sets=(); keys=""; insecure=0; port=""; link=tls
+per=1; run_dir=""; run_id=""; sets=(); keys=""; insecure=0; port=""; link=tls; link_given=""
 while [[ $# -gt 0 ]]; do
   case "$1" in
     --actors-per-instance) per=$2; shift 2 ;;
@@ -54,7 +54,7 @@ while [[ $# -gt 0 ]]; do
     --keys) keys=$2; shift 2 ;;
     --insecure) insecure=1; shift ;;
     --port) port=$2; shift 2 ;;
-    --link) link=$2; shift 2 ;;
+    --link) link=$2; link_given=1; shift 2 ;;
     -h|--help) usage 0 ;;
     *) echo "$launcher: unknown argument $1" >&2; usage ;;
   esac
@@ -62,6 +62,7 @@ done
 [[ "$per" =~ ^[1-9][0-9]*$ ]] || { echo "$launcher: --actors-per-instance $per: expected a positive integer" >&2; exit 2; }
 [[ -z "$port" || "$port" =~ ^[1-9][0-9]*$ ]] || { echo "$launcher: --port $port: expected a port number" >&2; exit 2; }
 [[ "$link" == tls || "$link" == quic ]] || { echo "$launcher: --link $link: expected tls or quic" >&2; exit 2; }
+[[ -n "$link_given" && $insecure -eq 1 ]] && { echo "$launcher: --link picks the secure profile's link: it does nothing with --insecure" >&2; exit 2; }
 [[ -n "$keys" && $insecure -eq 1 ]] && { echo "$launcher: --keys and --insecure exclude each other" >&2; exit 2; }
 
 orla=${ORLA:-}
