@@ -2,7 +2,7 @@
 
 mod util;
 
-use util::{orla, scratch, stderr, stdout};
+use util::{gif_size_and_frames, orla, png_size, scratch, stderr, stdout};
 
 #[test]
 fn envs_list_names_every_domain_with_its_suites() {
@@ -65,8 +65,7 @@ fn render_writes_png_and_gif_files_that_decode() {
         png.to_str().unwrap(),
     ]);
     assert!(o.status.success(), "{}", stderr(&o));
-    let img = image::open(&png).unwrap();
-    assert_eq!((img.width(), img.height()), (192, 192), "48x48 at the default scale 4");
+    assert_eq!(png_size(&png), (192, 192), "48x48 at the default scale 4");
 
     let gif = dir.join("pizza.gif");
     let o = orla(&[
@@ -84,6 +83,8 @@ fn render_writes_png_and_gif_files_that_decode() {
     assert!(o.status.success(), "{}", stderr(&o));
     let bytes = std::fs::read(&gif).unwrap();
     assert_eq!(&bytes[..6], b"GIF89a");
+    // Pizza's 48x48 frames at scale 2: the first frame and one per step.
+    assert_eq!(gif_size_and_frames(&gif), (96, 96, 13));
 
     let o = orla(&[
         "envs",

@@ -6,7 +6,7 @@ mod util;
 use std::path::{Path, PathBuf};
 
 use orla_learner::records::MetricsLine;
-use util::{ok, orla, orla_with, scratch, stderr};
+use util::{ok, orla, orla_with, png_size, scratch, stderr};
 
 fn tiny_run(config: &str, out: &Path, name: &str, frames: u64) -> PathBuf {
     tiny_run_with(config, out, name, frames, &[], &[])
@@ -173,7 +173,7 @@ fn navigation_run_draws_a_coverage_map() {
         11,
         "an 11x11 map: {text}"
     );
-    assert!(image::open(&png).is_ok());
+    assert!(png_size(&png).0 > 0, "an empty coverage map");
     std::fs::remove_dir_all(out).ok();
 }
 

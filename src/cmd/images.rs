@@ -3,8 +3,6 @@
 use std::path::Path;
 
 use anyhow::{bail, Context, Result};
-use image::codecs::gif::{GifEncoder, Repeat};
-use image::{Delay, RgbaImage};
 use orla_envs::{Frame, GoldObject, Rgb};
 
 /// Colour of the gold-box overlay.
@@ -53,26 +51,42 @@ pub fn kind_of(path: &Path) -> Result<ImageKind> {
 /// Save one RGB frame as PNG.
 pub fn save_png(path: &Path, frame: &Frame) -> Result<()> {
     let s = frame.size();
-    image::save_buffer(path, frame.data(), s.width, s.height, image::ColorType::Rgb8)
+    let file = std::fs::File::create(path).with_context(|| format!("creating {}", path.display()))?;
+    let mut encoder = png::Encoder::new(std::io::BufWriter::new(file), s.width, s.height);
+    encoder.set_color(png::ColorType::Rgb);
+    encoder.set_depth(png::BitDepth::Eight);
+    let mut writer = encoder
+        .write_header()
+        .with_context(|| format!("writing {}", path.display()))?;
+    writer
+        .write_image_data(frame.data())
+        .and_then(|()| writer.finish())
         .with_context(|| format!("writing {}", path.display()))
 }
 
-/// Save frames as an endlessly looping GIF, `delay_ms` per frame.
+/// NeuQuant's speed for the GIF palettes (1 is slowest and best, 30 fastest).
+const GIF_QUANTISER_SPEED: i32 = 10;
+
+/// Save frames as an endlessly looping GIF, `delay_ms` per frame (GIF counts in 10 ms).
 pub fn save_gif(path: &Path, frames: &[Frame], delay_ms: u32) -> Result<()> {
+    let Some(first) = frames.first() else {
+        bail!("no frames to write to {}", path.display());
+    };
+    let side =
+        |n: u32| u16::try_from(n).with_context(|| format!("a GIF frame is at most 65535 pixels a side, not {n}"));
+    let (width, height) = (side(first.size().width)?, side(first.size().height)?);
     let file = std::fs::File::create(path).with_context(|| format!("creating {}", path.display()))?;
-    let mut enc = GifEncoder::new_with_speed(std::io::BufWriter::new(file), 10);
-    enc.set_repeat(Repeat::Infinite)?;
+    let writing = || format!("writing {}", path.display());
+    let mut encoder = gif::Encoder::new(std::io::BufWriter::new(file), width, height, &[]).with_context(writing)?;
+    encoder.set_repeat(gif::Repeat::Infinite).with_context(writing)?;
+    let delay = u16::try_from(delay_ms.div_ceil(10)).unwrap_or(u16::MAX);
     for f in frames {
-        let s = f.size();
-        let rgba: Vec<u8> = f.data().chunks_exact(3).flat_map(|p| [p[0], p[1], p[2], 255]).collect();
-        let img = RgbaImage::from_raw(s.width, s.height, rgba).context("frame buffer size")?;
-        enc.encode_frame(image::Frame::from_parts(
-            img,
-            0,
-            0,
-            Delay::from_numer_denom_ms(delay_ms, 1),
-        ))
-        .with_context(|| format!("writing {}", path.display()))?;
+        if f.size() != first.size() {
+            bail!("the frames for {} differ in size", path.display());
+        }
+        let mut frame = gif::Frame::from_rgb_speed(width, height, f.data(), GIF_QUANTISER_SPEED);
+        frame.delay = delay;
+        encoder.write_frame(&frame).with_context(writing)?;
     }
     Ok(())
 }

@@ -99,3 +99,36 @@ pub fn tiny_pipeline_args(root: &str) -> [&str; 14] {
         "200",
     ]
 }
+
+/// Width and height of the PNG file at `path`, decoding every pixel (so a truncated or corrupt file
+/// fails); panics naming the file when it is not a PNG.
+pub fn png_size(path: &Path) -> (u32, u32) {
+    let file = std::fs::File::open(path).unwrap_or_else(|e| panic!("{}: {e}", path.display()));
+    let mut reader = png::Decoder::new(std::io::BufReader::new(file))
+        .read_info()
+        .unwrap_or_else(|e| panic!("{} is not a PNG: {e}", path.display()));
+    let mut pixels = vec![0; reader.output_buffer_size().expect("a PNG of sane size")];
+    let info = reader
+        .next_frame(&mut pixels)
+        .unwrap_or_else(|e| panic!("{}'s pixels do not decode: {e}", path.display()));
+    (info.width, info.height)
+}
+
+/// Width, height and frame count of the GIF file at `path`, decoding every frame; panics naming the
+/// file when it is not a GIF.
+pub fn gif_size_and_frames(path: &Path) -> (u16, u16, usize) {
+    let file = std::fs::File::open(path).unwrap_or_else(|e| panic!("{}: {e}", path.display()));
+    let mut decoder = gif::DecodeOptions::new()
+        .read_info(std::io::BufReader::new(file))
+        .unwrap_or_else(|e| panic!("{} is not a GIF: {e}", path.display()));
+    let (width, height) = (decoder.width(), decoder.height());
+    let mut frames = 0;
+    while decoder
+        .read_next_frame()
+        .unwrap_or_else(|e| panic!("frame {frames} of {} does not decode: {e}", path.display()))
+        .is_some()
+    {
+        frames += 1;
+    }
+    (width, height, frames)
+}
