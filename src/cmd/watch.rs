@@ -23,6 +23,9 @@ use super::signals::stop_on_signals;
 
 /// How long `--once` watches at least, so that every actor's line (every 2 s) has arrived.
 const ONCE_AFTER: Duration = Duration::from_secs(3);
+/// How long `--once` waits past [`ONCE_AFTER`] for a live actor whose line is late (a loaded
+/// machine delays them); after it, the view is printed without that line.
+const ONCE_LATE_ACTORS: Duration = Duration::from_secs(10);
 
 /// Arguments of `orla watch`.
 #[derive(Args)]
@@ -34,8 +37,8 @@ pub struct WatchArgs {
     #[arg(long, default_value_t = 2.0)]
     interval: f64,
     /// Print one view once the learner's metrics and token have been seen and the actors have
-    /// had 3 s to report (they publish every 2 s), then exit (an error after --wait seconds
-    /// without the learner).
+    /// had 3 s to report (they publish every 2 s; up to 10 s more for a live actor not yet
+    /// heard from), then exit (an error after --wait seconds without the learner).
     #[arg(long)]
     once: bool,
     /// With --once: how long to wait for the learner.
@@ -119,7 +122,9 @@ pub fn run(a: WatchArgs) -> Result<()> {
         let s = seen.lock().unwrap_or_else(|e| e.into_inner());
         // Once seen, seen: a short run may end while --once is still listening to its actors.
         learner_seen |= s.alive.iter().any(|k| run.parse_learner_alive(k).is_some()) && !s.metrics.is_empty();
-        if a.once && (!learner_seen || started.elapsed() < ONCE_AFTER) {
+        let waiting_for_actors =
+            !every_live_actor_reported(&run, &s) && started.elapsed() < ONCE_AFTER + ONCE_LATE_ACTORS;
+        if a.once && (!learner_seen || started.elapsed() < ONCE_AFTER || waiting_for_actors) {
             if started.elapsed().as_secs_f64() > a.wait {
                 break Err(anyhow::anyhow!(
                     "no learner of run `{run}` seen in {} s (its token and metrics)",
@@ -139,6 +144,15 @@ pub fn run(a: WatchArgs) -> Result<()> {
 }
 
 /// One view: the roles up, then the learner's counters and rates.
+/// Whether every actor with a liveliness token has had a metrics line seen.
+fn every_live_actor_reported(run: &RunId, s: &Seen) -> bool {
+    s.alive
+        .iter()
+        .filter_map(|key| run.parse_alive(key))
+        .filter(|(role, _)| *role == Role::Actor)
+        .all(|(_, id)| s.actors.contains_key(&run.metrics(Role::Actor, id)))
+}
+
 fn view(run: &RunId, s: &Seen) -> String {
     let mut roles: BTreeMap<&str, Vec<String>> = BTreeMap::new();
     for key in &s.alive {
@@ -231,4 +245,44 @@ fn view(run: &RunId, s: &Seen) -> String {
 /// The first 8 characters of a Zenoh id, enough to tell a run's routers apart.
 fn short(zid: &str) -> &str {
     zid.get(..8).unwrap_or(zid)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn line(id: u32) -> ActorMetrics {
+        ActorMetrics {
+            id,
+            instance: 0,
+            frames: 0,
+            frames_per_s: 0.0,
+            chunk_send_ms: 0.0,
+            weights_version: 0,
+            weights_age_s: 0.0,
+            refused: (0, 0),
+        }
+    }
+
+    #[test]
+    fn a_live_actor_without_a_line_is_waited_for_and_a_departed_one_is_not() {
+        let run = RunId::new("w-1").unwrap();
+        let mut s = Seen::default();
+        assert!(every_live_actor_reported(&run, &s), "no actor up: nothing to wait for");
+        s.alive.insert(run.alive(Role::Actor, 0));
+        s.alive.insert(run.alive(Role::Actor, 1));
+        s.alive.insert(run.learner_alive(7));
+        s.alive.insert(run.alive(Role::EvalActor, 0));
+        s.actors.insert(run.metrics(Role::Actor, 1), line(1));
+        assert!(
+            !every_live_actor_reported(&run, &s),
+            "actor 0 is up and has not reported"
+        );
+        s.actors.insert(run.metrics(Role::Actor, 0), line(0));
+        assert!(every_live_actor_reported(&run, &s));
+        s.alive.insert(run.alive(Role::Actor, 2));
+        assert!(!every_live_actor_reported(&run, &s), "actor 2 joined without a line");
+        s.alive.remove(&run.alive(Role::Actor, 2));
+        assert!(every_live_actor_reported(&run, &s), "actor 2 left: not waited for");
+    }
 }
