@@ -93,11 +93,7 @@ fn main() -> std::process::ExitCode {
     if routes && std::env::var_os("ZENOH_RUNTIME").is_none() {
         std::env::set_var("ZENOH_RUNTIME", ZENOH_RUNTIME_DEFAULT);
     }
-    tracing_subscriber::fmt()
-        .with_env_filter(tracing_subscriber::EnvFilter::try_from_default_env().unwrap_or_else(|_| "info".into()))
-        .with_writer(std::io::stderr)
-        .with_ansi(std::io::IsTerminal::is_terminal(&std::io::stderr()) && std::env::var_os("NO_COLOR").is_none())
-        .init();
+    init_logging();
     let result = match cli.command {
         Command::Envs(c) => cmd::envs::run(c),
         Command::Bench(c) => cmd::bench::run(c),
@@ -121,4 +117,33 @@ fn main() -> std::process::ExitCode {
             std::process::ExitCode::FAILURE
         }
     }
+}
+
+/// Zenoh's access control warns, at every check of a QUIC session (every 10 s on a router), that
+/// the link has several network interfaces and that rules naming an interface may misapply; orla's
+/// rules name certificates and users, never interfaces, so under the default filter this one
+/// warning (the only one that module logs) is left out. With `RUST_LOG` set, everything it asks
+/// for is shown.
+const UNHELPFUL_WARNING_TARGET: &str = "zenoh::net::routing::interceptor::access_control";
+
+/// Log to stderr at `info` (or as `RUST_LOG` says), colours only on a terminal.
+fn init_logging() {
+    use tracing_subscriber::prelude::*;
+    let (filter, default_filter) = match tracing_subscriber::EnvFilter::try_from_default_env() {
+        Ok(filter) => (filter, false),
+        Err(_) => (tracing_subscriber::EnvFilter::new("info"), true),
+    };
+    let ansi = std::io::IsTerminal::is_terminal(&std::io::stderr()) && std::env::var_os("NO_COLOR").is_none();
+    let shown = tracing_subscriber::filter::filter_fn(move |m| {
+        !(default_filter && *m.level() == tracing::Level::WARN && m.target() == UNHELPFUL_WARNING_TARGET)
+    });
+    tracing_subscriber::registry()
+        .with(filter)
+        .with(
+            tracing_subscriber::fmt::layer()
+                .with_writer(std::io::stderr)
+                .with_ansi(ansi)
+                .with_filter(shown),
+        )
+        .init();
 }
