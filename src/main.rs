@@ -119,8 +119,8 @@ fn main() -> std::process::ExitCode {
     }
 }
 
-/// Zenoh's access control warns, at every check of a QUIC session (every 10 s on a router), that
-/// the link has several network interfaces and that rules naming an interface may misapply; orla's
+/// Zenoh's access control warns, now and then on a router over QUIC, that a session's link has
+/// several network interfaces and that rules naming an interface may misapply; orla's
 /// rules name certificates and users, never interfaces, so under the default filter this one
 /// warning (the only one that module logs) is left out. With `RUST_LOG` set, everything it asks
 /// for is shown.

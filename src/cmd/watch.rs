@@ -143,7 +143,6 @@ pub fn run(a: WatchArgs) -> Result<()> {
     result
 }
 
-/// One view: the roles up, then the learner's counters and rates.
 /// Whether every actor with a liveliness token has had a metrics line seen.
 fn every_live_actor_reported(run: &RunId, s: &Seen) -> bool {
     s.alive
@@ -153,6 +152,7 @@ fn every_live_actor_reported(run: &RunId, s: &Seen) -> bool {
         .all(|(_, id)| s.actors.contains_key(&run.metrics(Role::Actor, id)))
 }
 
+/// One view: the roles up, then the learner's counters and rates.
 fn view(run: &RunId, s: &Seen) -> String {
     let mut roles: BTreeMap<&str, Vec<String>> = BTreeMap::new();
     for key in &s.alive {
