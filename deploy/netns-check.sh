@@ -4,10 +4,11 @@
 # a veth pair, a router, the three actors and the eval actor, on the G-GAT config (gold objects).
 # HOSTS=3 adds host C, joined to A by another pair, with a router and two extractor replicas, and
 # runs method `orla` (objects from the extractor service): it passes with LINK=quic and over plain
-# TCP, and over TLS it fails more often than it passes, inside Zenoh's TLS link, while two hosts
-# pass over TLS and not over QUIC (deploy/README.md). The check cuts B's link for 20 s (actors lose the
-# learner, and the extractor, pause, and carry on when they are back), then kills host A's router
-# with SIGKILL and restarts it (every role reconnects), with three hosts then kills one replica
+# TCP, and over TLS it fails more often than it passes, inside Zenoh's TLS link; two hosts pass
+# over TLS, and over QUIC once the supervised learner restarts (deploy/README.md). The check cuts
+# B's link for 20 s (actors lose the learner, and the extractor, pause, and carry on when they are
+# back), then kills host A's router with SIGKILL and restarts it (every role reconnects; the
+# learner, supervised as launch.sh does, may give up and restart), with three hosts then kills one replica
 # with SIGKILL (the other answers), and requires the run to finish with its final evaluation. It
 # prints how long each phase took.
 #
@@ -52,7 +53,10 @@ a=$tag-a; b=$tag-b; c=$tag-c
 ip_a=10.77.$(( $$ % 250 )).1; ip_b=10.77.$(( $$ % 250 )).2
 ip_ac=10.78.$(( $$ % 250 )).1; ip_c=10.78.$(( $$ % 250 )).2
 work=$(mktemp -d /tmp/orla-netns-XXXXXX)
-pids=()
+# The launchers' supervisor (it starts `pids`, which collects every background process here).
+logs=$work launcher=netns-check
+# shellcheck source=deploy/supervise.sh
+source "$here/deploy/supervise.sh"
 cleanup() {
   for p in "${pids[@]}"; do pkill -KILL -P "$p" 2>/dev/null || true; { kill -KILL "$p" && wait "$p"; } 2>/dev/null || true; done
   for ns in "$a" "$b" "$c"; do ip netns del "$ns" 2>/dev/null || true; done
@@ -140,8 +144,26 @@ if (( hosts == 3 )); then
     replica_pids+=($!)
   done
 fi
-in_ns "$a" learner.log "$orla" learner "${common[@]}" --run-dir "$work/run" --connect "$proto/$ip_a:7447"
-learner_pid=$!
+# The learner runs supervised as deploy/launch.sh runs it: with a give-up time, so that a learner
+# left without a router (Zenoh over QUIC can keep a dead router's session: deploy/README.md) stops
+# after a checkpoint, and a restart with --resume, which continues from it. The give-up is
+# launch.sh's 90 s: a shorter one fires during the link cut too, where the learner's session is
+# also left without a link until its blocked sends give up (60 s) and then comes back by itself,
+# and a restart there only adds time.
+learner_give_up=90
+learner_flags=("${common[@]}")
+learner_flags=("${learner_flags[@]:2}")  # less the method's --config: --resume takes the run's own
+learner_cmd() {
+  if [[ -f "$work/run/checkpoints/latest" ]]; then
+    exec ip netns exec "$a" "$orla" learner --resume "$work/run" "${learner_flags[@]}" \
+      --connect "$proto/$ip_a:7447" --exit-alone-after "$learner_give_up"
+  else
+    exec ip netns exec "$a" "$orla" learner "${common[@]}" --run-dir "$work/run" \
+      --connect "$proto/$ip_a:7447" --exit-alone-after "$learner_give_up"
+  fi
+}
+supervise learner "$work/learner.log" -1 learner_cmd
+learner_pid=${pids[-1]}
 for i in 0 1 2; do
   in_ns "$b" "actor-$i.log" "$orla" actor "${common[@]}" --instance "$i" --connect "$proto/$ip_b:7447"
 done
@@ -179,7 +201,8 @@ for (( kill = 1; kill <= router_kills; kill++ )); do
   router_a_pid=$(pgrep -P "$router_a_loop" | head -n 1)
   [[ -n "$router_a_pid" ]] || fail "host A's router is not running"
   kill -KILL "$router_a_pid" 2>/dev/null || true  # its loop starts it again 1 s later
-  t_router=$(wait_frames $(( before + 3000 )) 120)
+  # Time for a learner restart too: its give-up, up to 60 s of blocked sends before it exits.
+  t_router=$(wait_frames $(( before + 3000 )) $(( 120 + learner_give_up + 60 )))
   echo "netns-check: host A's router killed at $before frames and restarted; training again (+3,000 frames) ${t_router} s later"
 done
 
@@ -202,5 +225,7 @@ last=$(tail -n 1 "$work/run/eval.jsonl" | sed -n 's/^{"frames":\([0-9]*\).*/\1/p
 echo "netns-check: the run finished ($(frames_now) frames) with its final evaluation, $((SECONDS - t0)) s after the router restart phase"
 exits=$(cat "$work"/router-*.log | grep -c "^netns-check: the router exited" || true)
 echo "netns-check: routers that exited without being killed by the check: $(( exits - router_kills ))"
+restarts=$(cat "$work/launch.log" 2>/dev/null | grep -c "^netns-check: learner exited" || true)
+echo "netns-check: learner restarts: $restarts"
 trap - EXIT; cleanup
 if [[ -n "${KEEP:-}" ]]; then echo "netns-check: kept $work"; else rm -rf "$work"; fi

@@ -850,6 +850,21 @@ fn run_check_script(script: &str, arg: &str, vars: &[(&str, &str)], what: &str) 
     try_check_script(script, arg, vars).unwrap_or_else(|log| panic!("{what}:\n{log}"))
 }
 
+/// [`run_check_script`] for the network-namespace checks, which may fail inside Zenoh's links
+/// (its TLS link is unsound upstream, eclipse-zenoh/zenoh#2557, and one CI run stalled after the
+/// router kill with the learner up, which runs here did not reproduce: deploy/README.md): one
+/// second attempt is allowed, printing the first one's output; two failures in a row panic with
+/// both.
+fn run_netns_check_twice(arg: &str, vars: &[(&str, &str)], what: &str) -> Option<String> {
+    let attempt = || try_check_script("deploy/netns-check.sh", arg, vars);
+    attempt()
+        .or_else(|first| {
+            eprintln!("netns-check: the first attempt failed; trying once more. Its output:\n{first}");
+            attempt().map_err(|second| format!("the first attempt:\n{first}\nthe second:\n{second}"))
+        })
+        .unwrap_or_else(|logs| panic!("{what} did not survive twice:\n{logs}"))
+}
+
 /// [`run_check_script`], with the script's output as the error when it failed.
 fn try_check_script(script: &str, arg: &str, vars: &[(&str, &str)]) -> Result<Option<String>, String> {
     let path = Path::new(env!("CARGO_MANIFEST_DIR")).join(script);
@@ -878,21 +893,9 @@ fn try_check_script(script: &str, arg: &str, vars: &[(&str, &str)]) -> Result<Op
 fn two_hosts_in_network_namespaces_survive_a_cut_link_and_a_killed_router_under_the_secure_profile() {
     let _turn = ONE_AT_A_TIME.lock().unwrap_or_else(|e| e.into_inner());
     // Two hosts, gold objects (HOSTS=2, the script's default), over TLS (the default link): over
-    // QUIC this variant did not survive the router kill (deploy/README.md); the three-host test
-    // below runs over QUIC, where TLS fails.
-    //
-    // A second attempt is allowed, once, and the first one's output is printed: Zenoh's TLS link
-    // is unsound upstream (eclipse-zenoh/zenoh#2557), and one CI run stalled after the router
-    // kill with the learner up, which runs here did not reproduce (deploy/README.md).
-    // Two failures in a row fail the test.
-    let script = "deploy/netns-check.sh";
-    let attempt = || try_check_script(script, "30000", &[("HOSTS", "2")]);
-    let outcome = attempt().or_else(|first| {
-        eprintln!("netns-check: the first attempt failed; trying once more. Its output:\n{first}");
-        attempt().map_err(|second| format!("the first attempt:\n{first}\nthe second:\n{second}"))
-    });
-    let outcome = outcome.unwrap_or_else(|logs| panic!("the two-host run did not survive twice:\n{logs}"));
-    if let Some(log) = outcome {
+    // QUIC this variant survives the router kill only through a learner restart, 100 s more
+    // (deploy/README.md); the three-host test below runs over QUIC, where TLS fails.
+    if let Some(log) = run_netns_check_twice("30000", &[("HOSTS", "2")], "the two-host run") {
         for phase in ["2 routers linked", "link down 20 s", "router killed"] {
             assert!(log.contains(phase), "no `{phase}` in\n{log}");
         }
@@ -905,15 +908,8 @@ fn three_hosts_over_quic_with_an_extractor_replica_on_the_third_survive_a_cut_li
     let _turn = ONE_AT_A_TIME.lock().unwrap_or_else(|e| e.into_inner());
     // Method `orla`: the actors on B get their objects from the extractor replicas on C, routed
     // B -> A -> C; a tiny extractor is trained first. Over QUIC: over TLS this traffic aborts
-    // processes inside Zenoh's TLS link (deploy/README.md). One second attempt, as above.
-    let script = "deploy/netns-check.sh";
-    let attempt = || try_check_script(script, "20000", &[("HOSTS", "3"), ("LINK", "quic")]);
-    let outcome = attempt().or_else(|first| {
-        eprintln!("netns-check: the first attempt failed; trying once more. Its output:\n{first}");
-        attempt().map_err(|second| format!("the first attempt:\n{first}\nthe second:\n{second}"))
-    });
-    let outcome = outcome.unwrap_or_else(|logs| panic!("the three-host run did not survive twice:\n{logs}"));
-    if let Some(log) = outcome {
+    // processes inside Zenoh's TLS link (deploy/README.md).
+    if let Some(log) = run_netns_check_twice("20000", &[("HOSTS", "3"), ("LINK", "quic")], "the three-host run") {
         for phase in [
             "3 routers linked",
             "(quic/",

@@ -70,9 +70,11 @@ impl ZenohFlags {
 #[derive(Args, Clone, Debug, Default)]
 pub struct GiveUpFlags {
     /// Stop (the learner after a checkpoint) and exit with an error once this role has had no
-    /// session with any router for SECS seconds, so that its supervisor restarts it: Zenoh 1.10
-    /// never retries a link its router closed while it was being opened, which leaves a client
-    /// alone for good (deploy/README.md). Off by default; `deploy/launch.sh` and Slurm pass 90.
+    /// link to any router for SECS seconds, so that its supervisor restarts it: Zenoh 1.10 never
+    /// retries a link its router closed while it was being opened, which leaves a client alone
+    /// for good, and over QUIC it can keep a killed router's session without links, refusing the
+    /// restarted router (deploy/README.md). Keep it above the 60 s the blocked sends wait. Off by
+    /// default; `deploy/launch.sh` and Slurm pass 90.
     #[arg(long, value_name = "SECS", value_parser = clap::value_parser!(u64).range(10..))]
     exit_alone_after: Option<u64>,
 }
@@ -91,7 +93,7 @@ impl GiveUpFlags {
     pub fn check(&self, watch: &LinkWatch) -> Result<()> {
         match (watch.gave_up(), self.exit_alone_after) {
             (true, Some(secs)) => bail!(
-                "no session with any router for {secs} s (--exit-alone-after): stopped so that a supervisor restarts this role"
+                "no link to any router for {secs} s (--exit-alone-after): stopped so that a supervisor restarts this role"
             ),
             _ => Ok(()),
         }

@@ -4,7 +4,8 @@
 //! opened is never retried (see `router`'s module doc); a role left so waits for its learner or
 //! actors with every process up, and this line is what tells the two apart in its log. With a
 //! give-up time ([`GiveUp`]) the watch then stops the role, so that its supervisor restarts it
-//! with a fresh session.
+//! with a fresh session. A router counts only while the session has a link to it
+//! ([`linked_routers`]).
 
 use std::sync::{Arc, Mutex};
 use std::time::{Duration, Instant};
@@ -95,7 +96,7 @@ pub fn watch(
             let mut warned = false;
             // The thread's own clone of the state is the last one once the watch is dropped.
             while !session.is_closed() && Arc::strong_count(&state.0) > 1 {
-                let routers = session.info().routers_zid().wait().count();
+                let routers = linked_routers(&session);
                 let alone = {
                     let mut seen = state.seen();
                     match (seen.alone_since, routers) {
@@ -136,6 +137,26 @@ pub fn watch(
         tracing::warn!(error = %e, "no thread to watch the router session");
     }
     watch
+}
+
+/// How many routers the session has a live link to. Zenoh's own list of routers is not enough: a
+/// transport whose close never finished (seen over QUIC, after the router it led to was killed
+/// under a fast learner: deploy/README.md) stays listed, with its links gone, and refuses every
+/// new link from the restarted router with `Transport ... is closed`. A router counts here only
+/// while its transport still has a link, so that such a role is seen alone and can be restarted.
+fn linked_routers(session: &zenoh::Session) -> usize {
+    let info = session.info();
+    let linked: std::collections::HashSet<zenoh::session::ZenohId> = info.links().wait().map(|l| *l.zid()).collect();
+    let listed: Vec<_> = info.routers_zid().wait().collect();
+    let unlinked = listed.iter().filter(|z| !linked.contains(z)).count();
+    if unlinked > 0 {
+        tracing::debug!(
+            listed = listed.len(),
+            unlinked,
+            "Zenoh lists a router session without a link"
+        );
+    }
+    listed.len() - unlinked
 }
 
 #[cfg(test)]

@@ -192,9 +192,11 @@ fn serve(session: &zenoh::Session, run: Option<&RunId>, relink_after: Option<Dur
 }
 
 /// Since when the router has been without a router session, given what it was (`since`) and the
-/// admin document `m` read `now`: cleared by a router session, kept while alone.
+/// admin document `m` read `now`: cleared by a router session with a link, kept while alone. A
+/// session listed without any link is one whose close never finished (`link_watch`'s
+/// `linked_routers` says where that was seen): it counts as none.
 fn alone_since_after(since: Option<Instant>, m: &RouterMetrics, now: Instant) -> Option<Instant> {
-    if m.routers.is_empty() {
+    if m.routers.iter().all(|r| r.links.is_empty()) {
         Some(since.unwrap_or(now))
     } else {
         None
@@ -259,11 +261,23 @@ mod tests {
         let linked = RouterMetrics {
             routers: vec![RouterLink {
                 zid: "bb".into(),
+                links: vec!["quic/10.0.0.2:40000 -> quic/10.0.0.1:7447".into()],
+            }],
+            ..alone.clone()
+        };
+        let listed_without_a_link = RouterMetrics {
+            routers: vec![RouterLink {
+                zid: "cc".into(),
                 links: vec![],
             }],
             ..alone.clone()
         };
         assert_eq!(alone_since_after(None, &alone, t0), Some(t0));
+        assert_eq!(
+            alone_since_after(Some(t0), &listed_without_a_link, later),
+            Some(t0),
+            "a router session without a link does not count"
+        );
         assert_eq!(
             alone_since_after(Some(t0), &alone, later),
             Some(t0),
