@@ -8,7 +8,7 @@
 # over TLS, and over QUIC once the supervised learner restarts (deploy/README.md). The check cuts
 # B's link for 20 s (actors lose the learner, and the extractor, pause, and carry on when they are
 # back), then kills host A's router with SIGKILL and restarts it (every role reconnects; the
-# learner, supervised as launch.sh does, may give up and restart), with three hosts then kills one replica
+# learner and actors, supervised as launch.sh does, may give up and restart), with three hosts then kills one replica
 # with SIGKILL (the other answers), and requires the run to finish with its final evaluation. It
 # prints how long each phase took.
 #
@@ -144,30 +144,34 @@ if (( hosts == 3 )); then
     replica_pids+=($!)
   done
 fi
-# The learner runs supervised as deploy/launch.sh runs it: with a give-up time, so that a learner
-# left without a router (Zenoh over QUIC can keep a dead router's session: deploy/README.md) stops
-# after a checkpoint, and a restart with --resume, which continues from it. The give-up is
-# launch.sh's 90 s: a shorter one fires during the link cut too, where the learner's session is
-# also left without a link until its blocked sends give up (60 s) and then comes back by itself,
-# and a restart there only adds time.
-learner_give_up=90
+# The learner, the actors and the eval actor run supervised as deploy/launch.sh runs them (the
+# extractor replicas do not, so that the replica kill below leaves one): restarted when they exit
+# with an error (Zenoh's TLS link can abort a process), and with a give-up time, so that a role
+# left without a router (Zenoh over QUIC can keep a dead router's session: deploy/README.md)
+# stops, the learner after a checkpoint that its restart (--resume) continues from. The give-up
+# is launch.sh's 90 s: a shorter one fires during the link cut too, where the learner's session
+# is also left without a link until its blocked sends give up (60 s) and then comes back by
+# itself, and a restart there only adds time.
+give_up=90
 learner_flags=("${common[@]}")
 learner_flags=("${learner_flags[@]:2}")  # less the method's --config: --resume takes the run's own
 learner_cmd() {
   if [[ -f "$work/run/checkpoints/latest" ]]; then
     exec ip netns exec "$a" "$orla" learner --resume "$work/run" "${learner_flags[@]}" \
-      --connect "$proto/$ip_a:7447" --exit-alone-after "$learner_give_up"
+      --connect "$proto/$ip_a:7447" --exit-alone-after "$give_up"
   else
     exec ip netns exec "$a" "$orla" learner "${common[@]}" --run-dir "$work/run" \
-      --connect "$proto/$ip_a:7447" --exit-alone-after "$learner_give_up"
+      --connect "$proto/$ip_a:7447" --exit-alone-after "$give_up"
   fi
 }
 supervise learner "$work/learner.log" -1 learner_cmd
 learner_pid=${pids[-1]}
 for i in 0 1 2; do
-  in_ns "$b" "actor-$i.log" "$orla" actor "${common[@]}" --instance "$i" --connect "$proto/$ip_b:7447"
+  supervise "actor $i" "$work/actor-$i.log" -1 ip netns exec "$b" "$orla" actor "${common[@]}" --instance "$i" \
+    --connect "$proto/$ip_b:7447" --exit-alone-after "$give_up"
 done
-in_ns "$b" eval.log "$orla" actor "${common[@]}" --eval --connect "$proto/$ip_b:7447"
+supervise "eval actor" "$work/eval.log" -1 ip netns exec "$b" "$orla" actor "${common[@]}" --eval \
+  --connect "$proto/$ip_b:7447" --exit-alone-after "$give_up"
 
 frames_now() { tail -n 1 "$work/run/metrics.jsonl" 2>/dev/null | sed -n 's/^{"frames":\([0-9]*\).*/\1/p'; }
 # wait_frames N LIMIT_S: until the run has N frames; the seconds it took.
@@ -202,7 +206,7 @@ for (( kill = 1; kill <= router_kills; kill++ )); do
   [[ -n "$router_a_pid" ]] || fail "host A's router is not running"
   kill -KILL "$router_a_pid" 2>/dev/null || true  # its loop starts it again 1 s later
   # Time for a learner restart too: its give-up, up to 60 s of blocked sends before it exits.
-  t_router=$(wait_frames $(( before + 3000 )) $(( 120 + learner_give_up + 60 )))
+  t_router=$(wait_frames $(( before + 3000 )) $(( 120 + give_up + 60 )))
   echo "netns-check: host A's router killed at $before frames and restarted; training again (+3,000 frames) ${t_router} s later"
 done
 
@@ -225,7 +229,9 @@ last=$(tail -n 1 "$work/run/eval.jsonl" | sed -n 's/^{"frames":\([0-9]*\).*/\1/p
 echo "netns-check: the run finished ($(frames_now) frames) with its final evaluation, $((SECONDS - t0)) s after the router restart phase"
 exits=$(cat "$work"/router-*.log | grep -c "^netns-check: the router exited" || true)
 echo "netns-check: routers that exited without being killed by the check: $(( exits - router_kills ))"
-restarts=$(cat "$work/launch.log" 2>/dev/null | grep -c "^netns-check: learner exited" || true)
-echo "netns-check: learner restarts: $restarts"
+for role in learner actor "eval actor"; do
+  restarts=$(cat "$work/launch.log" 2>/dev/null | grep -c "^netns-check: $role [0-9]* *exited" || true)
+  echo "netns-check: $role restarts: $restarts"
+done
 trap - EXIT; cleanup
 if [[ -n "${KEEP:-}" ]]; then echo "netns-check: kept $work"; else rm -rf "$work"; fi

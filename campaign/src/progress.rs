@@ -20,16 +20,19 @@ pub struct CellProgress {
     pub finished: usize,
     /// Frames a finished job trained (the first one's), if any finished.
     pub frames: Option<u64>,
-    /// Training wall-clock seconds of each finished job.
+    /// Training wall-clock seconds of each finished job that trained in one go (a resumed job's
+    /// record counts only its last process: [`crate::sweep::JobRecord::resumed_from`]).
     pub train_s: Vec<f64>,
+    /// Finished jobs that were resumed, whose time is not in `train_s`.
+    pub resumed: usize,
     /// Threads of the finished jobs (the largest).
     pub threads: usize,
 }
 
 impl CellProgress {
-    /// Core-hours the unfinished seeds would take at the finished ones' median training time
-    /// (seconds × threads); `None` when no seed finished (nothing measured), `Some(0.0)` when
-    /// none is left.
+    /// Core-hours the unfinished seeds would take at the median training time of the finished ones
+    /// that trained in one go (seconds × threads); `None` when there is none (nothing measured),
+    /// `Some(0.0)` when no seed is left.
     pub fn core_hours_left(&self) -> Option<f64> {
         let left = self.planned.saturating_sub(self.finished);
         if left == 0 {
@@ -54,7 +57,12 @@ pub fn progress(planned: &[Cell], cells: &BTreeMap<String, CellResults>) -> Vec<
                 planned: cell.seeds.len(),
                 finished: jobs.len(),
                 frames: jobs.first().map(|j| j.job.frames),
-                train_s: jobs.iter().map(|j| j.job.train_s).collect(),
+                train_s: jobs
+                    .iter()
+                    .filter(|j| j.job.resumed_from.is_empty())
+                    .map(|j| j.job.train_s)
+                    .collect(),
+                resumed: jobs.iter().filter(|j| !j.job.resumed_from.is_empty()).count(),
                 threads: jobs.iter().map(|j| j.job.threads).max().unwrap_or(1),
             }
         })
@@ -76,10 +84,12 @@ pub fn progress_section(page: &mut String, rows: &[CellProgress]) {
         page,
         "{finished} of the campaign file's {planned} jobs are finished. Per cell: the seeds finished of \
          those planned, the frames a job trains, its training wall-clock time (median [min, max] over \
-         the finished seeds, with the job's threads, as `orla sweep` recorded it on the machine that \
-         ran it) and what the unfinished seeds would take at that median, in core-hours (seconds × \
-         threads). The unfinished seeds of cells with a finished one would take {measured_left:.1} \
-         core-hours; {} cells have no finished seed, so no cost measured here{}.\n",
+         the finished seeds that trained in one go, with the job's threads, as `orla sweep` recorded it \
+         on the machine that ran it; a resumed seed's record holds only its last process's time, so it \
+         is counted apart and not in the median) and what the unfinished seeds would take at that \
+         median, in core-hours (seconds × threads). The unfinished seeds of cells with a measured \
+         seed would take {measured_left:.1} core-hours; {} cells have no seed that trained in one go, \
+         so no cost measured here{}.\n",
         unmeasured.len(),
         if unmeasured.is_empty() {
             String::new()
@@ -100,6 +110,10 @@ pub fn progress_section(page: &mut String, rows: &[CellProgress]) {
         ) {
             (Some(m), Some(lo), Some(hi)) => format!("{m:.0} [{lo:.0}, {hi:.0}]"),
             _ => "–".into(),
+        };
+        let time = match r.resumed {
+            0 => time,
+            n => format!("{time} ({n} resumed, not counted)"),
         };
         let left = r.core_hours_left().map_or("not measured".into(), |h| format!("{h:.2}"));
         let _ = writeln!(
@@ -130,6 +144,7 @@ mod tests {
             finished: train_s.len(),
             frames: (!train_s.is_empty()).then_some(1000),
             train_s: train_s.to_vec(),
+            resumed: 0,
             threads,
         }
     }
@@ -158,15 +173,26 @@ mod tests {
                 name: "b/cnn".into(),
                 ..row(3, &[], 1)
             },
+            CellProgress {
+                name: "b/resumed".into(),
+                finished: 1,
+                frames: Some(1000),
+                resumed: 1,
+                ..row(3, &[], 1)
+            },
         ];
         let mut page = String::new();
         progress_section(&mut page, &rows);
-        assert!(page.contains("4 of the campaign file's 9 jobs are finished"), "{page}");
+        assert!(page.contains("5 of the campaign file's 12 jobs are finished"), "{page}");
         assert!(
-            page.contains("would take 2.0 core-hours; 1 cells have no finished seed"),
+            page.contains("would take 2.0 core-hours; 2 cells have no seed that trained in one go"),
             "{page}"
         );
-        assert!(page.contains("(b/cnn)"), "{page}");
+        assert!(page.contains("(b/cnn, b/resumed)"), "{page}");
+        assert!(
+            page.contains("| b/resumed | 1 / 3 | 1000 | – (1 resumed, not counted) | 1 | not measured |"),
+            "{page}"
+        );
         assert!(
             page.contains("| a/done | 2 / 2 | 1000 | 200 [100, 300] | 1 | 0.00 |"),
             "{page}"

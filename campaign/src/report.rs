@@ -722,7 +722,11 @@ mod tests {
             "{page}"
         );
         assert!(
-            page.contains("1 cells have no finished seed, so no cost measured here (d/missing)"),
+            page.contains("(1 resumed, not counted)"),
+            "the resumed seed's time is left out of d/strong's cost: {page}"
+        );
+        assert!(
+            page.contains("1 cells have no seed that trained in one go, so no cost measured here (d/missing)"),
             "{page}"
         );
         assert_eq!(
