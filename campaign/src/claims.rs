@@ -289,6 +289,7 @@ mod tests {
                     curve: vec![],
                     coverage: None,
                     extractor: None,
+                    metrics_train_s: None,
                 }
             })
             .collect();

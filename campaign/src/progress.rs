@@ -20,18 +20,20 @@ pub struct CellProgress {
     pub finished: usize,
     /// Frames a finished job trained (the first one's), if any finished.
     pub frames: Option<u64>,
-    /// Training wall-clock seconds of each finished job that trained in one go (a resumed job's
-    /// record counts only its last process: [`crate::sweep::JobRecord::resumed_from`]).
+    /// Training wall-clock seconds of each finished job whose time is known
+    /// ([`crate::results::JobResults::train_s`]).
     pub train_s: Vec<f64>,
-    /// Finished jobs that were resumed, whose time is not in `train_s`.
+    /// Finished jobs that were resumed, with their time in `train_s` (summed over processes).
     pub resumed: usize,
+    /// Finished jobs that were resumed without metrics to sum, so not in `train_s`.
+    pub uncounted: usize,
     /// Threads of the finished jobs (the largest).
     pub threads: usize,
 }
 
 impl CellProgress {
     /// Core-hours the unfinished seeds would take at the median training time of the finished ones
-    /// that trained in one go (seconds × threads); `None` when there is none (nothing measured),
+    /// whose time is known (seconds × threads); `None` when there is none (nothing measured),
     /// `Some(0.0)` when no seed is left.
     pub fn core_hours_left(&self) -> Option<f64> {
         let left = self.planned.saturating_sub(self.finished);
@@ -57,12 +59,12 @@ pub fn progress(planned: &[Cell], cells: &BTreeMap<String, CellResults>) -> Vec<
                 planned: cell.seeds.len(),
                 finished: jobs.len(),
                 frames: jobs.first().map(|j| j.job.frames),
-                train_s: jobs
+                train_s: jobs.iter().filter_map(|j| j.train_s()).collect(),
+                resumed: jobs
                     .iter()
-                    .filter(|j| j.job.resumed_from.is_empty())
-                    .map(|j| j.job.train_s)
-                    .collect(),
-                resumed: jobs.iter().filter(|j| !j.job.resumed_from.is_empty()).count(),
+                    .filter(|j| !j.job.resumed_from.is_empty() && j.train_s().is_some())
+                    .count(),
+                uncounted: jobs.iter().filter(|j| j.train_s().is_none()).count(),
                 threads: jobs.iter().map(|j| j.job.threads).max().unwrap_or(1),
             }
         })
@@ -84,11 +86,11 @@ pub fn progress_section(page: &mut String, rows: &[CellProgress]) {
         page,
         "{finished} of the campaign file's {planned} jobs are finished. Per cell: the seeds finished of \
          those planned, the frames a job trains, its training wall-clock time (median [min, max] over \
-         the finished seeds that trained in one go, with the job's threads, as `orla sweep` recorded it \
-         on the machine that ran it; a resumed seed's record holds only its last process's time, so it \
-         is counted apart and not in the median) and what the unfinished seeds would take at that \
-         median, in core-hours (seconds × threads). The unfinished seeds of cells with a measured \
-         seed would take {measured_left:.1} core-hours; {} cells have no seed that trained in one go, \
+         the finished seeds, with the job's threads, as `orla sweep` recorded it on the machine that \
+         ran it; for a seed resumed after a stop, summed over its training processes from its metrics \
+         lines, which leaves out the work each stop lost) and what the unfinished seeds would take at \
+         that median, in core-hours (seconds × threads). The unfinished seeds of cells with a measured \
+         seed would take {measured_left:.1} core-hours; {} cells have no seed with a measured time, \
          so no cost measured here{}.\n",
         unmeasured.len(),
         if unmeasured.is_empty() {
@@ -112,6 +114,10 @@ pub fn progress_section(page: &mut String, rows: &[CellProgress]) {
             _ => "–".into(),
         };
         let time = match r.resumed {
+            0 => time,
+            n => format!("{time} ({n} resumed: summed)"),
+        };
+        let time = match r.uncounted {
             0 => time,
             n => format!("{time} ({n} resumed, not counted)"),
         };
@@ -145,6 +151,7 @@ mod tests {
             frames: (!train_s.is_empty()).then_some(1000),
             train_s: train_s.to_vec(),
             resumed: 0,
+            uncounted: 0,
             threads,
         }
     }
@@ -177,15 +184,24 @@ mod tests {
                 name: "b/resumed".into(),
                 finished: 1,
                 frames: Some(1000),
-                resumed: 1,
+                uncounted: 1,
                 ..row(3, &[], 1)
+            },
+            CellProgress {
+                name: "b/summed".into(),
+                resumed: 1,
+                ..row(3, &[7200.0], 1)
             },
         ];
         let mut page = String::new();
         progress_section(&mut page, &rows);
-        assert!(page.contains("5 of the campaign file's 12 jobs are finished"), "{page}");
+        assert!(page.contains("6 of the campaign file's 15 jobs are finished"), "{page}");
         assert!(
-            page.contains("would take 2.0 core-hours; 2 cells have no seed that trained in one go"),
+            page.contains("would take 6.0 core-hours; 2 cells have no seed with a measured time"),
+            "{page}"
+        );
+        assert!(
+            page.contains("| b/summed | 1 / 3 | 1000 | 7200 [7200, 7200] (1 resumed: summed) | 1 | 4.00 |"),
             "{page}"
         );
         assert!(page.contains("(b/cnn, b/resumed)"), "{page}");

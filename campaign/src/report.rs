@@ -601,6 +601,7 @@ mod tests {
                     curve: vec![],
                     coverage: None,
                     extractor: None,
+                    metrics_train_s: None,
                 }],
             }
         };
@@ -726,7 +727,7 @@ mod tests {
             "the resumed seed's time is left out of d/strong's cost: {page}"
         );
         assert!(
-            page.contains("1 cells have no seed that trained in one go, so no cost measured here (d/missing)"),
+            page.contains("1 cells have no seed with a measured time, so no cost measured here (d/missing)"),
             "{page}"
         );
         assert_eq!(

@@ -7,7 +7,7 @@
 use std::collections::BTreeMap;
 use std::path::{Path, PathBuf};
 
-use orla_learner::records::{read_jsonl, EvalRecord, Split};
+use orla_learner::records::{read_jsonl, EvalRecord, MetricsLine, Split};
 
 use crate::sweep::JobRecord;
 use crate::CampaignError;
@@ -26,9 +26,23 @@ pub struct JobResults {
     /// The evaluation of the extractor the policy read (method-`orla` jobs whose extractor kept
     /// one).
     pub extractor: Option<orla_extractor::stages::Evaluation>,
+    /// Training wall-clock seconds summed over the job's training processes, from its
+    /// `metrics.jsonl` ([`summed_wall_s`]); `None` without metrics lines.
+    pub metrics_train_s: Option<f64>,
 }
 
 impl JobResults {
+    /// The job's training wall-clock seconds: as the sweep recorded them for a job trained in one
+    /// go; for a resumed one, whose record holds only its last process's time, summed over its
+    /// processes from its metrics (`None` without them).
+    pub fn train_s(&self) -> Option<f64> {
+        if self.job.resumed_from.is_empty() {
+            Some(self.job.train_s)
+        } else {
+            self.metrics_train_s
+        }
+    }
+
     /// The final normalised score of `instance`, if it was evaluated and its ends differ.
     pub fn final_score(&self, instance: &str) -> Option<f64> {
         self.last.iter().find(|r| r.env == instance).and_then(|r| r.normalised)
@@ -112,7 +126,14 @@ pub fn load(results: &Path) -> Result<BTreeMap<String, CellResults>, CampaignErr
         })?;
         let coverage = read_optional(&dir.join(crate::sweep::COVERAGE))?;
         let extractor = read_optional(&dir.join(crate::sweep::EXTRACTOR))?;
+        let metrics = dir.join("metrics.jsonl");
+        let metrics_train_s = if metrics.exists() {
+            summed_wall_s(read_jsonl::<MetricsLine>(&metrics)?.iter().map(|m| m.wall_s))
+        } else {
+            None
+        };
         let results = JobResults {
+            metrics_train_s,
             last: read_jsonl(&dir.join("final.jsonl"))?,
             curve: read_jsonl(&dir.join("eval.jsonl"))?,
             coverage,
@@ -129,6 +150,21 @@ pub fn load(results: &Path) -> Result<BTreeMap<String, CellResults>, CampaignErr
         c.jobs.sort_by_key(|j| j.job.seed);
     }
     Ok(cells)
+}
+
+/// The training time of a run's metrics lines' `wall_s` (seconds since its process started, in
+/// order): where it falls, a resumed process began, so each process adds its last kept line's
+/// time. Work a stopped process did after its last checkpoint is not counted (its lines are
+/// dropped on resume), nor the time after a process's last line. `None` for no lines.
+pub fn summed_wall_s(walls: impl IntoIterator<Item = f64>) -> Option<f64> {
+    let (mut total, mut last) = (0.0, None::<f64>);
+    for w in walls {
+        if let Some(l) = last.filter(|l| w < *l) {
+            total += l;
+        }
+        last = Some(w);
+    }
+    last.map(|l| total + l)
 }
 
 /// The JSON file `path` as a `T`, or `None` when there is no such file.
@@ -171,4 +207,17 @@ fn find_jobs(dir: &Path) -> Result<Vec<PathBuf>, CampaignError> {
     }
     out.sort();
     Ok(out)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::summed_wall_s;
+
+    #[test]
+    fn the_training_time_adds_each_process_up_to_its_last_line() {
+        assert_eq!(summed_wall_s([]), None);
+        assert_eq!(summed_wall_s([10.0, 20.0, 30.0]), Some(30.0), "one process");
+        // Three processes: 0 → 50 s, resumed (the clock restarts) → 70 s, again → 15 s.
+        assert_eq!(summed_wall_s([20.0, 50.0, 5.0, 70.0, 15.0]), Some(135.0));
+    }
 }

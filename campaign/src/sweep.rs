@@ -66,7 +66,8 @@ pub struct JobRecord {
     #[serde(default)]
     pub runtime: Runtime,
     /// The frames of each checkpoint its training was resumed from, in order (empty: trained in
-    /// one go). `train_s` then counts only the last training process, from its resume.
+    /// one go). `train_s` then counts only the last training process, from its resume (the report
+    /// sums the processes from the job's metrics: `results::JobResults::train_s`).
     #[serde(default, skip_serializing_if = "Vec::is_empty")]
     pub resumed_from: Vec<u64>,
 }
