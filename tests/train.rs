@@ -173,7 +173,7 @@ fn navigation_run_draws_a_coverage_map() {
         11,
         "an 11x11 map: {text}"
     );
-    assert!(png_size(&png).0 > 0, "an empty coverage map");
+    assert_eq!(png_size(&png), (264, 264), "11 × 11 cells of 24 pixels");
     std::fs::remove_dir_all(out).ok();
 }
 
