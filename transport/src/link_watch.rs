@@ -10,6 +10,7 @@
 use std::sync::{Arc, Mutex};
 use std::time::{Duration, Instant};
 
+use zenoh::session::ZenohId;
 use zenoh::Wait;
 
 use crate::{open, Mode, Result, Shutdown, ZenohArgs};
@@ -146,23 +147,40 @@ pub fn watch(
 /// while its transport still has a link, so that such a role is seen alone and can be restarted.
 fn linked_routers(session: &zenoh::Session) -> usize {
     let info = session.info();
-    let linked: std::collections::HashSet<zenoh::session::ZenohId> = info.links().wait().map(|l| *l.zid()).collect();
-    let listed: Vec<_> = info.routers_zid().wait().collect();
-    let unlinked = listed.iter().filter(|z| !linked.contains(z)).count();
-    if unlinked > 0 {
+    let linked: Vec<ZenohId> = info.links().wait().map(|l| *l.zid()).collect();
+    let listed: Vec<ZenohId> = info.routers_zid().wait().collect();
+    let (with_link, without) = split_by_link(&listed, &linked);
+    if without > 0 {
         tracing::debug!(
             listed = listed.len(),
-            unlinked,
+            unlinked = without,
             "Zenoh lists a router session without a link"
         );
     }
-    listed.len() - unlinked
+    with_link
+}
+
+/// How many of the `listed` routers have a link among `linked` (the remote ends of the session's
+/// links), and how many have none.
+fn split_by_link(listed: &[ZenohId], linked: &[ZenohId]) -> (usize, usize) {
+    let with_link = listed.iter().filter(|z| linked.contains(z)).count();
+    (with_link, listed.len() - with_link)
 }
 
 #[cfg(test)]
 mod tests {
     use super::*;
     use crate::{router, Shutdown};
+
+    /// A router Zenoh lists without a link (a session whose close never finished) does not count.
+    #[test]
+    fn a_listed_router_counts_only_with_a_link() {
+        let id = |s: &str| s.parse::<ZenohId>().unwrap();
+        let (a, b) = (id("a1"), id("b2"));
+        assert_eq!(split_by_link(&[a, b], &[a, a]), (1, 1), "two links to a, none to b");
+        assert_eq!(split_by_link(&[b], &[]), (0, 1));
+        assert_eq!(split_by_link(&[], &[a]), (0, 0), "a link to a peer that is no router");
+    }
 
     /// A client whose router goes away is seen alone, and no longer once the router is back on
     /// the same endpoint.
