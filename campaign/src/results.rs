@@ -26,8 +26,9 @@ pub struct JobResults {
     /// The evaluation of the extractor the policy read (method-`orla` jobs whose extractor kept
     /// one).
     pub extractor: Option<orla_extractor::stages::Evaluation>,
-    /// Training wall-clock seconds summed over the job's training processes, from its
-    /// `metrics.jsonl` ([`summed_wall_s`]); `None` without metrics lines.
+    /// For a resumed job, its training wall-clock seconds summed over its processes, from its
+    /// `metrics.jsonl` ([`summed_wall_s`]); `None` without metrics lines, or for a job that trained
+    /// in one go (its record's `train_s` holds its time).
     pub metrics_train_s: Option<f64>,
 }
 
@@ -126,8 +127,9 @@ pub fn load(results: &Path) -> Result<BTreeMap<String, CellResults>, CampaignErr
         })?;
         let coverage = read_optional(&dir.join(crate::sweep::COVERAGE))?;
         let extractor = read_optional(&dir.join(crate::sweep::EXTRACTOR))?;
+        // Only a resumed job needs its metrics for its time (`JobResults::train_s`).
         let metrics = dir.join("metrics.jsonl");
-        let metrics_train_s = if metrics.exists() {
+        let metrics_train_s = if !job.resumed_from.is_empty() && metrics.exists() {
             summed_wall_s(read_jsonl::<MetricsLine>(&metrics)?.iter().map(|m| m.wall_s))
         } else {
             None
