@@ -58,7 +58,7 @@ logs=$work launcher=netns-check
 # shellcheck source=deploy/supervise.sh
 source "$here/deploy/supervise.sh"
 cleanup() {
-  for p in "${pids[@]}"; do pkill -KILL -P "$p" 2>/dev/null || true; { kill -KILL "$p" && wait "$p"; } 2>/dev/null || true; done
+  for p in "${pids[@]}"; do kill_supervised "$p"; wait "$p" 2>/dev/null || true; done
   for ns in "$a" "$b" "$c"; do ip netns del "$ns" 2>/dev/null || true; done
 }
 trap cleanup EXIT

@@ -53,5 +53,13 @@ stop() {
     alive=0; for p in "${pids[@]}"; do kill -0 "$p" 2>/dev/null && alive=1; done
     [[ $alive -eq 0 ]] && break; sleep 0.1
   done
-  for p in "${pids[@]}"; do pkill -KILL -P "$p" 2>/dev/null || true; kill -KILL "$p" 2>/dev/null || true; done
+  for p in "${pids[@]}"; do kill_supervised "$p"; done
+}
+
+# kill_supervised P: SIGKILL the supervisor P and its child. The supervisor is frozen first, so
+# that the child's death cannot make it start another one that would outlive it.
+kill_supervised() {
+  kill -STOP "$1" 2>/dev/null || return 0
+  pkill -KILL -P "$1" 2>/dev/null || true
+  kill -KILL "$1" 2>/dev/null || true
 }

@@ -218,11 +218,24 @@ impl Run {
     }
 }
 
+/// A router listening on `port`, once it accepts connections: a role started before it listens
+/// would spend its 10 s connect retry on a loaded machine.
 fn router(port: u16) -> Proc {
-    Proc::start(
+    let mut router = Proc::start(
         "router",
         &["router".into(), "--listen".into(), format!("tcp/127.0.0.1:{port}")],
-    )
+    );
+    let t0 = Instant::now();
+    while std::net::TcpStream::connect(("127.0.0.1", port)).is_err() {
+        assert!(router.is_running(), "the router exited:\n{}", router.log_text());
+        assert!(
+            t0.elapsed() < Duration::from_secs(30),
+            "the router does not listen on {port} after 30 s:\n{}",
+            router.log_text()
+        );
+        std::thread::sleep(Duration::from_millis(20));
+    }
+    router
 }
 
 /// A router, the learner, one actor per training instance and the eval actor of a fresh run
