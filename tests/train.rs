@@ -100,6 +100,10 @@ fn ggat_dqn_run_writes_its_directory_and_its_checkpoint_evaluates() {
     let rec: serde_json::Value = serde_json::from_str(text.lines().next().unwrap()).unwrap();
     assert_eq!(rec["env"], "diagonal-balls:balls=4");
     assert_eq!(rec["episodes"], 2);
+    // Every greedy step is counted under its action (noop, left, right): at least one a ball.
+    let counts: Vec<u64> = serde_json::from_value(rec["action_counts"].clone()).unwrap();
+    assert_eq!(counts.len(), 3, "{rec}");
+    assert!(counts.iter().sum::<u64>() >= 2 * 4, "{rec}");
 
     let svg = out.join("curves.svg");
     let table = ok(&orla(&[

@@ -280,6 +280,7 @@ mod tests {
                     normalised: Some(score + seed as f64 * 0.01),
                     oracle: 1.0,
                     random: 0.0,
+                    action_counts: Vec::new(),
                 };
                 crate::results::JobResults {
                     job: serde_json::from_value(serde_json::json!({"cell": name, "seed": seed, "config": "c",

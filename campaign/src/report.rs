@@ -541,6 +541,7 @@ mod tests {
             normalised: Some(normalised),
             oracle: 10.0,
             random: 0.0,
+            action_counts: Vec::new(),
         }
     }
 

@@ -65,23 +65,23 @@ pub fn evaluate_checkpoint(
     let mut records = Vec::with_capacity(targets.len());
     for (spec, split) in &targets {
         let (mut env, mut source) = instance(spec, net.spec(), extractor.as_ref())?;
+        let mut action_counts = vec![0u64; num_actions];
         let mut policy = |o: &crate::state::Obs| {
-            if random {
-                Ok(rng.random_range(0..num_actions))
+            let a = if random {
+                rng.random_range(0..num_actions)
             } else {
-                net.greedy(o)
+                net.greedy(o)?
+            };
+            if let Some(c) = action_counts.get_mut(a) {
+                *c += 1;
             }
+            Ok(a)
         };
         let r = episode_returns(env.as_mut(), source.as_mut(), &mut policy, episodes, EVAL_SEED_BASE)?;
         let ends = ends(spec, episodes)?;
-        records.push(EvalRecord::new(
-            meta.frames,
-            meta.weights_version,
-            spec,
-            *split,
-            &r,
-            ends,
-        ));
+        let mut record = EvalRecord::new(meta.frames, meta.weights_version, spec, *split, &r, ends);
+        record.action_counts = action_counts;
+        records.push(record);
     }
     Ok((meta, records))
 }

@@ -295,6 +295,11 @@ pub struct EvalRecord {
     pub oracle: f64,
     /// Random mean on the same seeds.
     pub random: f64,
+    /// How often the policy took each action (by index) over the episodes: a policy stuck on one
+    /// action shows here. Counted by `orla eval` (so in a campaign's `final.jsonl`); empty where
+    /// not counted (the in-run evaluations).
+    #[serde(default, skip_serializing_if = "Vec::is_empty")]
+    pub action_counts: Vec<u64>,
 }
 
 /// Whether an instance is trained on or only tested.
@@ -352,7 +357,17 @@ impl EvalRecord {
             normalised: normalised_score(s.mean, ends.random, ends.oracle),
             oracle: ends.oracle,
             random: ends.random,
+            action_counts: Vec::new(),
         }
+    }
+
+    /// The share of each action in [`Self::action_counts`] (empty where not counted).
+    pub fn action_shares(&self) -> Vec<f64> {
+        let total: u64 = self.action_counts.iter().sum();
+        if total == 0 {
+            return Vec::new();
+        }
+        self.action_counts.iter().map(|&c| c as f64 / total as f64).collect()
     }
 }
 
@@ -421,6 +436,28 @@ pub fn to_json_line(record: &impl Serialize) -> Result<String> {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn action_counts_are_omitted_when_not_counted_and_read_as_shares() {
+        let spec = EnvSpec::parse("column-balls:balls=2").unwrap();
+        let ends = Ends {
+            oracle: 1.0,
+            random: 0.0,
+        };
+        let mut r = EvalRecord::new(10, 1, &spec, Split::Eval, &[0.5, 1.0], ends);
+        let line = serde_json::to_string(&r).unwrap();
+        assert!(!line.contains("action_counts"), "{line}");
+        assert_eq!(
+            serde_json::from_str::<EvalRecord>(&line).unwrap(),
+            r,
+            "older records read"
+        );
+        assert!(r.action_shares().is_empty());
+        r.action_counts = vec![6, 0, 2];
+        let back: EvalRecord = serde_json::from_str(&serde_json::to_string(&r).unwrap()).unwrap();
+        assert_eq!(back.action_counts, [6, 0, 2]);
+        assert_eq!(back.action_shares(), [0.75, 0.0, 0.25]);
+    }
 
     fn line() -> MetricsLine {
         let mut m = MetricsLine::new(5000, 12, 1000, &RunClock::start(), 123.5);

@@ -25,7 +25,7 @@ pub fn report(summary: &RunSummary) {
 pub fn print_records(records: &[EvalRecord], json: bool) {
     if !json {
         println!(
-            "{:<40} {:<5} {:>9} {:>7} {:>9} {:>9} {:>10}",
+            "{:<40} {:<5} {:>9} {:>7} {:>9} {:>9} {:>10}  actions (% by index)",
             "env", "split", "mean", "±sem", "oracle", "random", "normalised"
         );
     }
@@ -34,15 +34,29 @@ pub fn print_records(records: &[EvalRecord], json: bool) {
             println!("{}", serde_json::to_string(r).unwrap_or_default());
         } else {
             println!(
-                "{:<40} {:<5} {:>9.2} {:>7.2} {:>9.2} {:>9.2} {:>10}",
+                "{:<40} {:<5} {:>9.2} {:>7.2} {:>9.2} {:>9.2} {:>10}  {}",
                 r.env,
                 r.split,
                 r.mean,
                 r.sem,
                 r.oracle,
                 r.random,
-                r.normalised.map(|v| format!("{v:.3}")).unwrap_or_else(|| "-".into())
+                r.normalised.map(|v| format!("{v:.3}")).unwrap_or_else(|| "-".into()),
+                action_percentages(r)
             );
         }
     }
+}
+
+/// `r`'s action shares as whole percentages, `90/4/6`; `-` where not counted.
+fn action_percentages(r: &EvalRecord) -> String {
+    let shares = r.action_shares();
+    if shares.is_empty() {
+        return "-".into();
+    }
+    shares
+        .iter()
+        .map(|s| format!("{:.0}", s * 100.0))
+        .collect::<Vec<_>>()
+        .join("/")
 }
