@@ -2,8 +2,9 @@
 //! normalised score against frames (95% band over seeds), the final scores per test instance, the
 //! aggregate IQM per cell across the domain's test instances with stratified-bootstrap 95%
 //! confidence intervals, and the probability of improvement between cells; for method-`orla`
-//! cells, the evaluation against gold of the extractor their policies read; with the campaign's
-//! cells, what is left of it and what that costs (`crate::progress`).
+//! cells, the evaluation against gold of the extractor their policies read; the share of each
+//! action in every final evaluation that counted them; with the campaign's cells, what is left of
+//! it and what that costs (`crate::progress`).
 //!
 //! Every number is computed from the committed records; the bootstrap seed is pinned, so the page
 //! is a pure function of the records.
@@ -120,6 +121,7 @@ pub fn write_report(
         figures.push(figure);
         domain_tables(&mut page, domain, cells, options)?;
         extractor_section(&mut page, cells);
+        actions_section(&mut page, cells);
         if let Some(figure) = coverage_section(&mut page, &figures_dir, domain, cells, options)? {
             figures.push(figure);
         }
@@ -387,6 +389,41 @@ fn extractor_section(page: &mut String, cells: &[&CellResults]) {
     }
 }
 
+/// The share of each action in every job's final evaluation that counted its actions: a policy
+/// whose greedy action ignores its input shows one action near 100%.
+fn actions_section(page: &mut String, cells: &[&CellResults]) {
+    let rows: Vec<(&str, u64, Vec<u64>)> = cells
+        .iter()
+        .flat_map(|c| {
+            c.jobs
+                .iter()
+                .map(move |j| (c.name.as_str(), j.job.seed, j.final_action_counts()))
+        })
+        .filter(|(_, _, counts)| counts.iter().any(|&n| n > 0))
+        .collect();
+    if rows.is_empty() {
+        return;
+    }
+    let _ = writeln!(
+        page,
+        "Actions of the final evaluation (`final.jsonl`'s `action_counts`, summed over the job's \
+         train and test instances): each action's share of the greedy steps, by action index as \
+         `orla envs list` names them. A policy whose greedy action ignores its input shows one action \
+         near 100%. Jobs evaluated before orla counted actions are not listed.\n"
+    );
+    let _ = writeln!(page, "| cell | seed | steps | share by action (%) |");
+    let _ = writeln!(page, "|---|---|---|---|");
+    for (cell, seed, counts) in rows {
+        let steps: u64 = counts.iter().sum();
+        let shares: Vec<String> = counts
+            .iter()
+            .map(|&n| format!("{:.1}", 100.0 * n as f64 / steps as f64))
+            .collect();
+        let _ = writeln!(page, "| {cell} | {seed} | {steps} | {} |", shares.join(" / "));
+    }
+    let _ = writeln!(page);
+}
+
 /// One column of a score matrix (one task) as a `scores[seed][task]` matrix.
 fn column(scores: &[f64]) -> Vec<Vec<f64>> {
     scores.iter().map(|s| vec![*s]).collect()
@@ -585,6 +622,47 @@ mod tests {
             record(1000, "d:a=5", Split::Test, test[1]),
         ];
         std::fs::write(dir.join("eval.jsonl"), lines(curve)).unwrap();
+    }
+
+    #[test]
+    fn the_actions_section_lists_each_counted_job_with_its_shares_and_nothing_else() {
+        let job = |seed: u64, counts: [Vec<u64>; 2]| {
+            let [train, test] = counts;
+            let mut last = vec![
+                record(1, "d:a=1", Split::Train, 0.5),
+                record(1, "d:a=4", Split::Test, 0.5),
+            ];
+            last[0].action_counts = train;
+            last[1].action_counts = test;
+            crate::results::JobResults {
+                job: serde_json::from_value(serde_json::json!({"cell": "d/x", "seed": seed, "config": "c",
+                    "set": [], "frames": 1, "threads": 1, "train_s": 1, "eval_s": 1, "final_episodes": 1}))
+                .unwrap(),
+                last,
+                curve: vec![],
+                coverage: None,
+                extractor: None,
+                metrics_train_s: None,
+            }
+        };
+        let counted = CellResults {
+            name: "d/x".into(),
+            jobs: vec![job(0, [vec![3, 1], vec![0, 4]]), job(1, [vec![], vec![]])],
+        };
+        let mut page = String::new();
+        actions_section(&mut page, &[&counted]);
+        assert!(page.contains("| d/x | 0 | 8 | 37.5 / 62.5 |"), "{page}");
+        assert!(
+            !page.contains("| d/x | 1 |"),
+            "a job without counts is not listed: {page}"
+        );
+        let uncounted = CellResults {
+            name: "d/y".into(),
+            jobs: vec![job(0, [vec![], vec![]])],
+        };
+        let mut page = String::new();
+        actions_section(&mut page, &[&uncounted]);
+        assert!(page.is_empty(), "no section without counts: {page}");
     }
 
     #[test]

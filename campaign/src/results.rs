@@ -44,6 +44,21 @@ impl JobResults {
         }
     }
 
+    /// The greedy actions of the final evaluation, summed over its instances, by action index;
+    /// empty for a job evaluated before `orla eval` counted them.
+    pub fn final_action_counts(&self) -> Vec<u64> {
+        let mut total: Vec<u64> = Vec::new();
+        for r in &self.last {
+            if total.len() < r.action_counts.len() {
+                total.resize(r.action_counts.len(), 0);
+            }
+            for (t, c) in total.iter_mut().zip(&r.action_counts) {
+                *t += c;
+            }
+        }
+        total
+    }
+
     /// The final normalised score of `instance`, if it was evaluated and its ends differ.
     pub fn final_score(&self, instance: &str) -> Option<f64> {
         self.last.iter().find(|r| r.env == instance).and_then(|r| r.normalised)
