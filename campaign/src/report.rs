@@ -582,6 +582,20 @@ mod tests {
         }
     }
 
+    /// A finished job of seed `seed` with the final records `last` (no curve, map or extractor).
+    fn finished(seed: u64, last: Vec<EvalRecord>) -> crate::results::JobResults {
+        crate::results::JobResults {
+            job: serde_json::from_value(serde_json::json!({"cell": "x", "seed": seed, "config": "c", "set": [],
+                "frames": 1, "threads": 1, "train_s": 1, "eval_s": 1, "final_episodes": 1}))
+            .unwrap(),
+            last,
+            curve: vec![],
+            coverage: None,
+            extractor: None,
+            metrics_train_s: None,
+        }
+    }
+
     /// A job folder as `sweep` writes it, with final scores `test` on two test instances.
     fn job(root: &Path, cell: &str, seed: u64, test: [f64; 2]) {
         let dir = root.join(cell).join(format!("seed{seed}"));
@@ -634,16 +648,7 @@ mod tests {
             ];
             last[0].action_counts = train;
             last[1].action_counts = test;
-            crate::results::JobResults {
-                job: serde_json::from_value(serde_json::json!({"cell": "d/x", "seed": seed, "config": "c",
-                    "set": [], "frames": 1, "threads": 1, "train_s": 1, "eval_s": 1, "final_episodes": 1}))
-                .unwrap(),
-                last,
-                curve: vec![],
-                coverage: None,
-                extractor: None,
-                metrics_train_s: None,
-            }
+            finished(seed, last)
         };
         let counted = CellResults {
             name: "d/x".into(),
@@ -671,17 +676,7 @@ mod tests {
             let last = tests.iter().map(|t| record(1, t, Split::Test, 0.5)).collect();
             CellResults {
                 name: name.into(),
-                jobs: vec![crate::results::JobResults {
-                    job: serde_json::from_str(
-                        r#"{"cell":"x","seed":0,"config":"c","set":[],"frames":1,"threads":1,"train_s":1,"eval_s":1,"final_episodes":1}"#,
-                    )
-                    .unwrap(),
-                    last,
-                    curve: vec![],
-                    coverage: None,
-                    extractor: None,
-                    metrics_train_s: None,
-                }],
+                jobs: vec![finished(0, last)],
             }
         };
         let db = cell(
