@@ -407,8 +407,8 @@ fn actions_section(page: &mut String, cells: &[&CellResults]) {
     let _ = writeln!(
         page,
         "Actions of the final evaluation (`final.jsonl`'s `action_counts`, summed over the job's \
-         train and test instances): each action's share of the greedy steps, by action index as \
-         `orla envs list` names them. A policy whose greedy action ignores its input shows one action \
+         train and test instances): each action's share of the greedy steps, by action index in the \
+         environment's order (`orla envs list` names orla's domains' actions). A policy whose greedy action ignores its input shows one action \
          near 100%. Jobs evaluated before orla counted actions are not listed.\n"
     );
     let _ = writeln!(page, "| cell | seed | steps | share by action (%) |");
