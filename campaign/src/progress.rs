@@ -195,28 +195,17 @@ mod tests {
         ];
         let mut page = String::new();
         progress_section(&mut page, &rows);
-        assert!(page.contains("6 of the campaign file's 15 jobs are finished"), "{page}");
-        assert!(
-            page.contains("would take 6.0 core-hours; 2 cells have no seed with a measured time"),
-            "{page}"
-        );
-        assert!(
-            page.contains("| b/summed | 1 / 3 | 1000 | 7200 [7200, 7200] (1 resumed: summed) | 1 | 4.00 |"),
-            "{page}"
-        );
-        assert!(page.contains("(b/cnn, b/resumed)"), "{page}");
-        assert!(
-            page.contains("| b/resumed | 1 / 3 | 1000 | – (1 resumed, not counted) | 1 | not measured |"),
-            "{page}"
-        );
-        assert!(
-            page.contains("| a/done | 2 / 2 | 1000 | 200 [100, 300] | 1 | 0.00 |"),
-            "{page}"
-        );
-        assert!(
-            page.contains("| a/half | 2 / 4 | 1000 | 3600 [3600, 3600] | 1 | 2.00 |"),
-            "{page}"
-        );
-        assert!(page.contains("| b/cnn | 0 / 3 | – | – | – | not measured |"), "{page}");
+        for want in [
+            "6 of the campaign file's 15 jobs are finished",
+            "would take 6.0 core-hours; 2 cells have no seed with a measured time",
+            "| b/summed | 1 / 3 | 1000 | 7200 [7200, 7200] (1 resumed: summed) | 1 | 4.00 |",
+            "(b/cnn, b/resumed)",
+            "| b/resumed | 1 / 3 | 1000 | – (1 resumed, not counted) | 1 | not measured |",
+            "| a/done | 2 / 2 | 1000 | 200 [100, 300] | 1 | 0.00 |",
+            "| a/half | 2 / 4 | 1000 | 3600 [3600, 3600] | 1 | 2.00 |",
+            "| b/cnn | 0 / 3 | – | – | – | not measured |",
+        ] {
+            assert!(page.contains(want), "missing {want:?} in:\n{page}");
+        }
     }
 }
